@@ -37,7 +37,7 @@ from chore_eval.geometry.camera import (
     transform_points,
 )
 from chore_eval.geometry.rotations import axis_angle_to_matrix
-from preprocessing.labels import nearest_vertex_labels, unsigned_distances
+from preprocessing.labels import point_targets
 from preprocessing.pipeline import prepare_dataset
 from preprocessing.prepare import ItemTask, PrepConfig, load_view_inputs, prepare_item
 from preprocessing.queries import concatenate_meshes, item_rng, sample_query_points
@@ -123,11 +123,8 @@ def brute_force_udf(point: np.ndarray, vertices: np.ndarray, faces: np.ndarray) 
 
 
 def our_stage(points, human_v, human_f, part_labels, obj_v, obj_f):
-    return (
-        unsigned_distances(points, human_v, human_f),
-        unsigned_distances(points, obj_v, obj_f),
-        nearest_vertex_labels(points, human_v, part_labels),
-    )
+    targets = point_targets(points, human_v, human_f, part_labels, obj_v, obj_f)
+    return targets["udf_human"], targets["udf_object"], targets["parts"]
 
 
 def _best(fn, repeats: int) -> tuple[float, float, object]:
@@ -216,7 +213,7 @@ def main() -> None:
             "for the CPU; CPU times (all threads of this process) do not"
         )
         ours_t = (ours_w, ours_c)
-        print(_line("distance+label stage, ours (Open3D + cKDTree)", ours_t))
+        print(_line("distance+label stage, ours (Open3D, Z-order)", ours_t))
         print(_line("  reference, libigl default (winding number)", (ref_w, ref_c), ours_t))
         print(_line("  reference, libigl unsigned (fastest libigl)", (fast_w, fast_c), ours_t))
 

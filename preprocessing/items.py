@@ -132,7 +132,7 @@ def write_item(path: str | Path, item: dict[str, np.ndarray]) -> Path:
     """Validate and write one item as a compressed npz, atomically (temporary name, then rename)."""
     path = Path(path)
     arrays = validate_item(item, source=str(path))
-    save_npz_atomic(path, compressed=True, **arrays)
+    save_npz_atomic(path, compressed=True, compress_floats=False, **arrays)
     return path
 
 

@@ -6,9 +6,10 @@ All inputs are in one frame (a view's colour camera frame after a variant's tran
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from chore_eval.geometry.distances import MeshQuery
+from chore_eval.geometry.nearest import nearest_vertex
+from chore_eval.geometry.ordering import spatial_order
 
 
 def unsigned_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
@@ -19,19 +20,43 @@ def unsigned_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarr
     return MeshQuery(vertices, faces).unsigned_distance(points)
 
 
-def nearest_vertex_labels(
-    points: np.ndarray, vertices: np.ndarray, vertex_labels: np.ndarray, workers: int = 1
-) -> np.ndarray:
+def nearest_vertex_labels(points: np.ndarray, vertices: np.ndarray, vertex_labels: np.ndarray) -> np.ndarray:
     """(N,) uint8 label of the body vertex nearest (Euclidean) to each of the (N, 3) points.
 
-    ``vertex_labels`` is (V,) integers in 0..255 (CHORE's 14 parts). A KD-tree over the vertices gives
-    the true nearest vertex, which can differ from the nearest corner of the nearest triangle.
+    ``vertex_labels`` is (V,) integers in 0..255 (CHORE's 14 parts). The true nearest vertex (exact in
+    float64), which can differ from the nearest corner of the nearest triangle.
     """
     vertex_labels = np.asarray(vertex_labels)
     if vertex_labels.shape != (len(vertices),):
         raise ValueError(f"{vertex_labels.shape} vertex labels for {len(vertices)} vertices")
-    _, index = cKDTree(np.asarray(vertices, dtype=np.float64)).query(points, k=1, workers=workers)
-    return vertex_labels[index].astype(np.uint8)
+    return vertex_labels[nearest_vertex(points, vertices)].astype(np.uint8)
+
+
+def point_targets(
+    points: np.ndarray,
+    human_vertices: np.ndarray,
+    human_faces: np.ndarray,
+    part_labels: np.ndarray,
+    object_vertices: np.ndarray,
+    object_faces: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """``udf_human``, ``udf_object`` (N,) float32 and ``parts`` (N,) uint8 for (N, 3) points.
+
+    The three queries run on the points in Z-order (one sort shared by all three) and the results are
+    put back in the input order: same values, about 1.5x less time than querying in random order.
+    """
+    order = spatial_order(points)
+    ordered = np.ascontiguousarray(np.asarray(points)[order])
+    results = {
+        "udf_human": unsigned_distances(ordered, human_vertices, human_faces),
+        "udf_object": unsigned_distances(ordered, object_vertices, object_faces),
+        "parts": nearest_vertex_labels(ordered, human_vertices, part_labels),
+    }
+    for name, values in results.items():
+        unordered = np.empty_like(values)
+        unordered[order] = values
+        results[name] = unordered
+    return results
 
 
 def pca_axes(vertices: np.ndarray) -> np.ndarray:

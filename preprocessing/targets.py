@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from preprocessing.labels import nearest_vertex_labels, object_offset, pca_axes, unsigned_distances
+from preprocessing.labels import object_offset, pca_axes, point_targets
 from preprocessing.queries import (
     DEFAULT_BOX,
     DEFAULT_COUNTS,
@@ -91,9 +91,7 @@ def variant_targets(
     body_center = scale * np.asarray(geometry.body_center, dtype=np.float64) + shift
     return {
         "points": points,
-        "udf_human": unsigned_distances(points, human, geometry.human_faces),
-        "udf_object": unsigned_distances(points, obj, geometry.object_faces),
-        "parts": nearest_vertex_labels(points, human, geometry.part_labels),
+        **point_targets(points, human, geometry.human_faces, geometry.part_labels, obj, geometry.object_faces),
         "point_set": point_set,
         "sigmas": np.asarray(queries.sigmas, dtype=np.float64),
         "scale": np.float64(scale),

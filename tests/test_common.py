@@ -2,6 +2,7 @@
 
 import json
 import os
+import zipfile
 
 import numpy as np
 import pytest
@@ -25,6 +26,19 @@ def test_failed_write_leaves_old_file_and_no_temporary(tmp_path):
 def test_npz_round_trip(tmp_path):
     save_npz_atomic(tmp_path / "x" / "a.npz", points=np.arange(6.0).reshape(2, 3))
     assert np.array_equal(np.load(tmp_path / "x" / "a.npz")["points"], np.arange(6.0).reshape(2, 3))
+
+
+def test_npz_stores_floats_uncompressed_on_request(tmp_path):
+    rng = np.random.default_rng(0)
+    arrays = {"noise": rng.random(5000).astype(np.float32), "labels": np.zeros(5000, np.uint8)}
+    save_npz_atomic(tmp_path / "a.npz", compress_floats=False, **arrays)
+    with zipfile.ZipFile(tmp_path / "a.npz") as archive:
+        methods = {info.filename: info.compress_type for info in archive.infolist()}
+    assert methods == {"noise.npy": zipfile.ZIP_STORED, "labels.npy": zipfile.ZIP_DEFLATED}
+    loaded = np.load(tmp_path / "a.npz")
+    assert all(np.array_equal(loaded[k], v) and loaded[k].dtype == v.dtype for k, v in arrays.items())
+    save_npz_atomic(tmp_path / "b.npz", compress_floats=False, **arrays)
+    assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
 
 
 def test_provenance_has_config_and_version(tmp_path):

@@ -54,6 +54,8 @@ class LossConfig:
     w_object_offset: float = 1000.0
     w_body_center: float = 1000.0
     pose_mask_distance: float = 0.05  # pose terms only at points this close to the GT surface
+    # Part cross-entropy only at points this close to the body (None: every point, the release).
+    parts_mask_distance: float | None = None
 
 
 @dataclass(frozen=True)

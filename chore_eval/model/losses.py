@@ -84,10 +84,13 @@ def stack_loss(
     udf_gt = outside_targets(targets.udf, out.inside, outside_udf)
     near_object = targets.udf[..., 1] < cfg.pose_mask_distance
     near_human = targets.udf[..., 0] < cfg.pose_mask_distance
+    parts = targets.parts
+    if cfg.parts_mask_distance is not None:
+        parts = torch.where(targets.udf[..., 0] < cfg.parts_mask_distance, parts, torch.full_like(parts, -1))
     return {
         "udf_human": cfg.w_udf_human * clamped_l1(out.udf[..., 0], udf_gt[..., 0], cfg.udf_clamp),
         "udf_object": cfg.w_udf_object * clamped_l1(out.udf[..., 1], udf_gt[..., 1], cfg.udf_clamp),
-        "parts": cfg.w_parts * part_cross_entropy(out.parts, targets.parts),
+        "parts": cfg.w_parts * part_cross_entropy(out.parts, parts),
         "rotation": cfg.w_rotation * masked_mse(out.rotation, targets.rotation, near_object),
         "object_offset": cfg.w_object_offset
         * masked_mse(out.centers[..., 3:], targets.object_offset, near_object),

@@ -1,0 +1,39 @@
+"""Spatially coherent orderings of point sets.
+
+BVH and KD-tree queries visit the same nodes for nearby points; querying points in Z-order (Morton
+order) instead of random order keeps those nodes in cache. For chore-prep's 110 000 query points this
+makes Open3D's exact distances about 1.3x and nearest-vertex searches about 1.7x faster.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MORTON_BITS = 10  # per axis: a 1024³ grid over the points' bounding box
+
+
+def _spread_bits(values: np.ndarray) -> np.ndarray:
+    """Insert two zero bits after each of the low 10 bits of (N,) uint64 ``values``."""
+    x = values & np.uint64(0x3FF)
+    x = (x | (x << np.uint64(16))) & np.uint64(0x030000FF)
+    x = (x | (x << np.uint64(8))) & np.uint64(0x0300F00F)
+    x = (x | (x << np.uint64(4))) & np.uint64(0x030C30C3)
+    x = (x | (x << np.uint64(2))) & np.uint64(0x09249249)
+    return x
+
+
+def morton_codes(points: np.ndarray) -> np.ndarray:
+    """(N,) uint64 Z-order codes of (N, 3) points on a 1024³ grid over their bounding box."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    if len(points) == 0:
+        return np.zeros(0, dtype=np.uint64)
+    low = points.min(axis=0)
+    extent = float((points.max(axis=0) - low).max())
+    cells = (points - low) * ((2**MORTON_BITS - 1) / extent if extent > 0 else 0.0)
+    q = np.clip(cells, 0, 2**MORTON_BITS - 1).astype(np.uint64)
+    return _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1)) | (_spread_bits(q[:, 2]) << np.uint64(2))
+
+
+def spatial_order(points: np.ndarray) -> np.ndarray:
+    """(N,) permutation that sorts (N, 3) points into Z-order (stable, so deterministic)."""
+    return np.argsort(morton_codes(points), kind="stable")
