@@ -91,7 +91,9 @@ def variant_targets(
     body_center = scale * np.asarray(geometry.body_center, dtype=np.float64) + shift
     return {
         "points": points,
-        **point_targets(points, human, geometry.human_faces, geometry.part_labels, obj, geometry.object_faces),
+        **point_targets(
+            points, human, geometry.human_faces, geometry.part_labels, obj, geometry.object_faces
+        ),
         "point_set": point_set,
         "sigmas": np.asarray(queries.sigmas, dtype=np.float64),
         "scale": np.float64(scale),

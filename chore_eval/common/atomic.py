@@ -66,7 +66,8 @@ def save_npz_atomic(
     ``compressed`` deflates the entries (as ``np.savez_compressed``); ``compress_floats=False`` stores
     floating-point entries uncompressed: noisy float32 mantissas shrink by only ~7 % under deflate yet
     cost most of its time (chore-prep items: 110 ms of 125 ms per item), while images and labels
-    still shrink 5-10x. Entries carry a fixed date, so equal arrays give equal bytes. Written with ``zipfile`` by hand because ``np.savez*`` has no per-entry choice.
+    still shrink 5-10x. Entries carry a fixed date, so equal arrays give equal bytes. Written with
+    ``zipfile`` by hand because ``np.savez*`` has no per-entry choice.
     """
     buffer = io.BytesIO()
     if not compressed:

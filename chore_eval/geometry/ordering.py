@@ -31,7 +31,8 @@ def morton_codes(points: np.ndarray) -> np.ndarray:
     extent = float((points.max(axis=0) - low).max())
     cells = (points - low) * ((2**MORTON_BITS - 1) / extent if extent > 0 else 0.0)
     q = np.clip(cells, 0, 2**MORTON_BITS - 1).astype(np.uint64)
-    return _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << np.uint64(1)) | (_spread_bits(q[:, 2]) << np.uint64(2))
+    x, y, z = (_spread_bits(q[:, axis]) for axis in range(3))
+    return x | (y << np.uint64(1)) | (z << np.uint64(2))
 
 
 def spatial_order(points: np.ndarray) -> np.ndarray:
