@@ -228,16 +228,32 @@ def main() -> None:
 
         items = 2 * args.frames
         rates = {}
-        for workers in (1, 2):
+        # One worker runs in-process, where Open3D's queries use every core unless OMP_NUM_THREADS
+        # says otherwise; the single-threaded run is the baseline that worker scaling is measured from.
+        for name, workers, threads in (
+            ("1 worker, 1 thread", 1, "1"),
+            ("1 worker", 1, None),
+            ("2 workers", 2, None),
+        ):
+            saved = os.environ.pop("OMP_NUM_THREADS", None)
+            if threads is not None:
+                os.environ["OMP_NUM_THREADS"] = threads
             start = time.perf_counter()
-            summary = prepare_dataset(root, out, config, workers=workers, overwrite=True, progress=False)
+            try:
+                summary = prepare_dataset(root, out, config, workers=workers, overwrite=True, progress=False)
+            finally:
+                os.environ.pop("OMP_NUM_THREADS", None)
+                if saved is not None:
+                    os.environ["OMP_NUM_THREADS"] = saved
             elapsed = time.perf_counter() - start
             assert summary.done == items, summary
-            rates[workers] = items / elapsed
+            rates[name] = items / elapsed
+            print(f"throughput, {name + ',':<20} {items} items (depth-aware)  {rates[name]:8.2f} items/s")
+        for name in ("1 worker", "2 workers"):
             print(
-                f"throughput, {workers} worker(s), {items} items (depth-aware)  {rates[workers]:8.2f} items/s"
+                f"throughput scaling, {name:<9} / 1 worker, 1 thread        "
+                f"{rates[name] / rates['1 worker, 1 thread']:8.2f}x"
             )
-        print(f"throughput scaling, 2 workers / 1 worker                {rates[2] / rates[1]:8.2f}x")
 
 
 if __name__ == "__main__":

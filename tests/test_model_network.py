@@ -157,6 +157,37 @@ def test_total_loss_masks_pose_terms_and_outside_points() -> None:
         cfg.loss,
     )
     assert terms_near["body_center"].item() > 0
+    # parts_mask_distance: the part term counts only points that close to the body
+    masked = cfg.loss.__class__(**{**cfg.loss.__dict__, "parts_mask_distance": 0.05})
+    assert chore_loss(outputs, targets, masked)[1]["parts"].item() == 0
+    assert chore_loss(outputs, targets, cfg.loss)[1]["parts"].item() > 0
+    near_terms = chore_loss(
+        outputs,
+        Targets(near, *[getattr(targets, k) for k in ("parts", "rotation", "body_center", "object_offset")]),
+        masked,
+    )[1]
+    assert near_terms["parts"].item() == pytest.approx(terms_near["parts"].item(), rel=1e-6)
+
+
+def test_bfloat16_autocast_keeps_metre_layers_in_float32() -> None:
+    cfg = micro_config()
+    torch.manual_seed(0)
+    net = ChoreNet(cfg.model)
+    image = torch.rand(1, 5, 64, 64)
+    K = torch.as_tensor(kinect_color_intrinsics(), dtype=torch.float32)[None]
+    crop = torch.tensor([[1018.0, 779.0, 1200.0]])
+    points = torch.randn(1, 200, 3) * 0.1 + torch.tensor([0, 0, 2.2])
+    reference = net(image, points, K, crop)[-1]
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        assert net.encode(image).stacks[-1].dtype == torch.bfloat16
+        fast = net(image, points, K, crop)[-1]
+    assert fast.udf.dtype == fast.centers.dtype == torch.float32
+    # the body-centre z output sits near 2 m, where rounding to bfloat16 alone moves it by up to 8 mm;
+    # with the float32 output layer only the hidden features' rounding remains (about 1 mm here)
+    assert (fast.centers[..., 2] - reference.centers[..., 2]).abs().max() < 0.003
+    torch.testing.assert_close(fast.udf, reference.udf, atol=0.02, rtol=0.05)
+    with pytest.raises(ValueError, match="unknown precision"):
+        micro_config(precision="float8")
 
 
 def test_item_draws_follow_sigma_fractions_and_are_deterministic(micro_prep) -> None:  # noqa: F811

@@ -22,9 +22,12 @@ def _options(prep: Path, run: Path, **kw: object) -> TrainOptions:
 
 
 @pytest.mark.slow
-def test_a_few_steps_lower_the_loss(micro_prep, tmp_path) -> None:  # noqa: F811
-    cfg = micro_config(log_every=100, val_every=100, checkpoint_every=100, lr=3e-3)
-    train(_options(micro_prep, tmp_path / "run", config=cfg, steps=30))
+@pytest.mark.parametrize("precision", ["float32", "bfloat16"])
+def test_a_few_steps_lower_the_loss(micro_prep, tmp_path, precision) -> None:  # noqa: F811
+    cfg = micro_config(log_every=100, val_every=100, checkpoint_every=100, lr=3e-3, precision=precision)
+    result = train(_options(micro_prep, tmp_path / "run", config=cfg, steps=30))
+    weights = load_checkpoint(result.checkpoint)["model"]
+    assert {v.dtype for v in weights.values() if v.is_floating_point()} == {torch.float32}
     log = pd.read_csv(tmp_path / "run" / "log.csv")
     tr = log[log["split"] == "train"]
     assert len(tr) == 30
@@ -106,6 +109,7 @@ def test_cli_trains_from_a_json_config(micro_prep, tmp_path, capsys) -> None:  #
     cfg_path.write_text(json.dumps(micro_config(log_every=100, val_every=100).to_dict()))
     run = tmp_path / "run"
     args = [str(micro_prep), "-o", str(run), "--config", str(cfg_path), "--steps", "2", "--no-progress"]
-    assert train_main([*args, "--batch", "1", "--points", "64"]) == 0
+    assert train_main([*args, "--batch", "1", "--points", "64", "--precision", "bfloat16"]) == 0
     assert "trained 2/2 steps" in capsys.readouterr().out
-    assert json.loads((run / "config.json").read_text())["config"]["train"]["batch_size"] == 1
+    train_settings = json.loads((run / "config.json").read_text())["config"]["train"]
+    assert train_settings["batch_size"] == 1 and train_settings["precision"] == "bfloat16"

@@ -171,16 +171,27 @@ def read_mesh(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if suffix not in (".ply", ".obj"):
         raise BehaveFormatError(path, "unreadable", "expected a .ply or .obj mesh")
     # No processing, no texture fix-ups: both would merge or reorder vertices and break correspondences.
-    kwargs: dict[str, Any] = {"process": False, "skip_materials": True}
-    kwargs.update({"fix_texture": False} if suffix == ".ply" else {"maintain_order": True})
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)  # trimesh's texture guessing on bare UVs
-            mesh = trimesh.load(path, force="mesh", **kwargs)
+            if suffix == ".ply":
+                # trimesh's PLY parser without the Trimesh/Scene wrapping: 0.5 ms instead of 17 ms
+                # for a 13 718-vertex body, the same arrays.
+                with open(path, "rb") as stream:
+                    fields = trimesh.exchange.ply.load_ply(stream, fix_texture=False, skip_materials=True)
+                raw_faces = fields.get("faces")
+                if raw_faces is not None and len(raw_faces) and np.shape(raw_faces)[-1:] != (3,):
+                    raw_faces = trimesh.geometry.triangulate_quads(raw_faces)
+                raw_vertices = fields.get("vertices")
+            else:
+                mesh = trimesh.load(
+                    path, force="mesh", process=False, skip_materials=True, maintain_order=True
+                )
+                raw_vertices, raw_faces = getattr(mesh, "vertices", None), getattr(mesh, "faces", None)
     except Exception as exc:  # trimesh raises many types for broken files
         raise BehaveFormatError(path, "unreadable", f"{type(exc).__name__}: {exc}") from None
-    vertices = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    faces = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), dtype=np.int64)
+    vertices = np.asarray(np.zeros((0, 3)) if raw_vertices is None else raw_vertices, dtype=np.float64)
+    faces = np.asarray(np.zeros((0, 3)) if raw_faces is None else raw_faces, dtype=np.int64)
     if vertices.ndim != 2 or vertices.shape[1] != 3 or len(vertices) == 0:
         raise BehaveFormatError(path, "wrong shape", "no vertices")
     if faces.ndim != 2 or faces.shape[1] != 3 or len(faces) == 0:

@@ -64,6 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--batch", type=int, help="items per process and step (default: the configuration's)")
     parser.add_argument("--points", type=int, help="query points per item (default: the configuration's)")
     parser.add_argument("--lr", type=float, help="initial Adam learning rate (default: the configuration's)")
+    parser.add_argument(
+        "--precision",
+        choices=["float32", "bfloat16"],
+        help="training arithmetic: bfloat16 runs the encoder and the decoders' hidden layers under "
+        "autocast (about 1.5-2x faster on CPUs with AMX/AVX-512 bf16 and on recent GPUs); weights, "
+        "losses and evaluation stay float32 (default: the configuration's)",
+    )
     parser.add_argument("--checkpoint-every", type=int, help="steps between checkpoints (default: config)")
     parser.add_argument("--val-every", type=int, help="steps between validations (default: config)")
     parser.add_argument("--val-items", type=int, help="held-out items per validation (default: config)")
@@ -117,13 +124,14 @@ def main(argv: list[str] | None = None) -> int:
             "batch_size": args.batch,
             "points_per_image": args.points,
             "lr": args.lr,
+            "precision": args.precision,
             "checkpoint_every": args.checkpoint_every,
             "val_every": args.val_every,
             "val_items": args.val_items,
         }
         overrides = {k: v for k, v in overrides.items() if v is not None}
         for key, value in overrides.items():
-            if key != "lr" and value < 1:
+            if key not in ("lr", "precision") and value < 1:
                 raise ValueError(f"--{key.replace('_', '-')} must be at least 1")
         if args.resume and overrides:
             raise ValueError(

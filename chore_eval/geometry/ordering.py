@@ -13,28 +13,28 @@ MORTON_BITS = 10  # per axis: a 1024³ grid over the points' bounding box
 
 
 def _spread_bits(values: np.ndarray) -> np.ndarray:
-    """Insert two zero bits after each of the low 10 bits of (N,) uint64 ``values``."""
-    x = values & np.uint64(0x3FF)
-    x = (x | (x << np.uint64(16))) & np.uint64(0x030000FF)
-    x = (x | (x << np.uint64(8))) & np.uint64(0x0300F00F)
-    x = (x | (x << np.uint64(4))) & np.uint64(0x030C30C3)
-    x = (x | (x << np.uint64(2))) & np.uint64(0x09249249)
+    """Insert two zero bits after each of the low 10 bits of (N,) uint32 ``values``."""
+    x = values & np.uint32(0x3FF)
+    x = (x | (x << np.uint32(16))) & np.uint32(0x030000FF)
+    x = (x | (x << np.uint32(8))) & np.uint32(0x0300F00F)
+    x = (x | (x << np.uint32(4))) & np.uint32(0x030C30C3)
+    x = (x | (x << np.uint32(2))) & np.uint32(0x09249249)
     return x
 
 
 def morton_codes(points: np.ndarray) -> np.ndarray:
-    """(N,) uint64 Z-order codes of (N, 3) points on a 1024³ grid over their bounding box."""
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    """(N,) uint32 Z-order codes (30 bits) of (N, 3) points on a 1024³ grid over their bounding box."""
+    points = np.asarray(points).reshape(-1, 3)
     if len(points) == 0:
-        return np.zeros(0, dtype=np.uint64)
+        return np.zeros(0, dtype=np.uint32)
     low = points.min(axis=0)
     extent = float((points.max(axis=0) - low).max())
     cells = (points - low) * ((2**MORTON_BITS - 1) / extent if extent > 0 else 0.0)
-    q = np.clip(cells, 0, 2**MORTON_BITS - 1).astype(np.uint64)
+    q = np.clip(cells, 0, 2**MORTON_BITS - 1).astype(np.uint32)
     x, y, z = (_spread_bits(q[:, axis]) for axis in range(3))
-    return x | (y << np.uint64(1)) | (z << np.uint64(2))
+    return x | (y << np.uint32(1)) | (z << np.uint32(2))
 
 
 def spatial_order(points: np.ndarray) -> np.ndarray:
-    """(N,) permutation that sorts (N, 3) points into Z-order (stable, so deterministic)."""
-    return np.argsort(morton_codes(points), kind="stable")
+    """(N,) permutation that sorts (N, 3) points into Z-order (the same for the same input)."""
+    return np.argsort(morton_codes(points))

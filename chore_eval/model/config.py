@@ -19,6 +19,10 @@ VARIANT_PROJECTION = {
 }
 
 
+#: Training precisions (``TrainConfig.precision``).
+PRECISIONS = ("float32", "bfloat16")
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Network shape. ``resolution`` is the side of the square input crop in pixels."""
@@ -76,6 +80,13 @@ class TrainConfig:
     val_every: int = 500  # steps
     val_items: int = 16  # held-out items evaluated at each validation
     log_every: int = 10  # steps between CSV/learning-curve rewrites
+    # "float32", or "bfloat16": training forward passes under autocast (encoder convolutions and the
+    # decoders' hidden layers in bfloat16; decoder input/output layers, losses and weights in float32).
+    precision: str = "float32"
+
+    def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"unknown precision {self.precision!r}; choose one of {list(PRECISIONS)}")
 
 
 @dataclass(frozen=True)

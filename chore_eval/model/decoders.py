@@ -12,20 +12,28 @@ HEAD_SIZES = {"udf": 2, "parts": 14, "rotation": 9, "centers": 6}
 
 
 class PointMLP(nn.Module):
-    """in → hidden… → out with ReLU between layers and no output activation, on (..., in) features."""
+    """in → hidden… → out with ReLU between layers and no output activation, on (..., in) features.
+
+    Under autocast (``TrainConfig.precision = "bfloat16"``) only the hidden layers run in bfloat16: the
+    input layer reads metre coordinates and the output layer writes metre values (the body centre sits
+    near z = 2.2 m, where a bfloat16 step is 1.6 cm), so both stay in float32.
+    """
 
     def __init__(self, in_features: int, hidden: tuple[int, ...], out_features: int):
         super().__init__()
-        layers: list[nn.Module] = []
-        width = in_features
-        for h in hidden:
-            layers += [nn.Linear(width, h), nn.ReLU()]
-            width = h
-        layers.append(nn.Linear(width, out_features))
-        self.net = nn.Sequential(*layers)
+        if not hidden:
+            raise ValueError("PointMLP needs at least one hidden layer")
+        self.input = nn.Linear(in_features, hidden[0])
+        self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(hidden[:-1], hidden[1:], strict=True))
+        self.output = nn.Linear(hidden[-1], out_features)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x)
+        with torch.autocast(x.device.type, enabled=False):
+            h = torch.relu(self.input(x.float()))
+        for layer in self.hidden:
+            h = torch.relu(layer(h))
+        with torch.autocast(x.device.type, enabled=False):
+            return self.output(h.float())
 
 
 class ChoreDecoders(nn.Module):
@@ -43,7 +51,7 @@ class ChoreDecoders(nn.Module):
         # The body centre sits near depth z0 (depth-aware items): start its z output there rather than
         # at 0, so the first steps are not spent learning a constant of 2.2 m.
         with torch.no_grad():
-            self.heads["centers"].net[-1].bias[2] += config.z0
+            self.heads["centers"].output.bias[2] += config.z0
 
     def forward(self, features: torch.Tensor) -> dict[str, torch.Tensor]:
         return {name: head(features) for name, head in self.heads.items()}

@@ -278,6 +278,7 @@ def _train(options: TrainOptions, world_size: int, rank: int, device: torch.devi
         dynamic_ncols=True,
     )
     model.train()
+    autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=tc.precision == "bfloat16")
     last_ckpt: Path | None = None
     step = start_step
     tick = time.perf_counter()
@@ -287,7 +288,8 @@ def _train(options: TrainOptions, world_size: int, rank: int, device: torch.devi
                 return TrainResult(step, total_steps, last_ckpt, run_dir)
             epoch, indices = step_indices(step, len(train_items), tc.batch_size, seed, world_size, rank)
             batch = train_items.batch(indices, epoch).to(device)
-            outputs = net(batch.image, batch.points, batch.K, batch.crop)
+            with autocast:
+                outputs = net(batch.image, batch.points, batch.K, batch.crop)
             loss, terms = chore_loss(outputs, batch.targets, config.loss, config.model.outside_udf)
             if not torch.isfinite(loss):
                 raise TrainingError(f"loss became {float(loss)} at step {step}; lower the learning rate")
