@@ -164,8 +164,10 @@ def micro_config(**train: object) -> ChoreConfig:
             "mid_channels": 32,
             "channels": 32,
             "decoder_hidden": (32, 32, 32),
+            "hourglass_depth": 2,
         },
         train={
+            "precision": "float32",
             "points_per_image": 256,
             "batch_size": 2,
             "checkpoint_every": 2,

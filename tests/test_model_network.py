@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -158,15 +159,16 @@ def test_total_loss_masks_pose_terms_and_outside_points() -> None:
     )
     assert terms_near["body_center"].item() > 0
     # parts_mask_distance: the part term counts only points that close to the body
-    masked = cfg.loss.__class__(**{**cfg.loss.__dict__, "parts_mask_distance": 0.05})
+    masked = dataclasses.replace(cfg.loss, parts_mask_distance=0.05)
+    every_point = dataclasses.replace(cfg.loss, parts_mask_distance=None)
     assert chore_loss(outputs, targets, masked)[1]["parts"].item() == 0
-    assert chore_loss(outputs, targets, cfg.loss)[1]["parts"].item() > 0
-    near_terms = chore_loss(
-        outputs,
-        Targets(near, *[getattr(targets, k) for k in ("parts", "rotation", "body_center", "object_offset")]),
-        masked,
-    )[1]
-    assert near_terms["parts"].item() == pytest.approx(terms_near["parts"].item(), rel=1e-6)
+    assert chore_loss(outputs, targets, every_point)[1]["parts"].item() > 0
+    near_targets = Targets(
+        near, *[getattr(targets, k) for k in ("parts", "rotation", "body_center", "object_offset")]
+    )
+    assert chore_loss(outputs, near_targets, masked)[1]["parts"].item() == pytest.approx(
+        chore_loss(outputs, near_targets, every_point)[1]["parts"].item(), rel=1e-6
+    )
 
 
 def test_bfloat16_autocast_keeps_metre_layers_in_float32() -> None:

@@ -262,3 +262,20 @@ def test_regeneration_drops_only_its_own_stale_sequences(tmp_path):
     _remove_stale_sequences(tmp_path, {"Date01_Sub01_boxtiny_carry"})
     assert sorted(p.name for p in (tmp_path / "sequences").iterdir()) == [
         "Date01_Sub01_boxtiny_carry", "Date09_Sub01_mine_keep"]
+
+
+def test_people_look_different_from_the_front_and_the_back(free_male):
+    """Front/back cues (face vs hair, shirt front panel, toe caps) that tell a body's left from right."""
+    from chore_eval.synth import appearance
+
+    rest = np.asarray(free_male.template)
+    labels = np.asarray(free_male.part_labels)
+    look = appearance.random_appearance(np.random.default_rng(3))
+    colors = appearance.body_vertex_colors(look, labels, rest, float(rest[:, 1].max()))
+    torso, feet = labels == 11, np.isin(labels, (1, 6))
+    panel = (colors == look.shirt_front).all(axis=1)
+    toes = (colors == look.toe_caps).all(axis=1)
+    assert panel.sum() > 100 and torso[panel].all() and toes.sum() > 20 and feet[toes].all()
+    # every panel vertex is on the front (+z) half of the torso, every toe vertex on the front of a foot
+    assert rest[panel, 2].min() >= np.median(rest[torso, 2])
+    assert rest[toes, 2].mean() > rest[feet & ~toes, 2].mean() + 0.03

@@ -141,19 +141,31 @@ def paper_config() -> ChoreConfig:
 def tiny_config() -> ChoreConfig:
     """A CPU setting that learns within about 20 minutes on two cores.
 
-    256² crops, 2 stacks of 64 channels, a 32-channel stem, 64-channel middle blocks, 5 000 points
-    per image, batch 4. The decay points sit late because short runs need the full learning rate for
-    most of their steps.
+    256² crops, 2 stacks of 64 channels with hourglasses 4 levels deep (down to 4×4, so every pixel
+    sees the whole person: telling a body's left from its right needs its facing direction), a
+    32-channel stem, 64-channel middle blocks, 5 000 points per image, batch 4, bfloat16 arithmetic.
+    The decay points sit late because short runs need the full learning rate for most of their steps.
+    Each choice was measured in 600-step runs (reports/training/README.md).
     """
     return ChoreConfig(
         name="tiny",
-        model=ModelConfig(resolution=256, stem_channels=32, mid_channels=64, num_stacks=2, channels=64),
+        model=ModelConfig(
+            resolution=256, stem_channels=32, mid_channels=64, num_stacks=2, channels=64, hourglass_depth=4
+        ),
         # Centre terms a tenth of the paper's, rotation a hundredth: with 5 000 points they would
         # otherwise outweigh the UDF terms about tenfold and steer the shared encoder during the few
         # hundred steps a CPU run has. The sign-ambiguous PCA rotation target never goes to zero: even
         # at a tenth, after 600 steps its gradient on the encoder was 2.4x the part term's and 7x the
-        # human UDF's (reports/training/README.md), so it gets another factor ten.
-        loss=LossConfig(w_rotation=5.0, w_object_offset=100.0, w_body_center=100.0),
+        # human UDF's (reports/training/README.md), so it gets another factor ten. Parts are learnt
+        # only within 5 cm of the body (where the fitter uses them) with a weight that keeps the term's
+        # size: the points near the object alone are half of every batch.
+        loss=LossConfig(
+            w_rotation=5.0,
+            w_object_offset=100.0,
+            w_body_center=100.0,
+            w_parts=0.02,
+            parts_mask_distance=0.05,
+        ),
         train=TrainConfig(
             points_per_image=5000,
             batch_size=4,
@@ -162,6 +174,7 @@ def tiny_config() -> ChoreConfig:
             checkpoint_every=200,
             val_every=200,
             val_items=8,
+            precision="bfloat16",
         ),
     )
 

@@ -1,7 +1,10 @@
 """Random but plausible appearance: skin tones, hair, clothing colours and stripes, object tints, light.
 
 Per-vertex body colours come from the body's part labels (DESIGN.md §5 parts) and its rest-pose
-coordinates, so stripes and the hair line stay attached to the body as it moves.
+coordinates, so stripes and the hair line stay attached to the body as it moves. Real people look
+different from the front and the back (faces, shirt fronts, shoe toes); without such cues a network
+cannot tell a body's left from its right in a back view, so the hair covers the back of the head, the
+shirt has a front panel (zip, buttons or print) and the shoes have toe caps.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ _SHIRT_PARTS = (11, 5, 10)  # torso, upper arms
 _SLEEVE_PARTS = (4, 9)  # forearms: sleeve or skin
 _PANTS_PARTS = (12, 13, 3, 8)
 _SHOE_PARTS = (1, 6)
+_TORSO = 11
 
 
 @dataclass(frozen=True)
@@ -36,6 +40,8 @@ class Appearance:
     long_sleeves: bool
     pants: np.ndarray
     shoes: np.ndarray
+    shirt_front: np.ndarray  # the front panel of the shirt
+    toe_caps: np.ndarray
 
 
 def _colour(rng: np.random.Generator, lo: float = 0.05, hi: float = 0.95) -> np.ndarray:
@@ -51,6 +57,7 @@ def random_appearance(rng: np.random.Generator) -> Appearance:
         stripe_period=float(rng.choice([0.0, 0.0, 0.06, 0.1])),
         long_sleeves=bool(rng.random() < 0.5),
         pants=_colour(rng, 0.05, 0.6), shoes=_colour(rng, 0.02, 0.4),
+        shirt_front=_colour(rng), toe_caps=_colour(rng, 0.6, 0.95),
     )
 
 
@@ -58,7 +65,9 @@ def body_vertex_colors(look: Appearance, part_labels: np.ndarray, rest_vertices:
                        head_top: float) -> np.ndarray:
     """(V, 3) vertex colours of a body from its part labels (V,) and rest vertices (V, 3), y up.
 
-    Hair covers head vertices above ``head_top`` − 0.08 m and behind the face.
+    Hair covers head vertices above ``head_top`` − 0.08 m and behind the face (the body faces +z); the
+    shirt front panel is the torso's front half within 8 cm of the midline (x = 0); toe caps are the
+    front halves of the feet.
     """
     colors = np.tile(look.shirt, (len(part_labels), 1))
     labels = np.asarray(part_labels)
@@ -69,7 +78,15 @@ def body_vertex_colors(look: Appearance, part_labels: np.ndarray, rest_vertices:
     if not look.long_sleeves:
         colors[np.isin(labels, _SLEEVE_PARTS)] = look.skin
     colors[np.isin(labels, _PANTS_PARTS)] = look.pants
+    torso = labels == _TORSO
+    if torso.any():
+        front = rest_vertices[:, 2] > np.median(rest_vertices[torso, 2])
+        colors[torso & front & (np.abs(rest_vertices[:, 0]) < 0.08)] = look.shirt_front
     colors[np.isin(labels, _SHOE_PARTS)] = look.shoes
+    for part in _SHOE_PARTS:
+        foot = labels == part
+        if foot.any():
+            colors[foot & (rest_vertices[:, 2] > np.median(rest_vertices[foot, 2]))] = look.toe_caps
     head = labels == 0
     if head.any():
         face_z = rest_vertices[head, 2].max()
