@@ -1,10 +1,11 @@
 """Training-step throughput of the CHORE network for the ``tiny`` and ``paper`` configurations.
 
 One step = forward over every stack, the full loss, backward and an Adam update, on random inputs of
-the configuration's shape (crop resolution, points per image, batch), so data loading is excluded.
-Reference: the same step run with one torch thread in the same process; the ratio says what the
-default thread count buys (on a shared machine it can be below 1: OpenMP threads competing for busy
-cores). With CUDA present the GPU is timed too and its ratio to the default-thread CPU step printed.
+the configuration's shape (crop resolution, points per image, batch), so data loading is excluded, in
+the configuration's precision (``tiny``: bfloat16 autocast). References, in the same process: the same
+step with one torch thread (what the default thread count buys; on a shared machine it can be below 1:
+OpenMP threads competing for busy cores) and, for a bfloat16 configuration, the same step in float32
+(what bfloat16 buys). With CUDA present the GPU is timed too and its ratio to the CPU step printed.
 
   python benchmarks/bench_train.py [--configs tiny paper] [--steps 5] [--paper-batch 1]
 """
@@ -45,8 +46,12 @@ def steps_per_second(config: ChoreConfig, batch: int, steps: int, device: torch.
     optimizer = torch.optim.Adam(model.parameters(), lr=config.train.lr)
     inputs, targets = make_batch(config, batch, device)
 
+    bfloat16 = config.train.precision == "bfloat16"
+
     def step() -> None:
-        loss, _ = chore_loss(model(*inputs), targets, config.loss)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bfloat16):
+            outputs = model(*inputs)
+        loss, _ = chore_loss(outputs, targets, config.loss)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -82,14 +87,22 @@ def main() -> None:
             f"{config.train.points_per_image} points, batch {batch}"
         )
         torch.set_num_threads(default_threads)
-        fast = steps_per_second(config, batch, steps, torch.device("cpu"))
+        cpu = torch.device("cpu")
+        fast = steps_per_second(config, batch, steps, cpu)
         torch.set_num_threads(1)
-        ref = steps_per_second(config, batch, steps, torch.device("cpu"))
+        ref = steps_per_second(config, batch, steps, cpu)
         torch.set_num_threads(default_threads)
         print(
-            f"{name:6s} ({shape}): CPU {fast:.3f} steps/s ({fast * batch:.2f} items/s) with "
-            f"{default_threads} threads; 1 thread {ref:.3f} steps/s; ratio {fast / ref:.2f}x"
+            f"{name:6s} ({shape}, {config.train.precision}): CPU {fast:.3f} steps/s "
+            f"({fast * batch:.2f} items/s) with {default_threads} threads; 1 thread {ref:.3f} steps/s; "
+            f"ratio {fast / ref:.2f}x"
         )
+        if config.train.precision != "float32":
+            full = steps_per_second(config.replace(train={"precision": "float32"}), batch, steps, cpu)
+            print(
+                f"{name:6s} float32: CPU {full:.3f} steps/s with {default_threads} threads; "
+                f"{config.train.precision} / float32 {fast / full:.2f}x"
+            )
         if torch.cuda.is_available():
             gpu = steps_per_second(config, batch, max(steps, 10), torch.device("cuda"))
             print(

@@ -1,5 +1,8 @@
 """The prepared-item file: one compressed ``.npz`` per (variant, sequence, frame, view).
 
+Integer arrays (image, labels) are deflated; float arrays are stored uncompressed (noisy float32
+shrinks by only ~7 % and deflating it was most of an item's write time). ``np.load`` reads both.
+
 Layout: ``PREP_ROOT/<variant>/<sequence>/<frame>/k<view>.npz``; ``PREP_ROOT/split.json`` lists the
 sequences of each split. Keys (N query points, R the crop resolution; metres, the variant's frame):
 

@@ -157,13 +157,14 @@ def tiny_config() -> ChoreConfig:
         # hundred steps a CPU run has. The sign-ambiguous PCA rotation target never goes to zero: even
         # at a tenth, after 600 steps its gradient on the encoder was 2.4x the part term's and 7x the
         # human UDF's (reports/training/README.md), so it gets another factor ten. Parts are learnt
-        # only within 5 cm of the body (where the fitter uses them) with a weight that keeps the term's
-        # size: the points near the object alone are half of every batch.
+        # only within 5 cm of the body (where the fitter uses them and where they are evaluated) at ten
+        # times the paper's weight: measured runs learnt parts faster at 0.02 and 0.06 than at 0.006,
+        # 0.15 was no better than 0.06, and the UDFs kept a wide margin over their target.
         loss=LossConfig(
             w_rotation=5.0,
             w_object_offset=100.0,
             w_body_center=100.0,
-            w_parts=0.02,
+            w_parts=0.06,
             parts_mask_distance=0.05,
         ),
         train=TrainConfig(
