@@ -6,6 +6,7 @@ inverse scale, and broken or absent predictions are counted and listed, never dr
 """
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -181,6 +182,10 @@ def test_report_combines_methods_and_ablation(tree, predictions, scored, tmp_pat
     assert "| behave | handmade |" in md and "| behave | other |" in md
     summary = pd.read_csv(out / "summary.csv")
     assert set(summary["method"]) == {"handmade", "other"}
+    # provenance names the inputs relative to the report, so it does not depend on the checkout's path
+    recorded = json.loads((out / "provenance.json").read_text())["config"]["score_dirs"]
+    assert not any(Path(d).is_absolute() for d in recorded)
+    assert [(out / d).resolve() for d in recorded] == [scored.resolve(), other.resolve()]
     ablation = tmp_path / "ablation"
     assert main(["report", "--ablation", str(scored), str(other), "-o", str(ablation)]) == 0
     md = (ablation / "report.md").read_text()

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
@@ -132,7 +133,11 @@ def cmd_report(args: argparse.Namespace) -> int:
         if args.ablation:
             run.label = Path(folder).resolve().name
         runs.append(run)
-    config = {"score_dirs": [str(Path(f).resolve()) for f in args.score_dirs], "ablation": args.ablation}
+    # Relative to the report folder, so a report moved with its inputs (or made in another checkout)
+    # records the same provenance.
+    out = Path(args.output).resolve()
+    score_dirs = [os.path.relpath(Path(f).resolve(), out) for f in args.score_dirs]
+    config = {"score_dirs": score_dirs, "ablation": args.ablation}
     path = write_comparison(args.output, runs, config, ablation=args.ablation)
     print(f"{len(runs)} score folders combined → {path}")
     return 0
