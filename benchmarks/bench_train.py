@@ -21,6 +21,7 @@ from chore_eval.geometry.camera import kinect_color_intrinsics
 from chore_eval.model.config import ChoreConfig, named_config
 from chore_eval.model.losses import Targets, chore_loss
 from chore_eval.model.network import ChoreNet
+from chore_eval.model.train import precision_autocast
 
 
 def make_batch(config: ChoreConfig, batch: int, device: torch.device) -> tuple:
@@ -46,10 +47,8 @@ def steps_per_second(config: ChoreConfig, batch: int, steps: int, device: torch.
     optimizer = torch.optim.Adam(model.parameters(), lr=config.train.lr)
     inputs, targets = make_batch(config, batch, device)
 
-    bfloat16 = config.train.precision == "bfloat16"
-
     def step() -> None:
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=bfloat16):
+        with precision_autocast(config.train.precision, device):
             outputs = model(*inputs)
         loss, _ = chore_loss(outputs, targets, config.loss)
         optimizer.zero_grad(set_to_none=True)

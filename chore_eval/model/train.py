@@ -120,6 +120,11 @@ def split_items(prep_root: Path, variant: str) -> tuple[list[Path], list[Path], 
     return [p for p in train if p not in held_set], held, "every 10th train item (no test items)"
 
 
+def precision_autocast(precision: str, device: torch.device) -> torch.autocast:
+    """The autocast context of a training forward pass in ``TrainConfig.precision`` (off for float32)."""
+    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16")
+
+
 def lr_factor(step: int, total_steps: int, decay_at: tuple[float, ...], gamma: float) -> float:
     """Step decay: × gamma at each fraction of the run in ``decay_at``."""
     return gamma ** sum(step >= round(f * total_steps) for f in decay_at)
@@ -278,7 +283,7 @@ def _train(options: TrainOptions, world_size: int, rank: int, device: torch.devi
         dynamic_ncols=True,
     )
     model.train()
-    autocast = torch.autocast(device.type, dtype=torch.bfloat16, enabled=tc.precision == "bfloat16")
+    autocast = precision_autocast(tc.precision, device)
     last_ckpt: Path | None = None
     step = start_step
     tick = time.perf_counter()
