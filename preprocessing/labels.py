@@ -69,9 +69,15 @@ def pca_axes(vertices: np.ndarray) -> np.ndarray:
     centred = np.asarray(vertices, dtype=np.float64)
     centred = centred - centred.mean(axis=0)
     _, _, vt = np.linalg.svd(centred, full_matrices=False)
-    signs = np.sign(vt[np.arange(3), np.abs(vt).argmax(axis=1)])
+    return pca_sign_rule(vt)
+
+
+def pca_sign_rule(axes: np.ndarray) -> np.ndarray:
+    """(3, 3) axes (one per row) with each row's entry of largest magnitude made positive."""
+    axes = np.asarray(axes, dtype=np.float64)
+    signs = np.sign(axes[np.arange(3), np.abs(axes).argmax(axis=1)])
     signs[signs == 0] = 1.0
-    return vt * signs[:, None]
+    return axes * signs[:, None]
 
 
 def object_rotation_in_view(

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from chore_eval.body.skeleton import PART_FLIP_PAIRS
 from chore_eval.common.atomic import write_text_atomic
 from chore_eval.geometry.camera import kinect_color_intrinsics, project
 from chore_eval.geometry.rotations import random_rotations
@@ -34,10 +35,14 @@ def box_udf(points: np.ndarray, center: np.ndarray, R: np.ndarray, half: np.ndar
 
 
 def sphere_parts(points: np.ndarray, center: np.ndarray) -> np.ndarray:
-    """14 labels from the direction to the point: 7 height bands × left/right."""
+    """14 labels from the direction to the point, mirror-consistent (x → −x swaps left and right, so
+    flip augmentation is exact on these items): 8 elevation bands, the lower six split by the sign of
+    x into the left/right pairs of ``PART_FLIP_PAIRS``, then torso (11) and head (0) on top."""
     d = points - center
-    band = np.clip(((np.arctan2(d[:, 1], np.hypot(d[:, 0], d[:, 2])) / np.pi + 0.5) * 7).astype(int), 0, 6)
-    return band * 2 + (d[:, 0] > 0)
+    band = np.clip(((np.arctan2(d[:, 1], np.hypot(d[:, 0], d[:, 2])) / np.pi + 0.5) * 8).astype(int), 0, 7)
+    pairs = np.asarray(PART_FLIP_PAIRS)
+    paired = pairs[np.minimum(band, 5), (d[:, 0] > 0).astype(int)]
+    return np.where(band < 6, paired, np.where(band == 6, 11, 0))
 
 
 def _ray_hits(

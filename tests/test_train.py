@@ -109,7 +109,11 @@ def test_cli_trains_from_a_json_config(micro_prep, tmp_path, capsys) -> None:  #
     cfg_path.write_text(json.dumps(micro_config(log_every=100, val_every=100).to_dict()))
     run = tmp_path / "run"
     args = [str(micro_prep), "-o", str(run), "--config", str(cfg_path), "--steps", "2", "--no-progress"]
-    assert train_main([*args, "--batch", "1", "--points", "64", "--precision", "bfloat16"]) == 0
+    overrides = ["--batch", "1", "--points", "64", "--precision", "bfloat16", "--flip", "0.25"]
+    assert train_main([*args, *overrides]) == 0
     assert "trained 2/2 steps" in capsys.readouterr().out
     train_settings = json.loads((run / "config.json").read_text())["config"]["train"]
     assert train_settings["batch_size"] == 1 and train_settings["precision"] == "bfloat16"
+    assert train_settings["horizontal_flip"] == 0.25
+    assert train_main([args[0], "-o", str(tmp_path / "bad"), *args[3:], "--flip", "2"]) == 2
+    assert "probability" in capsys.readouterr().err

@@ -71,6 +71,14 @@ def build_parser() -> argparse.ArgumentParser:
         "autocast (about 1.5-2x faster on CPUs with AMX/AVX-512 bf16 and on recent GPUs); weights, "
         "losses and evaluation stay float32 (default: the configuration's)",
     )
+    parser.add_argument(
+        "--flip",
+        type=float,
+        metavar="PROB",
+        help="probability of mirroring a training draw (x -> -x with left/right parts swapped; exact "
+        "for the pca rotation target, see chore_eval.model.augment); 0 = the release's training "
+        "(default: the configuration's)",
+    )
     parser.add_argument("--checkpoint-every", type=int, help="steps between checkpoints (default: config)")
     parser.add_argument("--val-every", type=int, help="steps between validations (default: config)")
     parser.add_argument("--val-items", type=int, help="held-out items per validation (default: config)")
@@ -125,13 +133,14 @@ def main(argv: list[str] | None = None) -> int:
             "points_per_image": args.points,
             "lr": args.lr,
             "precision": args.precision,
+            "horizontal_flip": args.flip,
             "checkpoint_every": args.checkpoint_every,
             "val_every": args.val_every,
             "val_items": args.val_items,
         }
         overrides = {k: v for k, v in overrides.items() if v is not None}
         for key, value in overrides.items():
-            if key not in ("lr", "precision") and value < 1:
+            if key not in ("lr", "precision", "horizontal_flip") and value < 1:
                 raise ValueError(f"--{key.replace('_', '-')} must be at least 1")
         if args.resume and overrides:
             raise ValueError(

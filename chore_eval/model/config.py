@@ -76,6 +76,9 @@ class TrainConfig:
     lr_decay_at: tuple[float, ...] = (15 / 80, 25 / 80)
     lr_gamma: float = 0.3
     rotation_target: str = "pca"  # "pca" (the release: PCA axes of the posed object) or "matrix"
+    # Probability that a training draw is mirrored (x → −x, left/right parts swapped; exact, see
+    # ``chore_eval.model.augment``). The release does not flip (0).
+    horizontal_flip: float = 0.0
     checkpoint_every: int = 1000  # steps
     val_every: int = 500  # steps
     val_items: int = 16  # held-out items evaluated at each validation
@@ -85,6 +88,8 @@ class TrainConfig:
     precision: str = "float32"
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.horizontal_flip <= 1.0:
+            raise ValueError(f"horizontal_flip is a probability, got {self.horizontal_flip}")
         if self.precision not in PRECISIONS:
             raise ValueError(f"unknown precision {self.precision!r}; choose one of {list(PRECISIONS)}")
 

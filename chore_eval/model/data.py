@@ -17,6 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from chore_eval.model.augment import mirror_sample
 from chore_eval.model.config import ChoreConfig
 from chore_eval.model.losses import Targets
 from preprocessing.items import ItemFormatError, list_items, load_item, read_splits
@@ -110,15 +111,27 @@ def epoch_order(num_items: int, seed: int, epoch: int) -> np.ndarray:
 
 
 class ItemSet:
-    """Prep items with deterministic per-(epoch, item) point draws; optional in-memory cache."""
+    """Prep items with deterministic per-(epoch, item) point draws; optional in-memory cache.
 
-    def __init__(self, paths: list[Path], config: ChoreConfig, seed: int = 0, cache_items: int = 0):
+    ``augment`` (training sets) mirrors a draw with probability ``config.train.horizontal_flip``,
+    decided by the same per-(epoch, item) generator, so augmented runs stay reproducible.
+    """
+
+    def __init__(
+        self,
+        paths: list[Path],
+        config: ChoreConfig,
+        seed: int = 0,
+        cache_items: int = 0,
+        augment: bool = False,
+    ):
         if not paths:
             raise ItemError("no prep items")
         self.paths = list(paths)
         self.config = config
         self.seed = seed
         self.cache_items = cache_items
+        self.augment = augment
         self._cache: OrderedDict[int, dict[str, np.ndarray]] = OrderedDict()
 
     def __len__(self) -> int:
@@ -153,7 +166,7 @@ class ItemSet:
         rotation = item["pca_axes"] if train.rotation_target == "pca" else item["object_rotation"]
         udf = np.stack([item["udf_human"][idx], item["udf_object"][idx]], axis=-1)
         as_f32 = lambda a: torch.as_tensor(np.asarray(a, dtype=np.float32))  # noqa: E731
-        return {
+        sample = {
             "image": image,
             "points": as_f32(item["points"][idx]),
             "K": as_f32(item["K"]),
@@ -164,6 +177,13 @@ class ItemSet:
             "body_center": as_f32(item["body_center"]),
             "object_offset": as_f32(item["object_offset"]),
         }
+        # Drawn after the points, and only when augmenting, so unaugmented draws are unchanged.
+        if self.augment and train.horizontal_flip > 0 and rng.random() < train.horizontal_flip:
+            try:
+                sample = mirror_sample(sample, train.rotation_target, model.num_parts)
+            except ValueError as exc:
+                raise ItemError(f"{self.paths[index]}: {exc}") from None
+        return sample
 
     def batch(self, indices: list[int], epoch: int) -> Batch:
         """Collate the samples of ``indices`` for ``epoch``."""

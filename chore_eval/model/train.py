@@ -224,7 +224,7 @@ def _train(options: TrainOptions, world_size: int, rank: int, device: torch.devi
             model, device_ids=[device.index] if device.type == "cuda" else None
         )
 
-    train_items = ItemSet(train_paths, config, seed, options.cache_items)
+    train_items = ItemSet(train_paths, config, seed, options.cache_items, augment=True)
     val_items = ItemSet(val_paths or train_paths, config, seed, min(options.cache_items, tc.val_items))
     val_indices = list(range(min(tc.val_items, len(val_items))))
     settings = _settings(options, config, total_steps, world_size, len(train_paths), val_source)
