@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--config",
         default="tiny",
-        help="named configuration 'tiny' (CPU, 256² crops, 2 stacks) or 'paper' (512², 5 "
+        help="named configuration 'tiny' (CPU, 128² crops, 2 stacks) or 'paper' (512², 5 "
         "stacks, 256 channels, the paper's schedule), or a JSON file written by "
         "chore-train (its config.json or a config dict); default: tiny",
     )

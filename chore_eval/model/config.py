@@ -146,16 +146,18 @@ def paper_config() -> ChoreConfig:
 def tiny_config() -> ChoreConfig:
     """A CPU setting that learns within about 20 minutes on two cores.
 
-    256² crops, 2 stacks of 64 channels with hourglasses 4 levels deep (down to 4×4, so every pixel
+    128² crops, 2 stacks of 64 channels with hourglasses 4 levels deep (down to 2×2, so every pixel
     sees the whole person: telling a body's left from its right needs its facing direction), a
     32-channel stem, 64-channel middle blocks, 5 000 points per image, batch 4, bfloat16 arithmetic.
-    The decay points sit late because short runs need the full learning rate for most of their steps.
-    Each choice was measured in 600-step runs (reports/training/README.md).
+    128² steps are 1.5–1.8× faster than 256² ones, and steps are what a 20-minute run is short of: at
+    equal wall time 1 600 steps at 128² reached 74 % held-out part accuracy, 900 at 256² 61 %. The
+    decay points sit late because short runs need the full learning rate for most of their steps.
+    Each choice was measured (reports/training/README.md).
     """
     return ChoreConfig(
         name="tiny",
         model=ModelConfig(
-            resolution=256, stem_channels=32, mid_channels=64, num_stacks=2, channels=64, hourglass_depth=4
+            resolution=128, stem_channels=32, mid_channels=64, num_stacks=2, channels=64, hourglass_depth=4
         ),
         # Centre terms a tenth of the paper's, rotation a hundredth: with 5 000 points they would
         # otherwise outweigh the UDF terms about tenfold and steer the shared encoder during the few
