@@ -13,13 +13,12 @@ under their own x mirror (F·T = T); mirroring any other template makes its mirr
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
-from chore_eval.body.skeleton import PART_FLIP_PAIRS
+from chore_eval.body.skeleton import PART_FLIP_PAIRS, PART_NAMES
 from preprocessing.labels import pca_sign_rule
 
-_MIRROR = torch.tensor([-1.0, 1.0, 1.0])
+_MIRROR = torch.tensor([-1.0, 1.0, 1.0])  # the diagonal of F
 
 
 def part_flip_permutation(num_parts: int) -> torch.Tensor:
@@ -38,19 +37,18 @@ def mirror_rotation(rotation: torch.Tensor) -> torch.Tensor:
 
 def mirror_pca_axes(axes: torch.Tensor) -> torch.Tensor:
     """(3, 3) PCA axes (one per row, ``preprocessing.labels.pca_axes`` sign rule) of the mirrored points."""
-    mirrored = axes.detach().cpu().double().numpy() * np.array([-1.0, 1.0, 1.0])
+    mirrored = axes.detach().cpu().double().numpy() * _MIRROR.double().numpy()
     return torch.as_tensor(pca_sign_rule(mirrored), dtype=axes.dtype)
 
 
 def mirror_sample(
-    sample: dict[str, torch.Tensor], rotation_target: str, num_parts: int = 14
+    sample: dict[str, torch.Tensor], rotation_target: str, num_parts: int = len(PART_NAMES)
 ) -> dict[str, torch.Tensor]:
     """A sample of ``data.ItemSet.sample`` (image (5, R, R), points (N, 3), K (3, 3), crop (3,) [cx, cy,
     side], udf (N, 2), parts (N,), rotation (9,), body_center (3,), object_offset (3,)) mirrored.
 
     ``rotation_target`` is "pca" or "matrix" (what ``rotation`` holds); part labels lie in
-    0..num_parts − 1. Raises ValueError when K has
-    skew, where no image mirror matches the point mirror.
+    0..num_parts − 1. Raises ValueError when K has skew, where no image mirror matches the point mirror.
     """
     K = sample["K"]
     if float(K[0, 1]) != 0.0:
