@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-import trimesh
 
 from baselines.phosa.heuristics import HeuristicsError, derive_parts, load_heuristics
 from baselines.phosa.init import (
@@ -18,7 +17,6 @@ from baselines.phosa.init import (
 )
 from baselines.phosa.losses import (
     coarse_interaction_loss,
-    collision_loss,
     ordinal_depth_loss,
     part_interaction_loss,
 )
@@ -26,7 +24,6 @@ from baselines.phosa.placement import place_human
 from chore_eval.behave.templates import BEHAVE_OBJECTS
 from chore_eval.fitting.silhouette import RenderBox, exact_mask
 from chore_eval.geometry.camera import kinect_color_intrinsics, project
-from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.synth.templates import build_template
 
@@ -138,20 +135,6 @@ def test_object_initialisation_finds_a_pose_that_explains_the_mask():
     naive = centered + box_matched_translation(centered[None], K, box)[0]
     naive_mask = exact_mask(naive, template.faces, K, box_eval)
     assert (got & want).sum() / (got | want).sum() > (naive_mask & want).sum() / (naive_mask | want).sum()
-
-
-def test_collision_pushes_object_vertices_out_of_the_body():
-    body = trimesh.creation.box(extents=(0.4, 1.0, 0.3))
-    query = MeshQuery(body.vertices, body.faces)
-    obj = torch.tensor([[0.15, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.3, 0.1]], requires_grad=True)
-    scale = torch.ones(())
-    loss = collision_loss(obj, query, scale)
-    # Depths inside: 0.05 (x face) and 0.05 (z face) → (0.05² + 0.05²) / 3.
-    assert loss.item() == pytest.approx((0.05 ** 2 + 0.05 ** 2) / 3, rel=1e-3)
-    loss.backward()
-    assert obj.grad[0, 0] < 0 and obj.grad[2, 2] < 0 and obj.grad[1].abs().sum() == 0
-    outside = torch.tensor([[1.0, 0.0, 0.0]])
-    assert collision_loss(outside, query, scale).item() == 0.0
 
 
 def test_interaction_and_depth_terms():

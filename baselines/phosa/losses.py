@@ -1,11 +1,10 @@
-"""PHOSA's interaction, depth-order, collision and prior terms, as pure torch functions (metres)."""
+"""PHOSA's interaction and depth-order terms, as pure torch functions (metres). The collision term is
+:func:`chore_eval.fitting.losses.collision_loss`, shared with the CHORE fitter."""
 
 from __future__ import annotations
 
 import numpy as np
 import torch
-
-from chore_eval.geometry.distances import MeshQuery
 
 #: Softness (metres) of the depth-order hinge.
 DEPTH_MARGIN = 0.02
@@ -48,18 +47,3 @@ def ordinal_depth_loss(depth_obj: torch.Tensor, depth_person: torch.Tensor, obj_
             total = total + (margin * torch.nn.functional.softplus((near[sel] - far[sel]) / margin)).sum()
     return total / depth_obj.numel()
 
-
-def collision_loss(obj_vertices: torch.Tensor, body_query: MeshQuery, person_scale: torch.Tensor
-                   ) -> torch.Tensor:
-    """Mean squared depth of the object vertices inside the body (body = person_scale × the mesh in
-    ``body_query``, scaled about the camera centre). The nearest surface point comes from the exact
-    signed distance (Open3D) and is held fixed, so the gradient pushes each inside vertex out; ()."""
-    with torch.no_grad():
-        pts = (obj_vertices / person_scale).numpy()
-        inside = body_query.signed_distance(pts) < 0
-    if not inside.any():
-        return obj_vertices.new_zeros(())
-    idx = np.flatnonzero(inside)
-    closest, _ = body_query.closest_points(pts[idx])
-    surface = torch.as_tensor(closest, dtype=obj_vertices.dtype) * person_scale
-    return ((obj_vertices[idx] - surface) ** 2).sum() / len(obj_vertices)

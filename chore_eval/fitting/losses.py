@@ -1,0 +1,127 @@
+"""The CHORE fitter's loss terms as pure torch functions (camera frame, metres; FITTER.md §1.6, §1.8).
+
+Each function returns the *unweighted* term; the caller multiplies by the release weight
+(``FitWeights``) and the phase's decay. Points are (N, 3) tensors; gradients flow to every tensor
+argument that requires them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from scipy.spatial import cKDTree
+
+from chore_eval.geometry.distances import MeshQuery
+
+
+def clamped_udf(udf: torch.Tensor, clamp: float) -> torch.Tensor:
+    """mean_i min(udf_i, clamp) over (N,) predicted distances (metres): CHORE's data term; ()."""
+    return udf.clamp(max=clamp).mean()
+
+
+def scale_prior(scale: torch.Tensor, target: float = 1.0) -> torch.Tensor:
+    """mean (s − target)²: CHORE pulls the object scale toward 1, not toward its initial value; ()."""
+    return ((scale - target) ** 2).mean()
+
+
+def object_center_term(object_center: torch.Tensor, offsets: torch.Tensor, human_center: torch.Tensor
+                       ) -> torch.Tensor:
+    """Σ_xyz (c − (ĉ_h + mean_i offsets_i))²: the posed object centre ``object_center`` (3,) against the
+    centre the network predicts, the fixed body-centre estimate ``human_center`` (3,) plus the mean of the
+    object-offset field ``offsets`` (N, 3) at the object points (its gradient is kept, as in the
+    release); ()."""
+    return ((object_center - (human_center + offsets.mean(dim=0))) ** 2).sum()
+
+
+def translation_anchor(t: torch.Tensor, t_ref: torch.Tensor) -> torch.Tensor:
+    """mean_xyz (t − t_ref)²: keeps the silhouette phase near the translation it started from; ()."""
+    return ((t - t_ref) ** 2).mean()
+
+
+@dataclass
+class ContactInfo:
+    """What :func:`contact_term` paired: contact counts on each side before any fallback, the parts
+    present on both sides, and which side (if any) fell back to its whole point set."""
+
+    body_contacts: int
+    object_contacts: int
+    parts: list[int]
+    fallback: str | None  # None | "body" (no body contacts: all body points) | "object" | "none" (no term)
+
+    def as_dict(self) -> dict:
+        return {"body_contacts": self.body_contacts, "object_contacts": self.object_contacts,
+                "parts": self.parts, "pairs": len(self.parts), "fallback": self.fallback}
+
+
+def _nearest_sq(src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
+    """(len(src),) squared distance from each src point to its nearest dst point. The pairing comes from
+    a KD-tree without gradient; the distance is recomputed in torch on the gathered pairs, which gives
+    exactly the value and the gradient of a brute-force minimum (the argmin is locally constant)."""
+    with torch.no_grad():
+        _, idx = cKDTree(dst.detach().double().numpy()).query(src.detach().double().numpy(), k=1)
+    return ((src - dst[torch.as_tensor(idx, dtype=torch.long)]) ** 2).sum(dim=-1)
+
+
+def contact_term(body_points: torch.Tensor, body_labels: np.ndarray | torch.Tensor,
+                 body_contact: np.ndarray | torch.Tensor, object_points: torch.Tensor,
+                 object_labels: np.ndarray | torch.Tensor, object_contact: np.ndarray | torch.Tensor
+                 ) -> tuple[torch.Tensor | None, ContactInfo]:
+    """CHORE's part-grouped contact term (FITTER.md §1.8.2).
+
+    body_points (Nb, 3) with their own part labels (Nb,) and contact flags (Nb,) (predicted object UDF
+    < 0.08 m); object_points (No, 3) with the argmax of the predicted part field (No,) and contact flags
+    (No,) (predicted human UDF < 0.08 m).
+
+    With no contacts on either side the term is absent (``None``). When only one side has contacts, the
+    *whole* point set of the other side stands in for its contacts (the release's fallback). For each
+    part j present on both sides, H_j and O_j are the points labelled j; the pair's value is the squared
+    chamfer mean_{o∈O_j} min_h ‖o − h‖² + mean_{h∈H_j} min_o ‖h − o‖² (pytorch3d's ``chamfer_distance``
+    with point-mean reduction), and the term is the mean over the pairs (not the paper's sum). With
+    contacts but no shared part the term is absent too. Returns (() tensor or None, ContactInfo).
+    """
+    mh = np.asarray(torch.as_tensor(body_contact).cpu(), dtype=bool).reshape(-1)
+    mo = np.asarray(torch.as_tensor(object_contact).cpu(), dtype=bool).reshape(-1)
+    lh = np.asarray(torch.as_tensor(body_labels).cpu()).reshape(-1)
+    lo = np.asarray(torch.as_tensor(object_labels).cpu()).reshape(-1)
+    if len(mh) != len(body_points) or len(lh) != len(body_points):
+        raise ValueError(f"{len(body_points)} body points but {len(lh)} labels and {len(mh)} contact flags")
+    if len(mo) != len(object_points) or len(lo) != len(object_points):
+        raise ValueError(f"{len(object_points)} object points but {len(lo)} labels and {len(mo)} contact "
+                         "flags")
+    ch, co = int(mh.sum()), int(mo.sum())
+    if ch + co == 0:
+        return None, ContactInfo(0, 0, [], "none")
+    fallback = "body" if ch == 0 else "object" if co == 0 else None
+    h_idx = np.flatnonzero(mh) if ch else np.arange(len(body_points))
+    o_idx = np.flatnonzero(mo) if co else np.arange(len(object_points))
+    parts = sorted(set(lh[h_idx].tolist()) & set(lo[o_idx].tolist()))
+    if not parts:
+        return None, ContactInfo(ch, co, [], fallback)
+    total = object_points.new_zeros(())
+    for j in parts:
+        H = body_points[torch.as_tensor(h_idx[lh[h_idx] == j])]
+        O = object_points[torch.as_tensor(o_idx[lo[o_idx] == j])]
+        total = total + _nearest_sq(O, H).mean() + _nearest_sq(H, O).mean()
+    return total / len(parts), ContactInfo(ch, co, [int(j) for j in parts], fallback)
+
+
+def collision_loss(obj_vertices: torch.Tensor, body_query: MeshQuery,
+                   person_scale: torch.Tensor | float = 1.0) -> torch.Tensor:
+    """Mean squared depth of the object points inside the body (body = person_scale × the mesh in
+    ``body_query``, scaled about the camera centre). The nearest surface point comes from the exact
+    signed distance (Open3D) and is held fixed, so the gradient pushes each inside point out; ().
+
+    Used by the PHOSA-style baseline (weight 100 on its vertices) and by CHORE's contact phase, where it
+    stands in for the release's BVH triangle-penetration term (weight 9; FITTER.md §4 risk 8)."""
+    scale = torch.as_tensor(person_scale, dtype=obj_vertices.dtype)
+    with torch.no_grad():
+        pts = (obj_vertices / scale).numpy()
+        inside = body_query.signed_distance(pts) < 0
+    if not inside.any():
+        return obj_vertices.new_zeros(())
+    idx = np.flatnonzero(inside)
+    closest, _ = body_query.closest_points(pts[idx])
+    surface = torch.as_tensor(closest, dtype=obj_vertices.dtype) * scale
+    return ((obj_vertices[idx] - surface) ** 2).sum() / len(obj_vertices)
