@@ -24,13 +24,12 @@ from baselines.phosa.init import (
     SilhouetteTarget,
     box_matched_translation,
     initialise_object,
-    mask_bbox,
 )
 from baselines.phosa.optimise import JointConfig, Scene, optimise_scene
 from baselines.phosa.placement import place_human
 from chore_eval.behave import BehaveFormatError, FrameRef, read_mask, read_mocap, read_openpose
 from chore_eval.behave.predictions import PredictionMissingError, prediction_paths, read_prediction
-from chore_eval.fitting.silhouette import RenderBox
+from chore_eval.fitting.silhouette import RenderBox, mask_bbox
 from chore_eval.reports.methods import MethodSpec, RunContext
 
 

@@ -13,7 +13,6 @@ from baselines.phosa.init import (
     SilhouetteTarget,
     box_matched_translation,
     initialise_object,
-    mask_bbox,
 )
 from baselines.phosa.losses import (
     coarse_interaction_loss,
@@ -22,7 +21,7 @@ from baselines.phosa.losses import (
 )
 from baselines.phosa.placement import place_human
 from chore_eval.behave.templates import BEHAVE_OBJECTS
-from chore_eval.fitting.silhouette import RenderBox, exact_mask
+from chore_eval.fitting.silhouette import RenderBox, exact_mask, mask_bbox
 from chore_eval.geometry.camera import kinect_color_intrinsics, project
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.synth.templates import build_template

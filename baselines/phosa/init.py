@@ -21,14 +21,6 @@ from chore_eval.geometry.camera import project
 from chore_eval.geometry.rotations import random_rotations
 
 
-def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
-    """(u0, v0, u1, v1) pixel-edge box of a (H, W) mask (pixel centres at integers), None when empty."""
-    rows, cols = np.nonzero(np.asarray(mask) > 0.5)
-    if not len(rows):
-        return None
-    return float(cols.min()) - 0.5, float(rows.min()) - 0.5, float(cols.max()) + 0.5, float(rows.max()) + 0.5
-
-
 def box_matched_translation(points: np.ndarray, K: np.ndarray, bbox: tuple[float, float, float, float],
                             iterations: int = 4) -> np.ndarray:
     """Translations (N, 3) placing each of N point sets (N, V, 3) (object frame axes, origin at the object

@@ -17,14 +17,14 @@ import roma
 import torch
 
 from baselines.phosa.heuristics import CategoryHeuristics
-from baselines.phosa.init import SilhouetteTarget, mask_bbox
+from baselines.phosa.init import SilhouetteTarget
 from baselines.phosa.losses import (
     coarse_interaction_loss,
     ordinal_depth_loss,
     part_interaction_loss,
 )
 from chore_eval.fitting.losses import collision_loss
-from chore_eval.fitting.silhouette import RenderBox, render_depth, render_silhouette
+from chore_eval.fitting.silhouette import RenderBox, mask_bbox, render_depth, render_silhouette
 from chore_eval.geometry.distances import MeshQuery
 
 MAX_PART_POINTS = 400
