@@ -2,10 +2,12 @@
 
 One step = forward over every stack, the full loss, backward and an Adam update, on random inputs of
 the configuration's shape (crop resolution, points per image, batch), so data loading is excluded, in
-the configuration's precision (``tiny``: bfloat16 autocast). References, in the same process: the same
-step with one torch thread (what the default thread count buys; on a shared machine it can be below 1:
-OpenMP threads competing for busy cores) and, for a bfloat16 configuration, the same step in float32
-(what bfloat16 buys). With CUDA present the GPU is timed too and its ratio to the CPU step printed.
+the configuration's precision resolved for this CPU (``tiny``: ``auto``, bfloat16 autocast on CPUs
+with AMX / AVX-512 BF16, float32 elsewhere; the choice and its reason are printed). References, in the
+same process: the same step with one torch thread (what the default thread count buys; on a shared
+machine it can be below 1: OpenMP threads competing for busy cores) and the same step in the other
+arithmetic (bfloat16 / float32: what bfloat16 costs or buys on this CPU). With CUDA present the GPU is
+timed too and its ratio to the CPU step printed.
 
   python benchmarks/bench_train.py [--configs tiny paper] [--steps 5] [--paper-batch 1]
 """
@@ -17,11 +19,12 @@ import time
 
 import torch
 
+from chore_eval.common.machine import machine_line
 from chore_eval.geometry.camera import kinect_color_intrinsics
 from chore_eval.model.config import ChoreConfig, named_config
 from chore_eval.model.losses import Targets, chore_loss
 from chore_eval.model.network import ChoreNet
-from chore_eval.model.train import precision_autocast
+from chore_eval.model.precision import choose_precision, precision_autocast
 
 
 def make_batch(config: ChoreConfig, batch: int, device: torch.device) -> tuple:
@@ -76,7 +79,7 @@ def main() -> None:
     parser.add_argument("--paper-steps", type=int, default=2, help="timed steps for paper (default 2)")
     args = parser.parse_args()
     default_threads = torch.get_num_threads()
-    print(f"torch {torch.__version__}, default threads {default_threads}")
+    print(f"torch {torch.__version__}, default threads {default_threads}; {machine_line()}")
     for name in args.configs:
         config = named_config(name)
         batch = args.paper_batch if name == "paper" else config.train.batch_size
@@ -87,21 +90,25 @@ def main() -> None:
         )
         torch.set_num_threads(default_threads)
         cpu = torch.device("cpu")
+        choice = choose_precision(config.train.precision, cpu)
+        print(f"{name:6s} {choice.describe()}")
+        config = config.replace(train={"precision": choice.precision})
         fast = steps_per_second(config, batch, steps, cpu)
         torch.set_num_threads(1)
         ref = steps_per_second(config, batch, steps, cpu)
         torch.set_num_threads(default_threads)
         print(
-            f"{name:6s} ({shape}, {config.train.precision}): CPU {fast:.3f} steps/s "
+            f"{name:6s} ({shape}, {choice.precision}): CPU {fast:.3f} steps/s "
             f"({fast * batch:.2f} items/s) with {default_threads} threads; 1 thread {ref:.3f} steps/s; "
             f"ratio {fast / ref:.2f}x"
         )
-        if config.train.precision != "float32":
-            full = steps_per_second(config.replace(train={"precision": "float32"}), batch, steps, cpu)
-            print(
-                f"{name:6s} float32: CPU {full:.3f} steps/s with {default_threads} threads; "
-                f"{config.train.precision} / float32 {fast / full:.2f}x"
-            )
+        other = "float32" if choice.precision == "bfloat16" else "bfloat16"
+        alt = steps_per_second(config.replace(train={"precision": other}), batch, steps, cpu)
+        bf16, f32 = (fast, alt) if other == "float32" else (alt, fast)
+        print(
+            f"{name:6s} {other}: CPU {alt:.3f} steps/s with {default_threads} threads; "
+            f"bfloat16 / float32 speed {bf16 / f32:.2f}x"
+        )
         if torch.cuda.is_available():
             gpu = steps_per_second(config, batch, max(steps, 10), torch.device("cuda"))
             print(

@@ -16,7 +16,13 @@ from pathlib import Path
 import torch
 
 from chore_eval.model.checkpoint import CheckpointError
-from chore_eval.model.config import VARIANT_PROJECTION, ChoreConfig, config_from_dict, named_config
+from chore_eval.model.config import (
+    PRECISIONS,
+    VARIANT_PROJECTION,
+    ChoreConfig,
+    config_from_dict,
+    named_config,
+)
 from chore_eval.model.data import ItemError
 from chore_eval.model.train import TrainingError, TrainOptions, train
 
@@ -66,10 +72,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--lr", type=float, help="initial Adam learning rate (default: the configuration's)")
     parser.add_argument(
         "--precision",
-        choices=["float32", "bfloat16"],
-        help="training arithmetic: bfloat16 runs the encoder and the decoders' hidden layers under "
-        "autocast (about 1.5-2x faster on CPUs with AMX/AVX-512 bf16 and on recent GPUs); weights, "
-        "losses and evaluation stay float32 (default: the configuration's)",
+        choices=list(PRECISIONS),
+        help="training arithmetic. auto: bfloat16 where the hardware does it natively (CPUs with "
+        "AMX or AVX-512 BF16, CUDA GPUs of compute capability 8.0+), float32 elsewhere (on AVX2-only "
+        "CPUs bfloat16 is emulated and about 10x slower). bfloat16 runs the encoder and the decoders' "
+        "hidden layers under autocast; weights, losses and evaluation stay float32. The choice and "
+        "its reason are printed and recorded in config.json (default: the configuration's: auto for "
+        "tiny, float32 for paper)",
     )
     parser.add_argument(
         "--flip",

@@ -19,8 +19,10 @@ VARIANT_PROJECTION = {
 }
 
 
-#: Training precisions (``TrainConfig.precision``).
-PRECISIONS = ("float32", "bfloat16")
+#: Precisions a run may ask for (``TrainConfig.precision``, ``chore-train --precision``); ``auto`` is
+#: resolved by ``chore_eval.model.precision.choose_precision`` into one of :data:`ARITHMETICS`.
+PRECISIONS = ("auto", "float32", "bfloat16")
+ARITHMETICS = ("float32", "bfloat16")
 
 
 @dataclass(frozen=True)
@@ -83,8 +85,10 @@ class TrainConfig:
     val_every: int = 500  # steps
     val_items: int = 16  # held-out items evaluated at each validation
     log_every: int = 10  # steps between CSV/learning-curve rewrites
-    # "float32", or "bfloat16": training forward passes under autocast (encoder convolutions and the
-    # decoders' hidden layers in bfloat16; decoder input/output layers, losses and weights in float32).
+    # "float32"; "bfloat16": training forward passes under autocast (encoder convolutions and the
+    # decoders' hidden layers in bfloat16; decoder input/output layers, losses and weights in float32);
+    # "auto": bfloat16 where the CPU or GPU does it natively, else float32 (chore_eval.model.precision).
+    # A run's config.json and checkpoints hold the resolved value.
     precision: str = "float32"
 
     def __post_init__(self) -> None:
@@ -148,7 +152,8 @@ def tiny_config() -> ChoreConfig:
 
     128² crops, 2 stacks of 64 channels with hourglasses 4 levels deep (down to 2×2, so every pixel
     sees the whole person: telling a body's left from its right needs its facing direction), a
-    32-channel stem, 64-channel middle blocks, 5 000 points per image, batch 4, bfloat16 arithmetic.
+    32-channel stem, 64-channel middle blocks, 5 000 points per image, batch 4, ``auto`` precision
+    (bfloat16 on CPUs with native bfloat16, float32 elsewhere).
     128² steps are 1.5–1.8× faster than 256² ones, and steps are what a 20-minute run is short of: at
     equal wall time 1 600 steps at 128² reached 74 % held-out part accuracy, 900 at 256² 61 %. The
     decay points sit late because short runs need the full learning rate for most of their steps.
@@ -182,7 +187,7 @@ def tiny_config() -> ChoreConfig:
             checkpoint_every=200,
             val_every=200,
             val_items=8,
-            precision="bfloat16",
+            precision="auto",
         ),
     )
 

@@ -2,6 +2,7 @@
 
   python -m chore_eval.model.heldout CHECKPOINT PREP_ROOT --behave-root BEHAVE_ROOT -o OUT.json
       [--variant depth-aware] [--split test] [--max-items N] [--recon-items N] [--seed S]
+      [--precision auto|float32|bfloat16]
 
 Field metrics (:func:`chore_eval.model.evaluation.evaluate_items`) use every item of the split with
 points drawn as in training. Neural reconstruction runs on the first ``--recon-items`` items; its
@@ -9,7 +10,9 @@ human and object points are compared with the GT meshes of the BEHAVE root (move
 frame: view camera frame, then v ↦ scale·v + shift) by Chamfer distance (mean nearest-neighbour
 distance both ways, summed; 10 000 GT surface samples), reported in cm (a) as predicted, in the
 camera frame, and (b) after a similarity (Procrustes) alignment of the combined human + object points
-estimated by iterated closest points, since reconstructed points have no correspondences.
+estimated by iterated closest points, since reconstructed points have no correspondences. The
+reconstruction runs in ``--precision`` (the predictor's rule, recorded in the JSON); field metrics in
+float32.
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from chore_eval.geometry.procrustes import similarity_transform
 from chore_eval.geometry.sampling import sample_surface
 from chore_eval.metrics.surfaces import chamfer_distance, nearest_distances
 from chore_eval.model.checkpoint import CheckpointError, model_from_checkpoint
+from chore_eval.model.config import PRECISIONS
 from chore_eval.model.data import ItemError, ItemSet, find_items
 from chore_eval.model.evaluation import evaluate_items
 from chore_eval.model.predictor import ChorePredictor
@@ -75,6 +79,7 @@ def evaluate_checkpoint(
     max_items: int | None = None,
     recon_items: int = 4,
     seed: int = 0,
+    precision: str = "auto",
 ) -> dict:
     model, config = model_from_checkpoint(checkpoint, "cpu")
     paths = find_items(prep_root, variant, split)[:max_items]
@@ -93,7 +98,8 @@ def evaluate_checkpoint(
     if behave_root is None or recon_items <= 0:
         return result
     root = BehaveRoot(behave_root)
-    predictor = ChorePredictor(model, config)
+    predictor = ChorePredictor(model, config, precision=precision)
+    result["precision"] = predictor.precision.to_dict()
     rng = np.random.default_rng(seed)
     rows = []
     for path in paths[:recon_items]:
@@ -137,6 +143,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--recon-items", type=int, default=4, help="items to reconstruct (default 4)")
     parser.add_argument("--seed", type=int, default=0, help="seed for draws and reconstruction (default 0)")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument(
+        "--precision",
+        default="auto",
+        choices=list(PRECISIONS),
+        help="arithmetic of the reconstruction (auto: bfloat16 where the CPU/GPU has it natively)",
+    )
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     try:
@@ -149,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
             args.max_items,
             args.recon_items,
             args.seed,
+            args.precision,
         )
     except (CheckpointError, ItemError, ValueError) as exc:
         print(f"heldout: error: {exc}", file=sys.stderr)

@@ -7,7 +7,9 @@ Typical fitter loop::
     fields = predictor.query(view, vertices)         # vertices (N, 3) torch, requires_grad=True
     loss = fields.udf_human.clamp(max=0.1).mean(); loss.backward()   # gradients reach the vertices
 
-The weights are frozen (no gradients to them); outputs are in the view's camera frame, metres.
+The weights are frozen (no gradients to them); outputs are in the view's camera frame, metres, float32.
+The arithmetic follows ``precision`` (default ``auto``: bfloat16 autocast where the CPU or GPU has native
+bfloat16, float32 elsewhere; ``chore_eval.model.precision``), read back from ``predictor.precision``.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from chore_eval.model.config import ChoreConfig
 from chore_eval.model.data import network_tensor
 from chore_eval.model.encoder import EncodedImage
 from chore_eval.model.network import ChoreNet
+from chore_eval.model.precision import PrecisionChoice, choose_precision, precision_autocast
 
 
 @dataclass
@@ -60,23 +63,33 @@ def _as_tensor(array: np.ndarray | torch.Tensor, device: torch.device) -> torch.
 
 
 class ChorePredictor:
-    """A frozen network in eval mode on one device."""
+    """A frozen network in eval mode on one device, in the arithmetic ``precision`` resolves to."""
 
     def __init__(
-        self, model: ChoreNet, config: ChoreConfig | None = None, device: str | torch.device = "cpu"
+        self,
+        model: ChoreNet,
+        config: ChoreConfig | None = None,
+        device: str | torch.device = "cpu",
+        precision: str = "auto",
     ):
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
         self.config = config
+        self.precision: PrecisionChoice = choose_precision(precision, self.device)
 
     @classmethod
-    def from_checkpoint(cls, path: str | Path, device: str = "auto") -> ChorePredictor:
+    def from_checkpoint(
+        cls, path: str | Path, device: str = "auto", precision: str = "auto"
+    ) -> ChorePredictor:
         if device == "auto":
             device = "cuda" if torch.cuda.is_available() else "cpu"
         model, config = model_from_checkpoint(path, device)
-        return cls(model, config, device)
+        return cls(model, config, device, precision)
+
+    def _autocast(self) -> torch.autocast:
+        return precision_autocast(self.precision.precision, self.device)
 
     @property
     def resolution(self) -> int:
@@ -86,7 +99,7 @@ class ChorePredictor:
         """Encode a (5, R, R) image (uint8 0..255 or float 0..1; resized to the network's resolution)
         with its (3, 3) intrinsics and [cx, cy, side] crop."""
         img = network_tensor(image, self.resolution).to(self.device)
-        with torch.no_grad():
+        with torch.no_grad(), self._autocast():
             features = self.model.encode(img[None])
         return EncodedView(
             features, _as_tensor(K, self.device).reshape(1, 3, 3), _as_tensor(crop, self.device).reshape(1, 3)
@@ -100,14 +113,15 @@ class ChorePredictor:
             raise ValueError(f"points must be (N, 3), got {tuple(pts.shape)}")
         parts = []
         for start in range(0, max(len(pts), 1), chunk):
-            out = self.model.query(
-                view.features,
-                pts[None, start : start + chunk],
-                view.K,
-                view.crop,
-                stacks="last",
-                mask_outside=True,
-            )[0]
+            with self._autocast():
+                out = self.model.query(
+                    view.features,
+                    pts[None, start : start + chunk],
+                    view.K,
+                    view.crop,
+                    stacks="last",
+                    mask_outside=True,
+                )[0]
             parts.append(out)
         cat = lambda name: torch.cat([getattr(o, name)[0] for o in parts])  # noqa: E731
         udf, centers = cat("udf"), cat("centers")

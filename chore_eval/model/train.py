@@ -1,7 +1,8 @@
 """The training loop behind ``chore-train``: data, optimisation, validation, checkpoints, resume, DDP.
 
 Run folder (RUN_DIR):
-  config.json            the full configuration (model, loss, training) and the run settings
+  config.json            the full configuration (model, loss, training; the resolved precision), the
+                         run settings, and ``precision``: requested, chosen and why
   provenance.json        command, configuration, toolkit version, seed
   log.csv                one row per step ("train") and per validation ("val"): every loss term,
                          learning rate, steps/s, validation metrics
@@ -42,6 +43,7 @@ from chore_eval.model.data import ItemSet, find_items, has_split, step_indices, 
 from chore_eval.model.evaluation import evaluate_items
 from chore_eval.model.losses import LOSS_TERMS, chore_loss
 from chore_eval.model.network import ChoreNet
+from chore_eval.model.precision import PrecisionChoice, announce, choose_precision, precision_autocast
 from chore_eval.model.runlog import TrainingLog, plot_learning_curve
 
 
@@ -120,11 +122,6 @@ def split_items(prep_root: Path, variant: str) -> tuple[list[Path], list[Path], 
     return [p for p in train if p not in held_set], held, "every 10th train item (no test items)"
 
 
-def precision_autocast(precision: str, device: torch.device) -> torch.autocast:
-    """The autocast context of a training forward pass in ``TrainConfig.precision`` (off for float32)."""
-    return torch.autocast(device.type, dtype=torch.bfloat16, enabled=precision == "bfloat16")
-
-
 def lr_factor(step: int, total_steps: int, decay_at: tuple[float, ...], gamma: float) -> float:
     """Step decay: × gamma at each fraction of the run in ``decay_at``."""
     return gamma ** sum(step >= round(f * total_steps) for f in decay_at)
@@ -146,9 +143,11 @@ def _settings(
     world_size: int,
     num_train: int,
     val_source: str,
+    precision: PrecisionChoice,
 ) -> dict[str, Any]:
     return {
         "config": config.to_dict(),
+        "precision": precision.to_dict(),
         "variant": options.variant,
         "seed": options.seed,
         "total_steps": total_steps,
@@ -189,6 +188,11 @@ def _train(options: TrainOptions, world_size: int, rank: int, device: torch.devi
             raise TrainingError(f"{run_dir}: already holds checkpoints; pass --resume or choose a new folder")
         config, variant, seed = with_variant(options.config, options.variant), options.variant, options.seed
     options = TrainOptions(**{**options.__dict__, "variant": variant, "seed": seed})
+    # The checkpoints and config.json hold the resolved precision, so a resumed run keeps it.
+    precision = choose_precision(config.train.precision, device)
+    config = config.replace(train={"precision": precision.precision})
+    if rank == 0:
+        announce(precision)
 
     train_paths, val_paths, val_source = split_items(Path(options.prep_root), variant)
     if not train_paths:
@@ -227,7 +231,7 @@ def _train(options: TrainOptions, world_size: int, rank: int, device: torch.devi
     train_items = ItemSet(train_paths, config, seed, options.cache_items, augment=True)
     val_items = ItemSet(val_paths or train_paths, config, seed, min(options.cache_items, tc.val_items))
     val_indices = list(range(min(tc.val_items, len(val_items))))
-    settings = _settings(options, config, total_steps, world_size, len(train_paths), val_source)
+    settings = _settings(options, config, total_steps, world_size, len(train_paths), val_source, precision)
     log = TrainingLog(run_dir / "log.csv")
     if rank == 0:
         run_dir.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,82 @@
+"""What a machine is: the CPU model and its native bfloat16 instructions, the load, peak memory.
+
+Benchmarks print :func:`machine_line` beside every absolute time (machines differ: AVX-512/AMX Xeons,
+AVX2-only EPYCs) and :func:`peak_rss_mib` for memory; ``chore_eval.model.precision`` picks the
+network's arithmetic from :func:`native_cpu_bfloat16`.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import resource
+import sys
+from pathlib import Path
+
+
+def cpu_model(cpuinfo: str | Path = "/proc/cpuinfo") -> str:
+    """The CPU's model name (``/proc/cpuinfo``; ``platform.processor()`` elsewhere)."""
+    try:
+        for line in Path(cpuinfo).read_text(errors="replace").splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == "model name":
+                return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine() or "unknown CPU"
+
+
+#: /proc/cpuinfo flags that mean native bfloat16 arithmetic (dot products in hardware).
+NATIVE_BF16_FLAGS = ("amx_bf16", "avx512_bf16")
+
+
+def cpu_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> frozenset[str] | None:
+    """The CPU feature flags of the first processor in ``/proc/cpuinfo``; None where there is none
+    (not Linux) or it is unreadable."""
+    try:
+        text = Path(cpuinfo).read_text(errors="replace")
+    except OSError:
+        return None
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() in ("flags", "Features"):  # x86, ARM
+            return frozenset(value.split())
+    return None
+
+
+def native_cpu_bfloat16(flags: frozenset[str] | None = None) -> list[str]:
+    """The native bfloat16 instruction sets of this CPU (those of :data:`NATIVE_BF16_FLAGS` it has;
+    empty: none). ``flags`` defaults to :func:`cpu_flags`; without /proc/cpuinfo torch's own CPUID
+    probe answers (a private API; where a torch build lacks it the CPU counts as having none)."""
+    if flags is None:
+        flags = cpu_flags()
+    if flags is not None:
+        return [f for f in NATIVE_BF16_FLAGS if f in flags]
+    import torch
+
+    probes = {"amx_bf16": "_is_amx_tile_supported", "avx512_bf16": "_is_avx512_bf16_supported"}
+    return [flag for flag, probe in probes.items() if getattr(torch.cpu, probe, lambda: False)()]
+
+
+def machine_line() -> str:
+    """``CPU <model>, <n> cores, torch <capability>, native bf16: <flags>, load average <x>``."""
+    from chore_eval.common.parallel import default_workers
+
+    parts = [f"CPU {cpu_model()}", f"{default_workers()} cores"]
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        parts.append(f"torch {torch.backends.cpu.get_cpu_capability()}")
+    parts.append(f"native bf16: {', '.join(native_cpu_bfloat16()) or 'none'}")
+    try:
+        parts.append(f"load average {os.getloadavg()[0]:.1f}")
+    except OSError:
+        pass
+    return ", ".join(parts)
+
+
+def peak_rss_mib(children: bool = False) -> float:
+    """Peak resident memory in MiB of this process, or (``children``) of the largest waited-for child
+    process (a pool worker, once the pool has shut down)."""
+    who = resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF
+    peak = resource.getrusage(who).ru_maxrss
+    return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024  # bytes on macOS, KiB on Linux
