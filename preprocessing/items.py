@@ -20,11 +20,15 @@ shift              (3,)         float64  translation applied after scaling (zero
 body_center        (3,)         float64  body centre (mid-hip) after the transform
 object_offset      (3,)         float64  object vertex mean − body centre, after the transform
 object_rotation    (3, 3)       float64  the object template's rotation in the view frame
-pca_axes           (3, 3)       float64  PCA axes (rows) of the posed object vertices
+pca_axes           (3, 3)       float64  PCA axes (rows) of the posed object vertices, data-based signs
 crop               (3,)         float64  crop centre x, centre y, side, in original pixels
 image              (5, R, R)    uint8    RGB (background zeroed), person mask, object mask (0/255)
 K                  (3, 3)       float64  the view's colour intrinsics for the original image
 =================  ===========  =======  ===============================================================
+
+Each file also holds ``format_version`` (), int64 (:data:`ITEM_FORMAT_VERSION`), written by
+:func:`write_item` and checked by :func:`load_item`; files of another version are refused with
+:class:`ItemVersionError` (``chore-prep`` recomputes them on a re-run).
 """
 
 from __future__ import annotations
@@ -40,6 +44,14 @@ import numpy as np
 from chore_eval.common.atomic import save_npz_atomic
 
 NUM_PARTS = 14
+
+#: Version of the item content. An item without ``format_version`` is version 1.
+ITEM_FORMAT_VERSION = 2
+#: What changed at each version (why an older item cannot be used).
+FORMAT_CHANGES: dict[int, str] = {
+    2: "pca_axes now use the data-based PCA sign rule of scikit-learn <= 1.4 (CHORE's), which turns "
+    "with the object; version 1 made the largest entry of each axis positive",
+}
 
 #: key → (dtype, shape with "N"/"S"/"R" placeholders).
 ITEM_SPEC: dict[str, tuple[np.dtype, tuple[int | str, ...]]] = {
@@ -64,6 +76,23 @@ ITEM_KEYS: tuple[str, ...] = tuple(ITEM_SPEC)
 
 class ItemFormatError(ValueError):
     """A prepared item is missing, unreadable, or has a wrong key, shape, dtype or value."""
+
+
+class ItemVersionError(ItemFormatError):
+    """A prepared item written with another :data:`ITEM_FORMAT_VERSION`; ``version`` is the file's."""
+
+    def __init__(self, source: str, version: int):
+        self.version = version
+        changes = "; ".join(
+            f"format {v}: {FORMAT_CHANGES[v]}"
+            for v in sorted(FORMAT_CHANGES)
+            if min(version, ITEM_FORMAT_VERSION) < v <= max(version, ITEM_FORMAT_VERSION)
+        )
+        super().__init__(
+            f"{source}: item format {version}, this toolkit reads format {ITEM_FORMAT_VERSION}"
+            + (f" ({changes})" if changes else "")
+            + "; re-run chore-prep on the same output folder to recompute it"
+        )
 
 
 @dataclass(frozen=True)
@@ -132,17 +161,20 @@ def _shape_text(shape: tuple[int | str, ...]) -> str:
 
 
 def write_item(path: str | Path, item: dict[str, np.ndarray]) -> Path:
-    """Validate and write one item as a compressed npz, atomically (temporary name, then rename)."""
+    """Validate and write one item as a compressed npz (with ``format_version``), atomically
+    (temporary name, then rename)."""
     path = Path(path)
     arrays = validate_item(item, source=str(path))
-    save_npz_atomic(path, compressed=True, compress_floats=False, **arrays)
+    version = np.int64(ITEM_FORMAT_VERSION)
+    save_npz_atomic(path, compressed=True, compress_floats=False, format_version=version, **arrays)
     return path
 
 
 def load_item(path: str | Path) -> dict[str, np.ndarray]:
     """Read one prepared item back as a dict of arrays (keys and dtypes of :data:`ITEM_SPEC`).
 
-    Raises :class:`ItemFormatError` naming the file when it is missing, truncated or malformed.
+    Raises :class:`ItemFormatError` naming the file when it is missing, truncated or malformed, and
+    :class:`ItemVersionError` when it was written with another :data:`ITEM_FORMAT_VERSION`.
     """
     path = Path(path)
     try:
@@ -152,6 +184,11 @@ def load_item(path: str | Path) -> dict[str, np.ndarray]:
         raise ItemFormatError(f"{path}: missing") from None
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         raise ItemFormatError(f"{path}: unreadable ({type(exc).__name__}: {exc})") from None
+    version = np.asarray(item.pop("format_version", 1))
+    if version.shape != () or version.dtype.kind not in "iu":
+        raise ItemFormatError(f"{path}: format_version must be one integer, got {version!r}")
+    if int(version) != ITEM_FORMAT_VERSION:
+        raise ItemVersionError(str(path), int(version))
     return validate_item(item, source=str(path))
 
 

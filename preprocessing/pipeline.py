@@ -25,7 +25,7 @@ from chore_eval.common.provenance import write_provenance
 from preprocessing import prepare
 from preprocessing.items import read_splits
 from preprocessing.manifest import read_manifest, row_key, write_manifest
-from preprocessing.prepare import ItemTask, PrepConfig, prepare_item
+from preprocessing.prepare import KEPT_REASON, RECOMPUTED_PREFIX, ItemTask, PrepConfig, prepare_item
 from preprocessing.queries import DEFAULT_SIGMAS
 from preprocessing.scaling import DEFAULT_Z0, parse_variants
 from preprocessing.targets import QuerySettings, parse_counts
@@ -39,12 +39,14 @@ class PrepInputError(ValueError):
 
 @dataclass
 class PrepSummary:
-    """Counts of manifest rows of this run by status; ``kept`` counts done rows whose file was kept."""
+    """Counts of manifest rows of this run by status; ``kept`` counts done rows whose file was kept,
+    ``recomputed`` those whose existing file had an older item format."""
 
     done: int = 0
     skipped: int = 0
     failed: int = 0
     kept: int = 0
+    recomputed: int = 0
     manifest: Path | None = None
 
 
@@ -241,7 +243,8 @@ def prepare_dataset(
     summary = PrepSummary(manifest=manifest_path)
     for row in current:
         setattr(summary, row["status"], getattr(summary, row["status"]) + 1)
-        summary.kept += row["status"] == "done" and row["reason"] != ""
+        summary.kept += row["status"] == "done" and row["reason"] == KEPT_REASON
+        summary.recomputed += row["status"] == "done" and row["reason"].startswith(RECOMPUTED_PREFIX)
     return summary
 
 
@@ -294,7 +297,13 @@ def run_prep(args: Namespace) -> int:
         print(f"chore-prep: error: {exc}", file=sys.stderr)
         return 2
     print(
-        f"chore-prep: {summary.done} done ({summary.kept} kept from an earlier run), "
+        f"chore-prep: {summary.done} done ({summary.kept} kept from an earlier run"
+        + (
+            f", {summary.recomputed} recomputed from an older item format"
+            if summary.recomputed
+            else ""
+        )
+        + "), "
         f"{summary.skipped} skipped, {summary.failed} failed; manifest {summary.manifest}"
     )
     return 1 if summary.failed else 0

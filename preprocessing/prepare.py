@@ -27,7 +27,14 @@ from chore_eval.behave import (
 from chore_eval.geometry.camera import scale_intrinsics
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from preprocessing.crop import CROP_SIDE_AT_2048, network_input, training_crop
-from preprocessing.items import ItemFormatError, item_path, load_item, write_item
+from preprocessing.items import (
+    ITEM_FORMAT_VERSION,
+    ItemFormatError,
+    ItemVersionError,
+    item_path,
+    load_item,
+    write_item,
+)
 from preprocessing.labels import object_rotation_in_view
 from preprocessing.queries import item_rng
 from preprocessing.scaling import (
@@ -42,6 +49,8 @@ from preprocessing.targets import QuerySettings, ViewGeometry, variant_targets
 #: GT meshes and the fits' poses must agree to this (metres), else the item fails.
 FIT_TOLERANCE = 0.02
 KEPT_REASON = "kept valid existing file"
+#: Reason of a done row whose existing file had another item format: prefix + "<old> file as format <new>".
+RECOMPUTED_PREFIX = "recomputed item format "
 
 
 @dataclass(frozen=True)
@@ -231,12 +240,15 @@ def _row(task: ItemTask, variant: str, status: str, reason: str, scale: float | 
     }
 
 
-def _existing_scale(path: Path) -> float | None:
-    """The stored scale of a complete, valid item at ``path``, None when it must be (re)made."""
+def _existing_scale(path: Path) -> float | int | None:
+    """The stored scale of a complete, valid item at ``path``, else None (to be made) or, for a
+    well-formed file of another item format, that format's version as an int (to be recomputed)."""
     if not path.exists():
         return None
     try:
         return float(load_item(path)["scale"])
+    except ItemVersionError as exc:
+        return int(exc.version)
     except ItemFormatError:
         return None
 
@@ -267,9 +279,13 @@ def prepare_item(task: ItemTask) -> list[dict]:
     paths = {v: item_path(task.out, v, task.sequence, task.frame, task.kinect) for v in config.variants}
     rows: list[dict] = []
     todo = []
+    old_formats: dict[str, int] = {}
     for variant, path in paths.items():
         scale = None if task.overwrite else _existing_scale(path)
-        if scale is None:
+        if isinstance(scale, int):
+            old_formats[variant] = scale
+            todo.append(variant)
+        elif scale is None:
             todo.append(variant)
         else:
             rows.append(_row(task, variant, "done", KEPT_REASON, scale, time.perf_counter() - start))
@@ -307,5 +323,10 @@ def prepare_item(task: ItemTask) -> list[dict]:
             rows.append(_row(task, variant, "failed", _reason(exc, root_path), None, seconds))
             continue
         seconds = shared + time.perf_counter() - variant_start
-        rows.append(_row(task, variant, "done", "", float(targets["scale"]), seconds))
+        reason = (
+            f"{RECOMPUTED_PREFIX}{old_formats[variant]} file as format {ITEM_FORMAT_VERSION}"
+            if variant in old_formats
+            else ""
+        )
+        rows.append(_row(task, variant, "done", reason, float(targets["scale"]), seconds))
     return rows

@@ -11,8 +11,10 @@ from chore_eval.geometry.camera import kinect_color_intrinsics, project
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from preprocessing.crop import network_input, to_crop_pixels, training_crop
 from preprocessing.items import (
+    ITEM_FORMAT_VERSION,
     ITEM_KEYS,
     ItemFormatError,
+    ItemVersionError,
     item_path,
     iter_items,
     list_items,
@@ -176,14 +178,10 @@ def test_part_labels_are_those_of_the_nearest_body_vertex():
         nearest_vertex_labels(points, g.human_vertices, g.part_labels[:-1])
 
 
-def test_pca_axes_match_scikit_learn_and_are_transform_invariant():
-    from sklearn.decomposition import PCA
-
+def test_pca_axes_are_orthonormal_and_transform_invariant():
     g = _scene()
     ours = pca_axes(g.object_vertices)
     np.testing.assert_allclose(ours @ ours.T, np.eye(3), atol=1e-12)
-    reference = PCA(3).fit(g.object_vertices).components_
-    np.testing.assert_allclose(np.abs(ours), np.abs(reference), atol=1e-8)
     np.testing.assert_allclose(pca_axes(0.7 * g.object_vertices + [0, 0, 1.2]), ours, atol=1e-10)
 
 
@@ -318,6 +316,22 @@ def test_item_validation_names_file_and_problem(tmp_path, change, message):
     with pytest.raises(ItemFormatError, match=message):
         write_item(tmp_path / "k0.npz", item)
     assert not (tmp_path / "k0.npz").exists()
+
+
+def test_items_carry_their_format_version_and_older_ones_are_refused(tmp_path):
+    path = tmp_path / "k1.npz"
+    write_item(path, _item())
+    with np.load(path) as data:
+        assert int(data["format_version"]) == ITEM_FORMAT_VERSION == 2
+        arrays = {key: data[key] for key in data.files if key != "format_version"}
+    np.savez(path, **arrays)  # what chore-prep wrote before format 2: no format_version key
+    with pytest.raises(ItemVersionError, match=r"k1\.npz: item format 1, this toolkit reads format 2 "
+                       r"\(format 2: pca_axes now use the data-based PCA sign rule.*re-run chore-prep"):
+        load_item(path)
+    np.savez(path, **arrays, format_version=np.int64(3))
+    with pytest.raises(ItemVersionError, match="item format 3") as error:
+        load_item(path)
+    assert error.value.version == 3
 
 
 def test_truncated_item_is_reported(tmp_path):

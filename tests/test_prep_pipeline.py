@@ -291,6 +291,26 @@ def test_resume_after_a_killed_run_and_overwrite(prep_tree, tmp_path, stand_in_b
     assert done == {(r.sequence, r.frame, r.kinect) for r in list_items(out, DEPTH_AWARE)}
 
 
+def test_items_of_an_older_format_are_recomputed_on_resume(prep_tree, tmp_path, stand_in_body):
+    out = tmp_path / "prep"
+    config = PrepConfig(variants=(DEPTH_AWARE,), queries=QuerySettings(counts=(100, 200, 200)), resolution=32)
+    prepare_dataset(prep_tree, out, config, split="train", workers=1, progress=False)
+    old, current = sorted((out / DEPTH_AWARE).glob("*/*/k*.npz"))[:2]
+    expected = old.read_bytes()
+    with np.load(old) as data:  # format 1 had no format_version key
+        np.savez(old, **{key: data[key] for key in data.files if key != "format_version"})
+    summary = prepare_dataset(prep_tree, out, config, split="train", workers=1, progress=False)
+    assert old.read_bytes() == expected
+    assert summary.recomputed == 1 and summary.kept == 2
+    rows = _rows(out)
+    assert rows[(f"{SEQ_TRAIN}/{old.parent.name}/{old.stem}", DEPTH_AWARE)]["reason"] == (
+        "recomputed item format 1 file as format 2"
+    )
+    assert rows[(f"{SEQ_TRAIN}/{current.parent.name}/{current.stem}", DEPTH_AWARE)]["reason"] == (
+        "kept valid existing file"
+    )
+
+
 def test_two_workers_write_the_same_items(prep_tree, tmp_path, stand_in_body):
     config = PrepConfig(variants=(DEPTH_AWARE,), queries=QuerySettings(counts=(100, 200, 200)), resolution=32)
     one, two = tmp_path / "one", tmp_path / "two"

@@ -29,6 +29,21 @@ def project_to_so3(matrix: np.ndarray) -> np.ndarray:
     return (u * fix[..., None, :]) @ vt
 
 
+def rotation_from_pca_axes(predicted_axes: np.ndarray, template_axes: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) object rotation R0 = SO3(B̄ᵀ·A) from PCA axes (one unit axis per row).
+
+    ``predicted_axes`` B̄ (..., 3, 3): the posed object's axes (e.g. the mean predicted rotation field
+    over near-object points); ``template_axes`` A (3, 3) or (..., 3, 3): the centred template's axes,
+    both with ``preprocessing.labels.pca_axes``'s data-based sign rule. With exact axes B̄ = A·Rᵀ this
+    returns R exactly. CHORE's ``init_object_orientation`` computes SO3(pinv(A)·B̄) on row vectors, the
+    transpose of this; SO3 is the closest rotation with the determinant fix (CHORE's ``project_so3``
+    since 2023-06, without the 1e-4 noise of ``decopose_axis``, which only breaks SVD ties).
+    """
+    predicted = np.asarray(predicted_axes, dtype=np.float64)
+    template = np.asarray(template_axes, dtype=np.float64)
+    return project_to_so3(np.swapaxes(predicted, -1, -2) @ template)
+
+
 def random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:
     """(n, 3, 3) rotations drawn uniformly on SO(3) from ``rng``."""
     return Rotation.random(n, random_state=rng).as_matrix()

@@ -6,9 +6,11 @@ orthographic u = fx·x/z0 + K[0, 2]), so the mirrored crop is centred at 2·K[0,
 original crop's columns in reverse order (exact for ``align_corners=False`` pixel centres). The mirrored
 person is a person whose left is the original's right, so left/right part labels swap
 (``PART_FLIP_PAIRS``); centres and offsets negate their x; a rotation R becomes F·R·F with
-F = diag(−1, 1, 1); PCA axes (one per row) negate their x entry and get the sign rule again, which is
-exact for any object. The ``matrix`` rotation target is exact only for templates that are symmetric
-under their own x mirror (F·T = T); mirroring any other template makes its mirror image.
+F = diag(−1, 1, 1); PCA axes (one per row) negate their x entry, which is exact for any object:
+the mirrored points' axes are A·F and their projections p·F·(a·F)ᵀ = p·aᵀ are unchanged, so the
+data-based sign rule (``preprocessing.labels.pca_sign_rule``) keeps every sign. The ``matrix``
+rotation target is exact only for templates that are symmetric under their own x mirror (F·T = T);
+mirroring any other template makes its mirror image.
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ from __future__ import annotations
 import torch
 
 from chore_eval.body.skeleton import PART_FLIP_PAIRS, PART_NAMES
-from preprocessing.labels import pca_sign_rule
 
 _MIRROR = torch.tensor([-1.0, 1.0, 1.0])  # the diagonal of F
 
@@ -36,9 +37,8 @@ def mirror_rotation(rotation: torch.Tensor) -> torch.Tensor:
 
 
 def mirror_pca_axes(axes: torch.Tensor) -> torch.Tensor:
-    """(3, 3) PCA axes (one per row, ``preprocessing.labels.pca_axes`` sign rule) of the mirrored points."""
-    mirrored = axes.detach().cpu().double().numpy() * _MIRROR.double().numpy()
-    return torch.as_tensor(pca_sign_rule(mirrored), dtype=axes.dtype)
+    """(3, 3) PCA axes (one per row, ``preprocessing.labels.pca_axes``) of the mirrored points: A·F."""
+    return axes * _MIRROR.to(axes)
 
 
 def mirror_sample(
