@@ -190,6 +190,14 @@ def test_report_combines_methods_and_ablation(tree, predictions, scored, tmp_pat
     assert main(["report", "--ablation", str(scored), str(other), "-o", str(ablation)]) == 0
     md = (ablation / "report.md").read_text()
     assert "| Variant | SMPL (cm) | Object (cm) |" in md and "| variant-b |" in md and "| report |" in md
+    assert not (ablation / "ablation.md").exists() and "no row g" in capsys.readouterr().err
+    # with a reference row: ablation.md/.csv with the paired difference (the same predictions: zero)
+    assert main(["report", "--ablation", str(scored), str(other), "--reference", "report", "-o",
+                 str(ablation)]) == 0
+    table = pd.read_csv(ablation / "ablation.csv").set_index("name")
+    assert table.loc["variant-b", "smpl_diff"] == 0.0 and np.isnan(table.loc["report", "smpl_diff"])
+    assert (ablation / "ablation_differences.png").is_file()
+    assert json.loads((ablation / "provenance.json").read_text())["config"]["reference"] == "report"
 
 
 def test_report_refuses_mixed_units(tree, predictions, scored, tmp_path, capsys):

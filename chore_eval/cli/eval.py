@@ -138,8 +138,35 @@ def cmd_report(args: argparse.Namespace) -> int:
     out = Path(args.output).resolve()
     score_dirs = [os.path.relpath(Path(f).resolve(), out) for f in args.score_dirs]
     config = {"score_dirs": score_dirs, "ablation": args.ablation}
+    if args.ablation:
+        from chore_eval.reports.ablation import (
+            ReportSettings,
+            ablation_entries,
+            ablation_row_key,
+            settings_record,
+            write_ablation,
+        )
+
+        entries = ablation_entries({run.label: run for run in runs})
+        names = {e.name for e in entries}
+        reference = args.reference
+        if reference is not None and reference not in names:
+            reference = ablation_row_key(reference) or reference
+            if reference not in names:
+                raise UsageError(f"--reference {args.reference}: not one of the score folders "
+                                 f"({', '.join(run.label for run in runs)})")
+        reference = reference or ("g" if "g" in names else None)
+        if reference is None:
+            print("note: no row g among the score folders (name one g_full, or pass --reference FOLDER): "
+                  "ablation.md and the differences are not written", file=sys.stderr)
+        else:
+            settings = ReportSettings(seed=args.seed)
+            config.update(settings_record(settings), reference=reference)
+            write_ablation(args.output, entries, settings, reference=reference)
     path = write_comparison(args.output, runs, config, ablation=args.ablation)
-    print(f"{len(runs)} score folders combined → {path}")
+    written = args.ablation and (Path(args.output) / "ablation.md").is_file()
+    print(f"{len(runs)} score folders combined → {path}"
+          + (f" and {Path(args.output) / 'ablation.md'}" if written else ""))
     return 0
 
 
@@ -214,7 +241,14 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the comparison")
     report.add_argument("--ablation", action="store_true",
                         help="combine the ablation score dirs into the paper's ablation table (each "
-                             "SCORE_DIR is named by its variant; the folder name labels the row)")
+                             "SCORE_DIR is named by its variant; the folder name labels the row) and write "
+                             "ablation.md/.csv, the paired bootstrap differences to the reference row and "
+                             "their plots")
+    report.add_argument("--reference", default=None, metavar="FOLDER",
+                        help="with --ablation: the row the differences are taken to (default: the folder "
+                             "named g_full or g_...; a folder a_... to g_... stands for the paper's row)")
+    report.add_argument("--seed", type=int, default=0,
+                        help="with --ablation: seed of the bootstrap resamples (default 0)")
     report.set_defaults(func=cmd_report)
 
     methods = available_methods()
