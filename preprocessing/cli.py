@@ -1,11 +1,13 @@
 """``chore-prep``: validate a BEHAVE-format root (``--dry-run``) or turn it into CHORE training items.
 
     chore-prep BEHAVE_ROOT --dry-run [--json] [--split train|test|all] [--kinects 0,1,2,3]
-    chore-prep BEHAVE_ROOT -o OUT [--split ...] [--kinects ...] [--variant ...] [--z0 2.2]
+    chore-prep BEHAVE_ROOT [-o OUT] [--split ...] [--kinects ...] [--variant ...] [--z0 2.2]
                [--points 10000,49000,50000] [--resolution 512] [--workers N] [--seed S] [--overwrite]
 
-Bad input (not a BEHAVE root, bad option values) prints one line and exits with status 2; skipped items
-leave the exit status at 0.
+Without ``-o`` the items go to ``<BEHAVE_ROOT>-chore-prep`` beside the dataset, or to
+``./<name>-chore-prep`` in the working directory when the dataset's folder is not writable; the folder
+is printed. Bad input (not a BEHAVE root, bad option values) prints one line and exits with status 2;
+skipped items leave the exit status at 0.
 """
 
 from __future__ import annotations
@@ -13,13 +15,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import NoReturn
 
 from chore_eval.behave import BehaveFormatError, NotBehaveRootError
 from chore_eval.common.parallel import default_workers
 
 VARIANTS = ("depth-aware", "direct-perspective", "weak-perspective", "all")
+#: Appended to the dataset folder's name to make the default output folder.
+DEFAULT_OUT_SUFFIX = "-chore-prep"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -75,7 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("root", metavar="BEHAVE_ROOT",
                         help="BEHAVE-format dataset root (holds sequences/, calibs/, objects/, split.json)")
     parser.add_argument("-o", "--out", metavar="OUT",
-                        help="output folder for the prepared items (required unless --dry-run)")
+                        help="output folder for the prepared items (default: BEHAVE_ROOT's folder name "
+                             f"+ '{DEFAULT_OUT_SUFFIX}' beside the dataset, or in the working directory "
+                             "when the dataset's parent folder is not writable; printed)")
     parser.add_argument("--dry-run", action="store_true",
                         help="only validate and print an inventory of usable (frame, view) items and the "
                              "reasons others are skipped; writes nothing")
@@ -108,6 +116,32 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def writable(folder: Path) -> bool:
+    """Whether a file can be created in ``folder`` (tried, since permission bits do not tell for root
+    or read-only mounts)."""
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            return True
+    except OSError:
+        return False
+
+
+def default_output(root: str | Path) -> Path:
+    """Where items go without ``-o``: ``<root>-chore-prep`` beside the dataset (an existing one is
+    reused), else ``./<name>-chore-prep`` when the dataset's parent folder is not writable.
+    ValueError when neither place is writable."""
+    root = Path(root).resolve()
+    name = root.name + DEFAULT_OUT_SUFFIX
+    beside = root.parent / name
+    if (beside.is_dir() and writable(beside)) or (not beside.exists() and writable(root.parent)):
+        return beside
+    here = Path.cwd().resolve()
+    if writable(here):
+        return here / name
+    raise ValueError(f"no -o given and neither {root.parent} nor the working directory {here} is "
+                     "writable: pass -o OUT")
+
+
 def _fail(message: str) -> int:
     print(f"chore-prep: error: {message}", file=sys.stderr)
     return 2
@@ -132,15 +166,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.json and not args.dry_run:
         parser.error("--json only applies to --dry-run")
-    if not args.dry_run and not args.out:
-        parser.error("-o OUT is required unless --dry-run is given")
     try:
         if args.dry_run:
             return run_dry_run(args)
+        if not args.out:
+            from chore_eval.behave import BehaveRoot
+
+            BehaveRoot(args.root)  # a path that is no BEHAVE root is refused before a folder is chosen
+            args.out = str(default_output(args.root))
+            print(f"chore-prep: no -o given: writing the items to {args.out}", file=sys.stderr)
         from preprocessing.pipeline import run_prep  # heavy imports only for the real run
 
         return int(run_prep(args) or 0)
-    except (NotBehaveRootError, BehaveFormatError) as exc:
+    except (NotBehaveRootError, BehaveFormatError, ValueError) as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:
         return _fail("interrupted")
