@@ -86,7 +86,8 @@ def test_prepare_test_view_centres_on_the_masks() -> None:
     obj[250:300, 260:330] = True
     joints = np.random.default_rng(2).uniform([-0.3, -0.8, 2.1], [0.3, 0.8, 2.3], size=(25, 3))
     openpose = np.concatenate([project(joints, K), np.ones((25, 1))], axis=1)
-    image, crop = prepare_test_view(color, person, obj, K, openpose, joints, joints, resolution=64)
+    view = prepare_test_view(color, person, obj, K, openpose, joints, joints, resolution=64)
+    image, crop = view.image, view.crop
     assert image.shape == (5, 64, 64) and image.dtype == np.uint8
     assert crop[:2] == pytest.approx([(200 + 329) / 2, (100 + 299) / 2])
     assert crop[2] == pytest.approx(300 * 2.2 / joints.mean(0)[2], rel=0.05)
@@ -142,7 +143,7 @@ class _AnalyticPredictor:
         self.obj = _sphere(np.array([0.5, 0.1, 2.2]), 0.15)
         self.R = torch.as_tensor(R, dtype=torch.float32)
 
-    def query(self, view: object, points: torch.Tensor) -> PointFields:
+    def query(self, view: object, points: torch.Tensor, heads: object = None) -> PointFields:
         p = torch.as_tensor(points, dtype=torch.float32)
         n = len(p)
         parts = torch.nn.functional.one_hot((p[:, 0] > 0).long(), 14).float()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Collection
+
 import torch
 from torch import nn
 
@@ -9,6 +11,16 @@ from chore_eval.model.config import ModelConfig
 
 #: Output sizes (DESIGN.md §6): UDF human/object, 14 part logits, a 3×3 rotation, body centre + offset.
 HEAD_SIZES = {"udf": 2, "parts": 14, "rotation": 9, "centers": 6}
+#: Every head, in the order the decoders hold them.
+ALL_HEADS: tuple[str, ...] = tuple(HEAD_SIZES)
+
+
+def check_heads(heads: Collection[str]) -> tuple[str, ...]:
+    """The requested head names in :data:`ALL_HEADS` order; ValueError for an unknown name."""
+    unknown = set(heads) - set(HEAD_SIZES)
+    if unknown:
+        raise ValueError(f"unknown decoder heads {sorted(unknown)}; choose from {', '.join(ALL_HEADS)}")
+    return tuple(name for name in ALL_HEADS if name in heads)
 
 
 class PointMLP(nn.Module):
@@ -53,5 +65,10 @@ class ChoreDecoders(nn.Module):
         with torch.no_grad():
             self.heads["centers"].output.bias[2] += config.z0
 
-    def forward(self, features: torch.Tensor) -> dict[str, torch.Tensor]:
-        return {name: head(features) for name, head in self.heads.items()}
+    def forward(
+        self, features: torch.Tensor, heads: Collection[str] | None = None
+    ) -> dict[str, torch.Tensor]:
+        """The outputs of ``heads`` (default all four; see :data:`HEAD_SIZES`): a head not asked for
+        is not evaluated and not in the dict."""
+        names = self.heads.keys() if heads is None else check_heads(heads)
+        return {name: self.heads[name](features) for name in names}

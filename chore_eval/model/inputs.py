@@ -2,14 +2,18 @@
 
 Pure array functions (no file access). The crop centre and the 5-channel image come from
 ``preprocessing.crop`` (the training crop), so training and test inputs are made by one code path;
-only the crop side differs at test time. Crop convention: :mod:`chore_eval.model.sampling`.
+only the crop side differs at test time. Crop convention and the test-time virtual camera:
+:mod:`chore_eval.model.sampling`.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from chore_eval.geometry.camera import project
+from chore_eval.model.sampling import virtual_intrinsics
 from preprocessing.crop import CROP_SIDE_AT_2048, REFERENCE_WIDTH, network_input, training_crop
 
 
@@ -59,6 +63,28 @@ def crop_side_at_test_time(
     return base_crop_side(image_width) * ratio
 
 
+@dataclass(frozen=True)
+class PreparedView:
+    """One test view ready for the network (pixels of the original image, metres).
+
+    ``image`` (5, R, R) uint8 network input cut from ``crop`` = [cx, cy, side]: for the depth-aware
+    variant the zoomed crop of side ``ratio·base_side``; for the direct- and weak-perspective variants
+    the training crop (side ``base_side``, no zoom; ``ratio`` is still the crop rule's, which the weak
+    variant needs to place its fit in depth). ``K`` the view's intrinsics; ``K_eff`` the intrinsics to
+    query the network with (:func:`chore_eval.model.sampling.virtual_intrinsics` for depth-aware, ``K``
+    otherwise). ``encode(image, K_eff, crop)`` is CHORE's test camera: the network sees the person as a
+    body of metric size at z0, and ``project(p, K_eff)`` is the real image pixel of a fit-frame point.
+    """
+
+    image: np.ndarray
+    crop: np.ndarray
+    K: np.ndarray
+    K_eff: np.ndarray
+    base_side: float
+    ratio: float
+    variant: str = "depth-aware"
+
+
 def prepare_test_view(
     color: np.ndarray,
     person_mask: np.ndarray,
@@ -69,13 +95,31 @@ def prepare_test_view(
     mocap_body25: np.ndarray,
     resolution: int,
     z0: float = 2.2,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The (5, R, R) uint8 image and the [cx, cy, side] crop of one test view."""
+    variant: str = "depth-aware",
+) -> PreparedView:
+    """The network input and virtual camera of one test view (see :class:`PreparedView`).
+
+    The crop centre is the training rule's; its side follows :func:`crop_side_at_test_time` for the
+    depth-aware variant and stays the base side for the others (their training crops were never
+    zoomed). Raises :class:`InputError` when the masks are empty or the keypoints cannot size the crop.
+    """
+    if variant not in ("depth-aware", "direct-perspective", "weak-perspective"):
+        raise ValueError(f"unknown variant {variant!r}")
     try:
         crop = training_crop(person_mask, obj_mask)  # the centre rule is the training one
-        crop[2] = crop_side_at_test_time(openpose, mocap_vertices, mocap_body25, K, color.shape[1], z0)
-        return network_input(color, person_mask, obj_mask, crop, resolution), crop
+        base = base_crop_side(color.shape[1])
+        side = crop_side_at_test_time(openpose, mocap_vertices, mocap_body25, K, color.shape[1], z0)
+        ratio = side / base
+        K = np.asarray(K, dtype=np.float64)
+        if variant == "depth-aware":
+            crop[2] = side
+            K_eff = virtual_intrinsics(K, crop[:2], ratio)
+        else:
+            K_eff = K.copy()
+        image = network_input(color, person_mask, obj_mask, crop, resolution)
     except InputError:
         raise
     except ValueError as exc:
         raise InputError(str(exc)) from None
+    return PreparedView(image=image, crop=crop, K=K, K_eff=K_eff, base_side=base, ratio=ratio,
+                        variant=variant)

@@ -7,6 +7,7 @@ rotation and the body centre + object offset (all in the item's camera frame, me
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass
 
 import torch
@@ -23,13 +24,14 @@ class FieldOutput:
     """Decoded fields for (B, N) points of one stack.
 
     udf (B, N, 2) metres [human, object]; parts (B, N, 14) logits; rotation (B, N, 9) row-major 3×3;
-    centers (B, N, 6) = body centre xyz and object offset xyz (metres); inside (B, N) bool.
+    centers (B, N, 6) = body centre xyz and object offset xyz (metres); inside (B, N) bool. A head left
+    out of a query's ``heads`` is None.
     """
 
-    udf: torch.Tensor
-    parts: torch.Tensor
-    rotation: torch.Tensor
-    centers: torch.Tensor
+    udf: torch.Tensor | None
+    parts: torch.Tensor | None
+    rotation: torch.Tensor | None
+    centers: torch.Tensor | None
     inside: torch.Tensor
 
 
@@ -59,12 +61,15 @@ class ChoreNet(nn.Module):
         crop: torch.Tensor,
         stacks: str = "all",
         mask_outside: bool = False,
+        heads: Collection[str] | None = None,
     ) -> list[FieldOutput]:
         """Fields at (B, N, 3) points for every stack (``stacks="all"``) or only the last (``"last"``).
 
         ``K`` (B, 3, 3) intrinsics of the original image, ``crop`` (B, 3) [cx, cy, side] pixels.
         ``mask_outside`` sets the UDFs of points projecting outside the crop to ``outside_udf``
-        (inference); training leaves the raw predictions and sets the targets instead.
+        (inference); training leaves the raw predictions and sets the targets instead. ``heads``
+        (default all) names the decoders to evaluate (``"udf"``, ``"parts"``, ``"rotation"``,
+        ``"centers"``); the others are None in the output and cost nothing.
         """
         cfg = self.config
         grid, inside = crop_grid(points, K.to(points.dtype), crop.to(points.dtype), cfg.projection, cfg.z0)
@@ -75,16 +80,16 @@ class ChoreNet(nn.Module):
         outputs = []
         for stack_map in maps:
             features = torch.cat([sample_features(stack_map, grid), skip, coords], dim=-1)
-            heads = self.decoders(features)
-            udf = heads["udf"]
-            if mask_outside:
+            out = self.decoders(features, heads)
+            udf = out.get("udf")
+            if mask_outside and udf is not None:
                 udf = torch.where(inside[..., None], udf, torch.full_like(udf, cfg.outside_udf))
             outputs.append(
                 FieldOutput(
                     udf=udf,
-                    parts=heads["parts"],
-                    rotation=heads["rotation"],
-                    centers=heads["centers"],
+                    parts=out.get("parts"),
+                    rotation=out.get("rotation"),
+                    centers=out.get("centers"),
                     inside=inside,
                 )
             )

@@ -7,13 +7,28 @@ Typical fitter loop::
     fields = predictor.query(view, vertices)         # vertices (N, 3) torch, requires_grad=True
     loss = fields.udf_human.clamp(max=0.1).mean(); loss.backward()   # gradients reach the vertices
 
-The weights are frozen (no gradients to them); outputs are in the view's camera frame, metres, float32.
+The weights are frozen (no gradients to them); outputs are in the frame of the camera the view was
+encoded with, metres, float32.
 The arithmetic follows ``precision`` (default ``auto``: bfloat16 autocast where the CPU or GPU has native
 bfloat16, float32 elsewhere; ``chore_eval.model.precision``), read back from ``predictor.precision``.
+``query(view, points, heads=("udf",))`` evaluates only the named decoders (the
+others are None in the result): the UDF head alone costs about 40 % of all four.
+
+**Test views: pass the virtual camera.** The depth-aware network learnt a fixed relation between a
+body's size in the crop and its metric size at depth z0 (crops of the base side S = 1200·W/2048). At
+test time ``chore_eval.model.inputs.prepare_test_view`` zooms the crop to r·S so the person looks like a
+body of metric size at z0, and CHORE then queries the zoomed crop *as if it had side S*. So encode a
+test view with its virtual intrinsics, ``encode(view.image, view.K_eff, view.crop)`` (or, the same,
+``encode_prepared(view)``; equivalently ``encode(image, K, [cx, cy, S])``): the fields are then in
+CHORE's virtual frame, where ``project(p, K_eff)`` is the real image pixel of a point p and a metric body
+sits at z0. ``encode(image, K, zoomed_crop)`` would instead give an effective focal length f/r and
+stretch every reconstruction by r (0.6–1.5) sideways. Training items (never zoomed) are encoded with
+their own K and crop.
 """
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,7 +38,9 @@ import torch
 from chore_eval.model.checkpoint import model_from_checkpoint
 from chore_eval.model.config import ChoreConfig
 from chore_eval.model.data import network_tensor
+from chore_eval.model.decoders import ALL_HEADS, check_heads
 from chore_eval.model.encoder import EncodedImage
+from chore_eval.model.inputs import PreparedView
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.precision import PrecisionChoice, choose_precision, precision_autocast
 
@@ -41,16 +58,17 @@ class EncodedView:
 class PointFields:
     """Fields at N points (last stack). Points outside the crop have UDF ``outside_udf`` (5 m).
 
-    udf_human, udf_object (N,) metres; part_logits (N, 14); rotation (N, 3, 3); body_center (N, 3)
-    and object_offset (N, 3) metres; inside (N,) bool.
+    udf_human, udf_object (N,) metres (head ``udf``); part_logits (N, 14) (``parts``); rotation
+    (N, 3, 3) (``rotation``); body_center (N, 3) and object_offset (N, 3) metres (``centers``);
+    inside (N,) bool. The fields of a head that was not queried are None.
     """
 
-    udf_human: torch.Tensor
-    udf_object: torch.Tensor
-    part_logits: torch.Tensor
-    rotation: torch.Tensor
-    body_center: torch.Tensor
-    object_offset: torch.Tensor
+    udf_human: torch.Tensor | None
+    udf_object: torch.Tensor | None
+    part_logits: torch.Tensor | None
+    rotation: torch.Tensor | None
+    body_center: torch.Tensor | None
+    object_offset: torch.Tensor | None
     inside: torch.Tensor
 
 
@@ -97,7 +115,9 @@ class ChorePredictor:
 
     def encode(self, image: np.ndarray | torch.Tensor, K: np.ndarray, crop: np.ndarray) -> EncodedView:
         """Encode a (5, R, R) image (uint8 0..255 or float 0..1; resized to the network's resolution)
-        with its (3, 3) intrinsics and [cx, cy, side] crop."""
+        with the (3, 3) intrinsics and [cx, cy, side] crop that place points in it. For a test view from
+        ``prepare_test_view`` pass its ``K_eff`` (the module docstring says why), or use
+        :meth:`encode_prepared`."""
         img = network_tensor(image, self.resolution).to(self.device)
         with torch.no_grad(), self._autocast():
             features = self.model.encode(img[None])
@@ -105,12 +125,25 @@ class ChorePredictor:
             features, _as_tensor(K, self.device).reshape(1, 3, 3), _as_tensor(crop, self.device).reshape(1, 3)
         )
 
-    def query(self, view: EncodedView, points: torch.Tensor | np.ndarray, chunk: int = 65536) -> PointFields:
-        """Fields at (N, 3) camera-frame points; differentiable with respect to ``points``."""
+    def encode_prepared(self, view: PreparedView) -> EncodedView:
+        """Encode a test view from ``prepare_test_view`` in its virtual camera (``view.K_eff``)."""
+        return self.encode(view.image, view.K_eff, view.crop)
+
+    def query(
+        self,
+        view: EncodedView,
+        points: torch.Tensor | np.ndarray,
+        heads: Collection[str] | None = None,
+        chunk: int = 65536,
+    ) -> PointFields:
+        """Fields at (N, 3) points of the encoding camera's frame; differentiable with respect to
+        ``points``. ``heads`` (default all of ``udf``, ``parts``, ``rotation``, ``centers``) selects
+        the decoders evaluated; the fields of the others are None."""
         pts = points if isinstance(points, torch.Tensor) else torch.as_tensor(np.asarray(points))
         pts = pts.to(self.device, torch.float32)
         if pts.ndim != 2 or pts.shape[1] != 3:
             raise ValueError(f"points must be (N, 3), got {tuple(pts.shape)}")
+        names = ALL_HEADS if heads is None else check_heads(heads)
         parts = []
         for start in range(0, max(len(pts), 1), chunk):
             with self._autocast():
@@ -121,16 +154,22 @@ class ChorePredictor:
                     view.crop,
                     stacks="last",
                     mask_outside=True,
+                    heads=names,
                 )[0]
             parts.append(out)
-        cat = lambda name: torch.cat([getattr(o, name)[0] for o in parts])  # noqa: E731
-        udf, centers = cat("udf"), cat("centers")
+
+        def cat(name: str) -> torch.Tensor | None:
+            if getattr(parts[0], name) is None:
+                return None
+            return torch.cat([getattr(o, name)[0] for o in parts])
+
+        udf, centers, rotation = cat("udf"), cat("centers"), cat("rotation")
         return PointFields(
-            udf_human=udf[:, 0],
-            udf_object=udf[:, 1],
+            udf_human=None if udf is None else udf[:, 0],
+            udf_object=None if udf is None else udf[:, 1],
             part_logits=cat("parts"),
-            rotation=cat("rotation").reshape(-1, 3, 3),
-            body_center=centers[:, :3],
-            object_offset=centers[:, 3:],
+            rotation=None if rotation is None else rotation.reshape(-1, 3, 3),
+            body_center=None if centers is None else centers[:, :3],
+            object_offset=None if centers is None else centers[:, 3:],
             inside=cat("inside"),
         )

@@ -116,7 +116,7 @@ def neural_reconstruction(
     """Run the reconstruction on an encoded view (see the module docstring)."""
 
     def field(channel: str) -> UdfFunction:
-        return lambda p: getattr(predictor.query(view, p), channel)
+        return lambda p: getattr(predictor.query(view, p, heads=("udf",)), channel)
 
     kw = dict(
         count=count, initial=initial, box=box, threshold=threshold, steps=steps, device=predictor.device
