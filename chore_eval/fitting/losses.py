@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from scipy.spatial import cKDTree
 
 from chore_eval.geometry.distances import MeshQuery
@@ -20,6 +21,50 @@ def clamped_udf(udf: torch.Tensor, clamp: float) -> torch.Tensor:
     """mean_i min(udf_i, clamp) over (N,) predicted distances (metres): CHORE's data term; ()."""
     return udf.clamp(max=clamp).mean()
 
+
+# ---- human stage (FITTER.md §1.6) -------------------------------------------------------------------
+
+def part_term(logits: torch.Tensor, labels: torch.Tensor, reference_count: int = 6890) -> torch.Tensor:
+    """``reference_count``·mean cross-entropy of (N, 14) part logits against the (N,) vertex labels.
+
+    CHORE sums the cross-entropy over SMPL's 6 890 vertices; scaling the mean keeps its weight whatever
+    the number of vertices queried (a subset, or the free model's 13 718).
+    """
+    return reference_count * F.cross_entropy(logits, labels, reduction="mean")
+
+
+def keypoint_term(uv: torch.Tensor, keypoints: torch.Tensor, crop_side: float, min_conf: float = 0.3,
+                  reference: int = 512) -> torch.Tensor:
+    """CHORE's ``j2d``: mean over the 25 joints of c_j·‖(u_j − k_j)·reference/crop_side‖².
+
+    ``uv`` (25, 2) projected BODY_25 joints and ``keypoints`` (25, 3) OpenPose [u, v, confidence], both
+    real image pixels; confidences below ``min_conf`` count as 0. Residuals are measured in pixels of
+    the crop of side ``crop_side`` (the one cut from the image) resized to ``reference``, as CHORE's
+    512² network input.
+    """
+    conf = keypoints[:, 2] * (keypoints[:, 2] >= min_conf)
+    residual = (uv - keypoints[:, :2]) * (reference / crop_side)
+    return (conf * (residual * residual).sum(dim=-1)).mean()
+
+
+def depth_term(center_z: torch.Tensor, z_target: float) -> torch.Tensor:
+    """CHORE's ``smplz``: (z − z_target)² of the body's MidHip depth."""
+    return ((center_z - z_target) ** 2).reshape(())
+
+
+def pose_init_term(body_pose: torch.Tensor, body_pose0: torch.Tensor) -> torch.Tensor:
+    """CHORE's ``pinit``: Σ (θ − θ⁰)² over the 63 body-pose values (the hands are not optimised)."""
+    return ((body_pose - body_pose0) ** 2).sum()
+
+
+def gaussian_pose_prior(body_pose: torch.Tensor, mean: torch.Tensor, factor: torch.Tensor) -> torch.Tensor:
+    """‖(θ − μ)·L‖² of the 63 body-pose values under a Gaussian prior with mean μ (63,) and precision
+    factor L (63, 63) (IP-Net/CHORE layout ``th_Mahalanobis``). Only with a user-supplied file."""
+    d = (body_pose.reshape(-1) - mean) @ factor
+    return (d * d).sum()
+
+
+# ---- object stage (FITTER.md §1.8) ------------------------------------------------------------------
 
 def scale_prior(scale: torch.Tensor, target: float = 1.0) -> torch.Tensor:
     """mean (s − target)²: CHORE pulls the object scale toward 1, not toward its initial value; ()."""

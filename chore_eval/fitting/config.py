@@ -1,0 +1,304 @@
+"""The CHORE fitter's configuration: loss weights, stage schedules, release quirks, ablation switches.
+
+Every number defaults to CHORE's release (``recon/recon_fit_behave.py``, ``recon_fit_base.py``; the
+account is ``FITTER.md`` §1) unless its comment says otherwise. Three named profiles
+(:func:`fit_profile`):
+
+- ``release``: the release's step counts, vertex counts and quirks (GPU runs, fidelity checks);
+- ``fast`` (default): at most about 30 s per view on two CPU cores with the ``tiny`` network;
+- ``fast-paper``: ``fast`` cut further for the ``paper`` network (fewer body points and steps).
+
+The weights, clamps, thresholds and learning rates are the release's in all three. Steps are counted
+singly: the release's "outer iterations × 10 inner steps" become ``outer·10`` steps, and
+``accumulate_grad`` keeps its one ``zero_grad`` per 10 steps. All frozen dataclasses, so a
+configuration can be hashed, compared and written to ``k<view>.chore.json`` with :meth:`FitConfig.to_dict`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+#: Profiles accepted by :func:`fit_profile`.
+PROFILES = ("fast", "fast-paper", "release")
+#: Initialisations of the field estimates (``FitConfig.init``).
+INIT_MODES = ("rays", "neural")
+#: Early-stop rules (``HumanSchedule.early_stop``, ``ObjectSchedule.early_stop``).
+EARLY_STOP_RULES = ("release", "plateau", "none")
+ROTATION_INITS = ("field", "identity", "field-best4")
+TRANSLATION_INITS = ("field", "body", "mask-box")
+ROTATION_PARAMS = ("matrix", "delta")
+#: The release's inner steps per outer iteration (one ``zero_grad`` per block when accumulating).
+STEPS_PER_ITERATION = 10
+
+
+def _check(value: str, choices: tuple[str, ...], what: str) -> None:
+    if value not in choices:
+        raise ValueError(f"unknown {what} {value!r}; choose one of {', '.join(choices)}")
+
+
+@dataclass(frozen=True)
+class FitWeights:
+    """Loss weights, already squared as CHORE's ``get_loss_weights`` applies them (30² = 900, …).
+
+    ``mask`` is the release's weight for a silhouette summed over a 256² region of interest
+    (``mask_reference_resolution``); :meth:`mask_at` rescales it for another resolution so the term
+    keeps its size. ``pose_prior`` applies only with a user-supplied prior file; ``beta`` is defined
+    but never computed in the release (``nobeta=True``), hence 0.
+    """
+
+    df_h: float = 900.0
+    part: float = 0.0025
+    j2d: float = 0.09
+    smplz: float = 900.0
+    pinit: float = 25.0
+    pose_prior: float = 1e-5
+    beta: float = 0.0
+    object: float = 900.0
+    scale: float = 100.0
+    ocent: float = 225.0
+    mask: float = 9e-6
+    mask_reference_resolution: int = 256
+    trans: float = 100.0
+    contact: float = 900.0
+    collide: float = 9.0
+
+    def mask_at(self, resolution: int) -> float:
+        """The silhouette weight for a ``resolution``² render: ``mask·(256/resolution)²``."""
+        return self.mask * (self.mask_reference_resolution / resolution) ** 2
+
+
+@dataclass(frozen=True)
+class HumanSchedule:
+    """The human stage H1 (trans + betas[:2], lr 0.02), H2 (everything but the hands, lr 0.006, new
+    Adam) and H3 (H2's Adam continued, plus the 2D keypoint term).
+
+    ``body_points``: body vertices queried per step (None = all, the release; ``fast``: 1 500 drawn
+    once per stage, every part at least ``min_points_per_part``, the rest by surface area).
+    ``part_reference_vertices``: the part term is ``w·6890·mean CE``, so its weight stays CHORE's
+    (which sums over SMPL's 6 890 vertices) whatever the number of vertices queried or the topology.
+    ``j2d_reference``: keypoint residuals are measured in pixels of a crop resized to this side (CHORE's
+    512² network input). ``early_stop``: ``release`` (|ΔL|/L < ``release_tol``·L on the decayed total,
+    checked every step from H3 step ``release_start``), ``plateau`` (every 10 steps, the undecayed mean
+    of the last block against the one before; stop when the relative decrease is below ``plateau_tol``
+    ``plateau_patience`` times in a row, after ``plateau_min_fraction`` of H3), or ``none``.
+    """
+
+    global_steps: int = 10
+    pose_steps: int = 10
+    kpt_steps: int = 1510
+    lr_global: float = 0.02
+    lr_pose: float = 0.006
+    body_points: int | None = None
+    min_points_per_part: int = 60
+    udf_clamp: float = 0.1
+    kp_min_conf: float = 0.3
+    j2d_reference: int = 512
+    part_reference_vertices: int = 6890
+    early_stop: str = "release"
+    release_tol: float = 1e-3
+    # The release checks from outer iteration 0.25·150 + 2 on, i.e. from H3's step 380.
+    release_start: int = 380
+    plateau_tol: float = 1e-3
+    plateau_patience: int = 2
+    plateau_min_fraction: float = 0.4
+
+    def __post_init__(self) -> None:
+        _check(self.early_stop, EARLY_STOP_RULES, "human early-stop rule")
+        if min(self.global_steps, self.pose_steps, self.kpt_steps) < 0:
+            raise ValueError("human step counts must be non-negative")
+        if self.body_points is not None and self.body_points < 14 * self.min_points_per_part:
+            raise ValueError(
+                f"body_points {self.body_points} cannot give each of the 14 parts "
+                f"{self.min_points_per_part} points"
+            )
+
+    @property
+    def total_steps(self) -> int:
+        return self.global_steps + self.pose_steps + self.kpt_steps
+
+
+@dataclass(frozen=True)
+class ObjectSchedule:
+    """The object stage O1 (UDF + centre, R/t/s), O2 (silhouette, R/s/t, new Adam) and O3 (UDF, centre,
+    contacts and collision on t and s only, lr 0.002).
+
+    ``sil_resolution`` is the render side; ``sil_resolution_large`` (when set) replaces it for templates
+    of more than ``large_template_faces`` faces that are not closed (no back-face culling), see
+    :meth:`silhouette_resolution`. O3's ``release`` early stop is |ΔL|/L < ``release_tol``·L on the
+    decayed total, every step (the release's ``it > 25`` always holds there).
+    """
+
+    udf_steps: int = 200
+    sil_steps: int = 500
+    contact_steps: int = 1100
+    lr: float = 0.006
+    lr_contact: float = 0.002
+    object_points: int = 3000
+    udf_clamp: float = 0.8
+    contact_threshold: float = 0.08
+    sil_resolution: int = 256
+    sil_resolution_large: int | None = None
+    large_template_faces: int = 2000
+    sil_expand: float = 1.3
+    sil_sigma: float = 1.0
+    early_stop: str = "release"
+    release_tol: float = 1e-4
+    plateau_tol: float = 1e-3
+    plateau_patience: int = 2
+    plateau_min_fraction: float = 0.4
+
+    def __post_init__(self) -> None:
+        _check(self.early_stop, EARLY_STOP_RULES, "object early-stop rule")
+        if min(self.udf_steps, self.sil_steps, self.contact_steps) < 0:
+            raise ValueError("object step counts must be non-negative")
+        if self.object_points < 1:
+            raise ValueError("object_points must be positive")
+
+    def silhouette_resolution(self, num_faces: int, closed: bool) -> int:
+        """Render side for a template with ``num_faces`` faces (closed: back faces can be culled)."""
+        if self.sil_resolution_large is not None and num_faces > self.large_template_faces and not closed:
+            return self.sil_resolution_large
+        return self.sil_resolution
+
+
+@dataclass(frozen=True)
+class FitQuirks:
+    """The release's oddities (FITTER.md §1.13), each a switch. Defaults are the ``fast`` profile's;
+    :meth:`release` gives the release's values (``--chore-release-quirks``).
+
+    - ``accumulate_grad``: one ``zero_grad`` per 10 steps, so gradients accumulate (release: on; on in
+      every profile, it is part of the release's effective step size).
+    - ``uniform_decay_human`` / ``uniform_decay_object``: every term multiplied by 1/(1+d) per phase
+      (§1.9); under Adam an implicit learning-rate decay. ``fast`` turns it off in the human stage: with
+      250 instead of 1 530 steps it would cut the distance Adam travels to a third (FITTER.md §4 risk 2).
+    - ``drop_lower_betas``: the release optimises betas[2:] and then discards them (``copy_smpl_params``).
+    - ``scale_multiplies_init_t``: the release poses the object as s·(R·v + t), so its initial centre is
+      s0·(ĥ + ō); off: t0 = (ĥ + ō)/s0, the centre the fields predict.
+    - ``origin_at_center``: the release puts the body model's origin (not the mid-hip) at the predicted
+      centre; off: the mid-hip goes there.
+    - ``rotation_param``: ``matrix`` (a raw 3×3 projected to SO(3) by SVD at every step, the release) or
+      ``delta`` (R0·exp(ω)).
+    - ``svd_noise``: the release adds U[0, 1e-4) noise before each SVD projection (drawn from the run's
+      seeded generator here when > 0).
+    - ``all_heads``: evaluate all four decoders on every query, as the release does (same values, about
+      2.5× the cost); off: only the heads a term reads.
+    """
+
+    accumulate_grad: bool = True
+    uniform_decay_human: bool = False
+    uniform_decay_object: bool = True
+    drop_lower_betas: bool = False
+    scale_multiplies_init_t: bool = False
+    origin_at_center: bool = False
+    rotation_param: str = "matrix"
+    svd_noise: float = 0.0
+    all_heads: bool = False
+
+    def __post_init__(self) -> None:
+        _check(self.rotation_param, ROTATION_PARAMS, "rotation parametrisation")
+        if self.svd_noise < 0:
+            raise ValueError("svd_noise must be non-negative")
+
+    @classmethod
+    def release(cls) -> FitQuirks:
+        """Every quirk as the release has it."""
+        return cls(accumulate_grad=True, uniform_decay_human=True, uniform_decay_object=True,
+                   drop_lower_betas=True, scale_multiplies_init_t=True, origin_at_center=True,
+                   rotation_param="matrix", svd_noise=1e-4, all_heads=True)
+
+
+@dataclass(frozen=True)
+class FitAblation:
+    """The paper's ablation switches (FITTER.md §2): row d = ``rotation_init="identity"``, row e =
+    ``translation_init="body", ocent=False``, row f = ``contact=False``. ``field-best4`` (try the four
+    180° turns about the template's PCA axes, keep the lowest object + mask loss) and ``mask-box``
+    (translation from the projected template box) are options of this toolkit, not CHORE's."""
+
+    rotation_init: str = "field"
+    translation_init: str = "field"
+    ocent: bool = True
+    contact: bool = True
+    silhouette: bool = True
+
+    def __post_init__(self) -> None:
+        _check(self.rotation_init, ROTATION_INITS, "rotation initialisation")
+        _check(self.translation_init, TRANSLATION_INITS, "translation initialisation")
+
+
+@dataclass(frozen=True)
+class EstimateSchedule:
+    """How the field estimates (body centre, object offset, rotation field mean) are taken.
+
+    ``rays``: ``pixels`` mask pixels per target are lifted along the camera rays to ``depths`` depths in
+    z0 ± ``depth_half_range`` (direct-perspective: ``direct_depths`` depths in ``direct_range``), the
+    best depth per ray kept when its UDF is below ``ray_keep``; those points are projected onto the zero
+    level in ``steps`` steps and kept below ``threshold`` (at least the ``min_points`` lowest). A mask
+    of fewer than ``min_mask_pixels`` pixels is replaced by the union of both masks.
+    ``neural``: the release's generator (:func:`chore_eval.model.reconstruction.surface_points`) with
+    ``neural_points`` points per target from ``neural_initial`` seeds, ``neural_steps`` steps.
+    """
+
+    pixels: int = 1500
+    depths: int = 11
+    depth_half_range: float = 0.5
+    direct_depths: int = 24
+    direct_range: tuple[float, float] = (1.0, 4.5)
+    ray_keep: float = 0.05
+    steps: int = 5
+    threshold: float = 0.004
+    min_points: int = 100
+    min_mask_pixels: int = 50
+    neural_points: int = 5000
+    neural_initial: int = 30000
+    neural_steps: int = 10
+
+
+@dataclass(frozen=True)
+class FitConfig:
+    """A complete fitter configuration (one per run; written to every ``k<view>.chore.json``)."""
+
+    name: str = "fast"
+    weights: FitWeights = field(default_factory=FitWeights)
+    human: HumanSchedule = field(default_factory=HumanSchedule)
+    obj: ObjectSchedule = field(default_factory=ObjectSchedule)
+    quirks: FitQuirks = field(default_factory=FitQuirks)
+    ablation: FitAblation = field(default_factory=FitAblation)
+    init: str = "rays"
+    estimates: EstimateSchedule = field(default_factory=EstimateSchedule)
+    z0: float = 2.2
+    pose_prior_file: str | None = None
+
+    def __post_init__(self) -> None:
+        _check(self.init, INIT_MODES, "initialisation")
+
+    def replace(self, **sections: Any) -> FitConfig:
+        """A copy with fields changed; dict values update a section, e.g.
+        ``replace(human={"kpt_steps": 100}, ablation={"contact": False}, init="neural")``."""
+        updates = {}
+        for name, value in sections.items():
+            current = getattr(self, name)
+            if isinstance(value, dict) and dataclasses.is_dataclass(current):
+                value = dataclasses.replace(current, **value)
+            updates[name] = value
+        return dataclasses.replace(self, **updates)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready nested dict of every field."""
+        return dataclasses.asdict(self)
+
+
+def fit_profile(name: str = "fast") -> FitConfig:
+    """The named profile (FITTER.md §4 "Profiles"): ``fast`` (default), ``fast-paper`` or ``release``."""
+    _check(name, PROFILES, "fitter profile")
+    if name == "release":
+        return FitConfig(name="release", human=HumanSchedule(), obj=ObjectSchedule(),
+                         quirks=FitQuirks.release(), init="neural")
+    human = HumanSchedule(kpt_steps=230, body_points=1500, early_stop="plateau")
+    obj = ObjectSchedule(udf_steps=100, sil_steps=150, contact_steps=150, object_points=1000,
+                         sil_resolution=128, sil_resolution_large=96)
+    if name == "fast-paper":
+        human = dataclasses.replace(human, kpt_steps=180, body_points=1000)
+        obj = dataclasses.replace(obj, contact_steps=100, sil_resolution_large=None)
+    return FitConfig(name=name, human=human, obj=obj, quirks=FitQuirks(), init="rays")

@@ -1,0 +1,199 @@
+"""The human stage (FITTER.md §1.6, §3.4.4): the body model fitted to the predicted human UDF and parts,
+the 2D keypoints, the body-centre depth and the FrankMocap pose, in three phases.
+
+- H1: Adam(trans, betas[:2]) at lr 0.02;
+- H2: a new Adam(trans, global orientation, body pose, betas[:2], betas[2:]) at lr 0.006;
+- H3: H2's Adam continued, plus the keypoint term, with an early stop.
+
+Terms: ``900·mean min(f_h, 0.1)`` and ``0.0025·6890·mean CE`` at a vertex subset (all vertices in the
+release, 1 500 stratified per part in ``fast``), ``900·(MidHip z − z_target)²``,
+``25·Σ(θ_body − θ⁰)²``, in H3 ``0.09·j2d``, and an optional user pose prior. Hands stay flat and are not
+optimised (as in the release, whose hand prior is therefore a no-op). All in the fit frame.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from chore_eval.body.skeleton import body_center as joints_body_center
+from chore_eval.fitting.camera import FitCamera, project_uv
+from chore_eval.fitting.config import FitConfig
+from chore_eval.fitting.fields import ALL_HEADS, FieldQuery
+from chore_eval.fitting.init import HumanInit
+from chore_eval.fitting.losses import (
+    clamped_udf,
+    depth_term,
+    gaussian_pose_prior,
+    keypoint_term,
+    part_term,
+    pose_init_term,
+)
+from chore_eval.fitting.optim import EarlyStop, PhaseResult, release_decay, run_phase
+from chore_eval.geometry.sampling import face_areas
+
+NUM_PARTS = 14
+
+
+@dataclass
+class HumanFit:
+    """The fitted body (fit frame, metres).
+
+    ``pose`` (P,) in the model's layout, ``betas`` (L,), ``trans`` (3,) — the parameters written out
+    (with ``drop_lower_betas`` betas[2:] are FrankMocap's again); ``vertices`` (V, 3) and ``joints``
+    (J, 3) posed from exactly those; ``body_center`` (3,) their mid-hip; ``height_ratio`` the y-extent
+    after / before the stage, measured on the optimised parameters (CHORE's object scale init);
+    ``phases`` H1–H3; ``body_points`` the vertices queried per step.
+    """
+
+    pose: np.ndarray
+    betas: np.ndarray
+    trans: np.ndarray
+    vertices: np.ndarray
+    joints: np.ndarray
+    body_center: np.ndarray
+    height_ratio: float
+    phases: dict[str, PhaseResult] = field(default_factory=dict)
+    body_points: int = 0
+
+    @property
+    def steps(self) -> int:
+        return sum(p.steps for p in self.phases.values())
+
+    @property
+    def early_stop(self) -> bool:
+        return any(p.early_stop for p in self.phases.values())
+
+
+def vertex_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(V,) a third of the area of the faces around each vertex (square metres)."""
+    areas = np.zeros(len(vertices))
+    np.add.at(areas, np.asarray(faces).reshape(-1), np.repeat(face_areas(vertices, faces) / 3.0, 3))
+    return areas
+
+
+def stratified_vertices(part_labels: np.ndarray, areas: np.ndarray, count: int | None, min_per_part: int,
+                        rng: np.random.Generator) -> np.ndarray:
+    """Sorted vertex ids of a subset of ``count`` vertices (all when None or ≥ V): every part gets
+    ``min_per_part`` (or all it has), the rest is drawn by vertex area without replacement."""
+    labels = np.asarray(part_labels)
+    n = len(labels)
+    if count is None or count >= n:
+        return np.arange(n)
+    weights = np.maximum(np.asarray(areas, dtype=np.float64), 1e-12)
+    chosen = np.zeros(n, dtype=bool)
+    for part in np.unique(labels):
+        ids = np.flatnonzero(labels == part)
+        take = min(min_per_part, len(ids))
+        chosen[rng.choice(ids, size=take, replace=False, p=weights[ids] / weights[ids].sum())] = True
+    rest = np.flatnonzero(~chosen)
+    extra = count - int(chosen.sum())
+    if extra > 0:
+        chosen[rng.choice(rest, size=extra, replace=False, p=weights[rest] / weights[rest].sum())] = True
+    return np.flatnonzero(chosen)
+
+
+def _early_stop(config: FitConfig) -> EarlyStop:
+    h = config.human
+    if h.early_stop == "release":
+        return EarlyStop("release", tol=h.release_tol, start=h.release_start)
+    if h.early_stop == "plateau":
+        return EarlyStop("plateau", tol=h.plateau_tol, patience=h.plateau_patience,
+                         min_steps=math.ceil(h.plateau_min_fraction * h.kpt_steps))
+    return EarlyStop("none")
+
+
+def _height(vertices: torch.Tensor) -> float:
+    y = vertices[..., 1]
+    return float(y.max() - y.min())
+
+
+def fit_human(fields: FieldQuery, camera: FitCamera, model, init: HumanInit, openpose: np.ndarray | None,
+              config: FitConfig, rng: np.random.Generator, z_target: float,
+              pose_prior: tuple[np.ndarray, np.ndarray] | None = None) -> HumanFit:
+    """Fit the body model ``model`` from ``init`` (see the module docstring).
+
+    ``openpose`` (25, 3) real-image keypoints (None: no keypoint term); ``z_target`` the MidHip depth of
+    the ``smplz`` term (z0, or the predicted depth for the direct variant); ``pose_prior`` (mean (63,),
+    factor (63, 63)) a user-supplied Gaussian. ``rng`` draws the vertex subset.
+    """
+    w, h, q = config.weights, config.human, config.quirks
+    dtype = torch.float32
+    pose = torch.as_tensor(init.pose, dtype=dtype)[None]
+    betas = torch.as_tensor(init.betas, dtype=dtype)[None]
+    trans = torch.as_tensor(init.trans, dtype=dtype).reshape(1, 3).clone().requires_grad_(True)
+    global_pose = pose[:, :3].clone().requires_grad_(True)
+    body_pose = pose[:, 3:66].clone().requires_grad_(True)
+    hands = pose[:, 66:].clone()
+    top_betas = betas[:, :2].clone().requires_grad_(True)
+    other_betas = betas[:, 2:].clone().requires_grad_(True)
+    pose0 = torch.as_tensor(init.pose0, dtype=dtype)[None]
+
+    labels_all = np.asarray(model.part_labels)
+    subset = stratified_vertices(labels_all, vertex_areas(model.template, model.faces), h.body_points,
+                                 h.min_points_per_part, rng)
+    subset_t = torch.as_tensor(subset)
+    labels = torch.as_tensor(labels_all[subset], dtype=torch.long)
+    heads = ALL_HEADS if q.all_heads else ("udf", "parts")
+    keypoints = None if openpose is None else torch.as_tensor(np.asarray(openpose), dtype=dtype)
+    prior = None if pose_prior is None else tuple(torch.as_tensor(a, dtype=dtype) for a in pose_prior)
+
+    def posed():
+        out = model(pose=torch.cat([global_pose, body_pose, hands], dim=1),
+                    betas=torch.cat([top_betas, other_betas], dim=1), trans=trans)
+        return out.vertices[0], out.joints[0]
+
+    def terms_for(phase: str):
+        def terms(_k: int) -> dict[str, torch.Tensor]:
+            vertices, joints = posed()
+            f = fields(vertices[subset_t], heads)
+            kp = model.body25(vertices, joints)
+            out = {
+                "df_h": w.df_h * clamped_udf(f.udf_human, h.udf_clamp),
+                "part": w.part * part_term(f.part_logits, labels, h.part_reference_vertices),
+                "smplz": w.smplz * depth_term(kp[8, 2], z_target),
+                "pinit": w.pinit * pose_init_term(body_pose, pose0),
+            }
+            if prior is not None:
+                out["pose"] = w.pose_prior * gaussian_pose_prior(body_pose, *prior)
+            if phase == "H3" and keypoints is not None:
+                out["j2d"] = w.j2d * keypoint_term(project_uv(camera, kp), keypoints, camera.crop_side,
+                                                   h.kp_min_conf, h.j2d_reference)
+            return out
+        return terms
+
+    def decay(phase: str):
+        return release_decay(phase) if q.uniform_decay_human else None
+
+    with torch.no_grad():
+        height0 = _height(posed()[0])
+    phases: dict[str, PhaseResult] = {}
+    for p in (global_pose, body_pose, other_betas):
+        p.requires_grad_(False)
+    adam = torch.optim.Adam([top_betas, trans], lr=h.lr_global)
+    phases["H1"] = run_phase("H1", adam, h.global_steps, terms_for("H1"), accumulate=q.accumulate_grad,
+                             decay=decay("H1"))
+    for p in (global_pose, body_pose, other_betas):
+        p.requires_grad_(True)
+    adam = torch.optim.Adam([trans, global_pose, body_pose, top_betas, other_betas], lr=h.lr_pose,
+                            betas=(0.9, 0.999))
+    phases["H2"] = run_phase("H2", adam, h.pose_steps, terms_for("H2"), accumulate=q.accumulate_grad,
+                             decay=decay("H2"))
+    phases["H3"] = run_phase("H3", adam, h.kpt_steps, terms_for("H3"), accumulate=q.accumulate_grad,
+                             decay=decay("H3"), early_stop=_early_stop(config))
+
+    with torch.no_grad():
+        height_ratio = _height(posed()[0]) / height0
+        if q.drop_lower_betas:
+            other_betas.copy_(betas[:, 2:])
+        vertices, joints = posed()
+    out_pose = torch.cat([global_pose, body_pose, hands], dim=1)[0].detach().numpy().astype(np.float64)
+    out_betas = torch.cat([top_betas, other_betas], dim=1)[0].detach().numpy().astype(np.float64)
+    joints_np = joints.detach().numpy().astype(np.float64)
+    return HumanFit(pose=out_pose, betas=out_betas, trans=trans[0].detach().numpy().astype(np.float64),
+                    vertices=vertices.detach().numpy().astype(np.float64), joints=joints_np,
+                    body_center=np.asarray(joints_body_center(joints_np)), height_ratio=height_ratio,
+                    phases=phases, body_points=len(subset))
