@@ -28,7 +28,7 @@ from chore_eval.fitting.camera import FitCamera
 from chore_eval.fitting.config import EstimateSchedule, FitConfig
 from chore_eval.fitting.fields import FieldQuery
 from chore_eval.geometry.camera import backproject
-from chore_eval.geometry.rotations import project_to_so3
+from chore_eval.geometry.rotations import project_to_so3, rotation_from_pca_axes
 from chore_eval.geometry.sampling import sample_surface
 from chore_eval.model.reconstruction import DEFAULT_BOX, project_to_zero_level, surface_points
 
@@ -270,17 +270,16 @@ def rotation_init(rotation_mean: np.ndarray, template_axes: np.ndarray, target: 
     if mode == "identity":
         return np.eye(3)
     B = np.asarray(rotation_mean, dtype=np.float64).reshape(3, 3)
-    if target == "pca":
-        M = B.T @ np.asarray(template_axes, dtype=np.float64).reshape(3, 3)
-    elif target == "matrix":
-        M = B
-    else:
-        raise ValueError(f"unknown rotation target {target!r}; choose pca or matrix")
-    if noise > 0:
-        M = M + noise * (rng or np.random.default_rng(0)).uniform(size=(3, 3))
-    if not np.all(np.isfinite(M)):
+    if not np.all(np.isfinite(B)):
         raise FitInputError("the rotation field's mean is not finite (no object points?)")
-    return project_to_so3(M)
+    if target not in ("pca", "matrix"):
+        raise ValueError(f"unknown rotation target {target!r}; choose pca or matrix")
+    if noise > 0:  # the release's decopose_axis: noise on the matrix before the SVD
+        M = B.T @ np.asarray(template_axes, dtype=np.float64).reshape(3, 3) if target == "pca" else B
+        return project_to_so3(M + noise * (rng or np.random.default_rng(0)).uniform(size=(3, 3)))
+    if target == "pca":
+        return rotation_from_pca_axes(B, template_axes)
+    return project_to_so3(B)
 
 
 def rotation_candidates(R0: np.ndarray, template_axes: np.ndarray) -> np.ndarray:
