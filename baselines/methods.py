@@ -1,6 +1,7 @@
 """``chore-eval run --method phosa|naive``: the PHOSA-style baseline and the naive floor, per view.
 
-Registered through :data:`METHODS` (picked up by :mod:`chore_eval.reports.methods`). Each run reads the
+Registered as :data:`PHOSA` and :data:`NAIVE` in the ``chore_eval.methods`` entry-point group
+(``pyproject.toml``; found by :func:`chore_eval.reports.methods.available_methods`). Each run reads the
 view's inputs (person and object masks, OpenPose keypoints, the FrankMocap pose and shape, the view's
 colour intrinsics and the category's template), calls the pure code in :mod:`baselines.phosa` and returns
 the prediction, which the runner writes in the layout ``chore-eval score`` reads. A view whose prediction
@@ -205,10 +206,7 @@ def add_phosa_arguments(parser: argparse.ArgumentParser) -> None:
                         help="recompute views whose prediction files exist (default: resume, keep them)")
 
 
-METHODS = {
-    "phosa": MethodSpec(run=run_phosa, help="PHOSA-style heuristic baseline (object + human, CPU)",
-                        add_arguments=add_phosa_arguments),
-    "naive": MethodSpec(run=run_naive,
-                        help="floor: identity-rotation object at the mask box, placed mocap human",
-                        add_arguments=add_phosa_arguments),
-}
+PHOSA = MethodSpec(run=run_phosa, help="PHOSA-style heuristic baseline (object + human, CPU)",
+                   add_arguments=add_phosa_arguments)
+NAIVE = MethodSpec(run=run_naive, help="floor: identity-rotation object at the mask box, placed mocap human",
+                   add_arguments=add_phosa_arguments)

@@ -37,11 +37,11 @@ from chore_eval.geometry.camera import (
     transform_points,
 )
 from chore_eval.geometry.rotations import axis_angle_to_matrix
+from chore_eval.model.variants import DEPTH_AWARE, apply_transform, variant_transform
 from preprocessing.labels import point_targets
 from preprocessing.pipeline import prepare_dataset
 from preprocessing.prepare import ItemTask, PrepConfig, load_view_inputs, prepare_item
 from preprocessing.queries import concatenate_meshes, item_rng, sample_query_points
-from preprocessing.scaling import DEPTH_AWARE, apply_transform, variant_transform
 from preprocessing.targets import QuerySettings
 
 SEQUENCE = "Date01_Sub01_boxsmall"

@@ -6,8 +6,10 @@
 4. ``chore-eval score`` per method and ``chore-eval report``: tables and plots in ``reports/demo/``.
 
 Data goes to ``work-data/demo/`` (git-ignored); the report is committed so the README can show it.
-Each stage is a console script's ``main`` called with its argument list, so the demo runs exactly the
-commands the README documents (printed before each stage). Finished stages are skipped on a re-run.
+Each stage is a console script's ``main`` (found by its command name in the toolkit's entry points, so
+the library does not import the ``preprocessing`` package it runs) called with its argument list: the
+demo runs exactly the commands the README documents (printed before each stage). Finished stages are
+skipped on a re-run.
 """
 
 from __future__ import annotations
@@ -18,19 +20,25 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from chore_eval.cli import eval as eval_cli
-from chore_eval.cli import synth as synth_cli
+from chore_eval.common.plugins import CONSOLE_SCRIPTS, group_entry_points
 from chore_eval.reports.methods import available_methods
-from preprocessing import cli as prep_cli
 
 #: Human-only methods are scored with body-only Procrustes (the paper's Table 2); the others with the
 #: paper's combined protocol.
 HUMAN_ONLY_METHODS = ("mocap",)
 
 
-def _stage(title: str, main: Callable[[Sequence[str]], int], program: str, argv: list[str]) -> None:
+def command(program: str) -> Callable[[Sequence[str]], int]:
+    """The ``main`` of the toolkit's console script ``program`` (e.g. ``chore-prep``)."""
+    for ep in group_entry_points(CONSOLE_SCRIPTS):
+        if ep.name == program:
+            return ep.load()
+    raise SystemExit(f"demo: no console script {program!r}: is the toolkit installed (pip install -e .)?")
+
+
+def _stage(title: str, program: str, argv: list[str]) -> None:
     print(f"\n== {title}\n$ {program} {shlex.join(argv)}", flush=True)
-    status = main(argv)
+    status = command(program)(argv)
     if status:
         raise SystemExit(f"demo: stage '{title}' failed with exit status {status}")
 
@@ -40,22 +48,22 @@ def run_demo(work: Path, reports: Path, sequences: int, frames: int, seed: int, 
     data, prep, preds, scores = work / "behave", work / "prep", work / "predictions", work / "scores"
     jobs = [] if workers is None else ["--workers", str(workers)]
     if not (data / "split.json").is_file():
-        _stage("synthesise a BEHAVE-format dataset", synth_cli.main, "chore-synth",
+        _stage("synthesise a BEHAVE-format dataset", "chore-synth",
                [str(data), "--sequences", str(sequences), "--frames", str(frames), "--seed", str(seed),
                 *jobs])
-    _stage("validate it", prep_cli.main, "chore-prep", [str(data), "--dry-run"])
-    _stage("preprocess the training items (depth-aware)", prep_cli.main, "chore-prep",
+    _stage("validate it", "chore-prep", [str(data), "--dry-run"])
+    _stage("preprocess the training items (depth-aware)", "chore-prep",
            [str(data), "-o", str(prep), "--seed", str(seed), *jobs])
     score_dirs = []
     for method in available_methods():
-        _stage(f"run {method} on the test split", eval_cli.main, "chore-eval",
+        _stage(f"run {method} on the test split", "chore-eval",
                ["run", "--method", method, str(data), "-o", str(preds / method), "--seed", str(seed), *jobs])
         protocol = "body-only" if method in HUMAN_ONLY_METHODS else "chore-paper"
-        _stage(f"score {method}", eval_cli.main, "chore-eval",
+        _stage(f"score {method}", "chore-eval",
                ["score", str(preds / method), "--gt", str(data), "--protocol", protocol, "--method", method,
                 "-o", str(scores / method), *jobs])
         score_dirs.append(str(scores / method))
-    _stage("combine the reports", eval_cli.main, "chore-eval", ["report", *score_dirs, "-o", str(reports)])
+    _stage("combine the reports", "chore-eval", ["report", *score_dirs, "-o", str(reports)])
     print(f"\ndemo: report written to {reports / 'report.md'}")
 
 

@@ -22,8 +22,9 @@ from typing import NoReturn
 
 from chore_eval.behave import BehaveFormatError, NotBehaveRootError
 from chore_eval.common.parallel import default_workers
+from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE, VARIANTS
 
-VARIANTS = ("depth-aware", "direct-perspective", "weak-perspective", "all")
+VARIANT_CHOICES = (*VARIANTS, "all")
 #: Appended to the dataset folder's name to make the default output folder.
 DEFAULT_OUT_SUFFIX = "-chore-prep"
 
@@ -95,12 +96,13 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--kinects", type=_kinect_list, default=None, metavar="IDS",
                         help="comma-separated Kinect views to use, e.g. 0,1,2,3 (default: each "
                              "sequence's own list from info.json)")
-    parser.add_argument("--variant", choices=VARIANTS, default="depth-aware",
+    parser.add_argument("--variant", choices=VARIANT_CHOICES, default=DEPTH_AWARE,
                         help="how GT meshes are placed: depth-aware scaling to --z0 (the paper's), "
                              "direct-perspective (unchanged), weak-perspective (translated to --z0), or "
                              "all three (default: depth-aware)")
-    parser.add_argument("--z0", type=_positive(float), default=2.2, metavar="METRES",
-                        help="depth of the body centre after depth-aware scaling, in metres (default 2.2)")
+    parser.add_argument("--z0", type=_positive(float), default=DEFAULT_Z0, metavar="METRES",
+                        help="depth of the body centre after depth-aware scaling, in metres "
+                             f"(default {DEFAULT_Z0:g})")
     parser.add_argument("--points", type=_point_counts, default=(10000, 49000, 50000), metavar="N1,N2,N3",
                         help="query points per item for the noise sigmas 0.08, 0.02, 0.003 m "
                              "(default 10000,49000,50000)")

@@ -22,12 +22,12 @@ from chore_eval.behave import BehaveFormatError, BehaveRoot, NotBehaveRootError,
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.parallel import default_workers, parallel_map
 from chore_eval.common.provenance import write_provenance
+from chore_eval.model.items import read_splits
+from chore_eval.model.variants import DEFAULT_Z0, parse_variants
 from preprocessing import prepare
-from preprocessing.items import read_splits
 from preprocessing.manifest import read_manifest, row_key, write_manifest
 from preprocessing.prepare import KEPT_REASON, RECOMPUTED_PREFIX, ItemTask, PrepConfig, prepare_item
 from preprocessing.queries import DEFAULT_SIGMAS
-from preprocessing.scaling import DEFAULT_Z0, parse_variants
 from preprocessing.targets import QuerySettings, parse_counts
 
 MANIFEST_EVERY_S = 10.0

@@ -1,7 +1,7 @@
 """One item (frame × view) of chore-prep: read the BEHAVE files, compute every variant, write the npz.
 
 This module is the I/O boundary around the pure computation of :mod:`preprocessing.targets`,
-:mod:`preprocessing.crop` and :mod:`preprocessing.scaling`. :func:`prepare_item` is what the process
+:mod:`chore_eval.model.crop` and :mod:`chore_eval.model.variants`. :func:`prepare_item` is what the process
 pool runs; it never raises for a bad item but returns manifest rows saying what happened.
 """
 
@@ -26,8 +26,8 @@ from chore_eval.behave import (
 )
 from chore_eval.geometry.camera import scale_intrinsics
 from chore_eval.geometry.rotations import axis_angle_to_matrix
-from preprocessing.crop import CROP_SIDE_AT_2048, network_input, training_crop
-from preprocessing.items import (
+from chore_eval.model.crop import CROP_SIDE_AT_2048, network_input, training_crop
+from chore_eval.model.items import (
     ITEM_FORMAT_VERSION,
     ItemFormatError,
     ItemVersionError,
@@ -35,15 +35,15 @@ from preprocessing.items import (
     load_item,
     write_item,
 )
-from preprocessing.labels import object_rotation_in_view
-from preprocessing.queries import item_rng
-from preprocessing.scaling import (
+from chore_eval.model.variants import (
     DEFAULT_SCALE_RANGE,
     DEFAULT_Z0,
     VARIANTS,
     depth_aware_scale,
     scale_skip_reason,
 )
+from preprocessing.labels import object_rotation_in_view
+from preprocessing.queries import item_rng
 from preprocessing.targets import QuerySettings, ViewGeometry, variant_targets
 
 #: GT meshes and the fits' poses must agree to this (metres), else the item fails.

@@ -7,7 +7,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from preprocessing.labels import object_offset, pca_axes, point_targets
+from chore_eval.geometry.pca import pca_axes
+from chore_eval.model.variants import DEFAULT_Z0, apply_transform, variant_transform
+from preprocessing.labels import object_offset, point_targets
 from preprocessing.queries import (
     DEFAULT_BOX,
     DEFAULT_COUNTS,
@@ -16,7 +18,6 @@ from preprocessing.queries import (
     concatenate_meshes,
     sample_query_points,
 )
-from preprocessing.scaling import DEFAULT_Z0, apply_transform, variant_transform
 
 
 @dataclass(frozen=True)

@@ -8,11 +8,11 @@ import torch
 
 from chore_eval.body.skeleton import PART_NAMES
 from chore_eval.geometry.camera import kinect_color_intrinsics
+from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.rotations import random_rotations
 from chore_eval.model.augment import mirror_pca_axes, mirror_rotation, mirror_sample, part_flip_permutation
 from chore_eval.model.data import ItemError, ItemSet, find_items
 from chore_eval.model.sampling import crop_grid, sample_features
-from preprocessing.labels import pca_axes
 from tests.test_model_fixture import micro_config, micro_prep  # noqa: F401
 
 MIRROR = np.diag([-1.0, 1.0, 1.0])

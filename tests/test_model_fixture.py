@@ -18,7 +18,7 @@ from chore_eval.common.atomic import write_text_atomic
 from chore_eval.geometry.camera import kinect_color_intrinsics, project
 from chore_eval.geometry.rotations import random_rotations
 from chore_eval.model.config import ChoreConfig, tiny_config
-from preprocessing.items import item_path, write_item
+from chore_eval.model.items import item_path, write_item
 
 SIGMAS = np.array([0.08, 0.02, 0.003])
 

@@ -5,13 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from chore_eval.geometry.pca import pca_axes, pca_sign_rule
 from chore_eval.geometry.rotations import (
     axis_angle_to_matrix,
     random_rotations,
     rotation_angle_deg,
     rotation_from_pca_axes,
 )
-from preprocessing.labels import pca_axes, pca_sign_rule
 
 
 def _asymmetric_template(seed: int = 0) -> np.ndarray:

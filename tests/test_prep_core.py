@@ -8,9 +8,10 @@ import trimesh
 from trimesh.triangles import closest_point
 
 from chore_eval.geometry.camera import kinect_color_intrinsics, project
+from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.rotations import axis_angle_to_matrix
-from preprocessing.crop import network_input, to_crop_pixels, training_crop
-from preprocessing.items import (
+from chore_eval.model.crop import network_input, to_crop_pixels, training_crop
+from chore_eval.model.items import (
     ITEM_FORMAT_VERSION,
     ITEM_KEYS,
     ItemFormatError,
@@ -21,9 +22,7 @@ from preprocessing.items import (
     load_item,
     write_item,
 )
-from preprocessing.labels import nearest_vertex_labels, object_rotation_in_view, pca_axes, unsigned_distances
-from preprocessing.queries import item_rng, sample_query_points, uniform_count
-from preprocessing.scaling import (
+from chore_eval.model.variants import (
     DEPTH_AWARE,
     DIRECT_PERSPECTIVE,
     VARIANTS,
@@ -32,6 +31,8 @@ from preprocessing.scaling import (
     scale_skip_reason,
     variant_transform,
 )
+from preprocessing.labels import nearest_vertex_labels, object_rotation_in_view, unsigned_distances
+from preprocessing.queries import item_rng, sample_query_points, uniform_count
 from preprocessing.targets import QuerySettings, ViewGeometry, parse_counts, variant_targets
 
 

@@ -26,12 +26,12 @@ from chore_eval.behave import pose_object
 from chore_eval.behave import writer as bw
 from chore_eval.geometry.camera import invert_rigid, kinect_color_intrinsics, project, transform_points
 from chore_eval.geometry.rotations import axis_angle_to_matrix
+from chore_eval.model.items import ITEM_KEYS, item_path, iter_items, list_items, load_item
+from chore_eval.model.variants import DEPTH_AWARE, DIRECT_PERSPECTIVE, VARIANTS, WEAK_PERSPECTIVE
 from preprocessing import prepare
-from preprocessing.items import ITEM_KEYS, item_path, iter_items, list_items, load_item
 from preprocessing.manifest import MANIFEST_COLUMNS, read_manifest
 from preprocessing.pipeline import PrepInputError, prepare_dataset
 from preprocessing.prepare import PrepConfig
-from preprocessing.scaling import DEPTH_AWARE, DIRECT_PERSPECTIVE, VARIANTS, WEAK_PERSPECTIVE
 from preprocessing.targets import QuerySettings
 
 SIZE = (256, 192)
@@ -474,7 +474,7 @@ def test_resume_after_killing_a_real_run(tmp_path):
 def test_synthetic_tree_end_to_end(synth_root, tmp_path):
     """The generator's tree (free body model, procedural objects, ray-cast masks): every inventory item
     is prepared or skipped with a reason, and the stored points line up with the rendered masks."""
-    from preprocessing.crop import to_crop_pixels
+    from chore_eval.model.crop import to_crop_pixels
     from preprocessing.inventory import build_inventory
 
     out = tmp_path / "prep"

@@ -19,6 +19,7 @@ from chore_eval.body.model import BodyModel, BodyModelData, BodyOutput
 from chore_eval.body.parts import part_labels_from_weights
 from chore_eval.body.skeleton import (
     EVALUATION_JOINT_IDS,
+    NUM_PARTS,
     PART_FLIP_PAIRS,
     PART_NAMES,
     SMPL_JOINT_NAMES,
@@ -43,6 +44,7 @@ __all__ = [
     "BodyOutput",
     "BODY25_NAMES",
     "EVALUATION_JOINT_IDS",
+    "NUM_PARTS",
     "PART_FLIP_PAIRS",
     "PART_NAMES",
     "SMPLH_JOINT_NAMES",

@@ -103,6 +103,8 @@ PART_NAMES: tuple[str, ...] = (
     "upper_left_leg",
     "upper_right_leg",
 )
+#: CHORE's 14 body parts (the part head's classes, the labels of a prepared item).
+NUM_PARTS = len(PART_NAMES)
 PART_FLIP_PAIRS: tuple[tuple[int, int], ...] = ((1, 6), (2, 7), (3, 8), (4, 9), (5, 10), (12, 13))
 
 # The joint that moves a vertex decides its part. CHORE's "forearm" is the hand and wrist, its

@@ -16,15 +16,10 @@ from pathlib import Path
 import torch
 
 from chore_eval.model.checkpoint import CheckpointError
-from chore_eval.model.config import (
-    PRECISIONS,
-    VARIANT_PROJECTION,
-    ChoreConfig,
-    config_from_dict,
-    named_config,
-)
+from chore_eval.model.config import PRECISIONS, ChoreConfig, config_from_dict, named_config
 from chore_eval.model.data import ItemError
 from chore_eval.model.train import TrainingError, TrainOptions, train
+from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -55,8 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--variant",
-        default="depth-aware",
-        choices=sorted(VARIANT_PROJECTION),
+        default=DEPTH_AWARE,
+        choices=sorted(VARIANTS),
         help="preprocessing variant to train on (weak-perspective uses the orthographic "
         "projection); default: depth-aware",
     )

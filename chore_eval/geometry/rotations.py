@@ -34,7 +34,7 @@ def rotation_from_pca_axes(predicted_axes: np.ndarray, template_axes: np.ndarray
 
     ``predicted_axes`` B̄ (..., 3, 3): the posed object's axes (e.g. the mean predicted rotation field
     over near-object points); ``template_axes`` A (3, 3) or (..., 3, 3): the centred template's axes,
-    both with ``preprocessing.labels.pca_axes``'s data-based sign rule. With exact axes B̄ = A·Rᵀ this
+    both with :func:`chore_eval.geometry.pca.pca_axes`' data-based sign rule. With exact axes B̄ = A·Rᵀ this
     returns R exactly. CHORE's ``init_object_orientation`` computes SO3(pinv(A)·B̄) on row vectors, the
     transpose of this; SO3 is the closest rotation with the determinant fix (CHORE's ``project_so3``
     since 2023-06, without the 1e-4 noise of ``decopose_axis``, which only breaks SVD ties).

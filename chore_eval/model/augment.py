@@ -8,7 +8,7 @@ person is a person whose left is the original's right, so left/right part labels
 (``PART_FLIP_PAIRS``); centres and offsets negate their x; a rotation R becomes F·R·F with
 F = diag(−1, 1, 1); PCA axes (one per row) negate their x entry, which is exact for any object:
 the mirrored points' axes are A·F and their projections p·F·(a·F)ᵀ = p·aᵀ are unchanged, so the
-data-based sign rule (``preprocessing.labels.pca_sign_rule``) keeps every sign. The ``matrix``
+data-based sign rule (:func:`chore_eval.geometry.pca.pca_sign_rule`) keeps every sign. The ``matrix``
 rotation target is exact only for templates that are symmetric under their own x mirror (F·T = T);
 mirroring any other template makes its mirror image.
 """
@@ -37,7 +37,7 @@ def mirror_rotation(rotation: torch.Tensor) -> torch.Tensor:
 
 
 def mirror_pca_axes(axes: torch.Tensor) -> torch.Tensor:
-    """(3, 3) PCA axes (one per row, ``preprocessing.labels.pca_axes``) of the mirrored points: A·F."""
+    """(3, 3) PCA axes (one per row, :func:`chore_eval.geometry.pca.pca_axes`) of the mirrored points: A·F."""
     return axes * _MIRROR.to(axes)
 
 

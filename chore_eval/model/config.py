@@ -11,13 +11,8 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-#: Preprocessing variants (DESIGN.md §6) and the projection each one trains with.
-VARIANT_PROJECTION = {
-    "depth-aware": "perspective",
-    "direct-perspective": "perspective",
-    "weak-perspective": "orthographic",
-}
-
+from chore_eval.body.skeleton import NUM_PARTS
+from chore_eval.model.variants import DEFAULT_Z0, VARIANT_PROJECTION
 
 #: Precisions a run may ask for (``TrainConfig.precision``, ``chore-train --precision``); ``auto`` is
 #: resolved by ``chore_eval.model.precision.choose_precision`` into one of :data:`ARITHMETICS`.
@@ -37,8 +32,8 @@ class ModelConfig:
     hourglass_depth: int = 2
     channels: int = 256  # hourglass width and per-stack feature size
     decoder_hidden: tuple[int, ...] = (128, 128, 128)
-    num_parts: int = 14
-    z0: float = 2.2  # metres; the point feature is (x, y, z − z0)
+    num_parts: int = NUM_PARTS
+    z0: float = DEFAULT_Z0  # metres; the point feature is (x, y, z − z0)
     projection: str = "perspective"  # "perspective" or "orthographic" (weak-perspective variant)
     outside_udf: float = 5.0  # UDF (metres) assigned to points that project outside the crop
 

@@ -19,8 +19,8 @@ import torch.nn.functional as F
 
 from chore_eval.model.augment import mirror_sample
 from chore_eval.model.config import ChoreConfig
+from chore_eval.model.items import ItemFormatError, list_items, load_item, read_splits
 from chore_eval.model.losses import Targets
-from preprocessing.items import ItemFormatError, list_items, load_item, read_splits
 
 
 class ItemError(ValueError):
@@ -30,7 +30,7 @@ class ItemError(ValueError):
 def find_items(prep_root: str | Path, variant: str, split: str | None = None) -> list[Path]:
     """Item files of ``variant`` (sorted by sequence, frame, view), of ``split`` when given.
 
-    Thin wrapper over ``preprocessing.items.list_items`` (splits from ``PREP_ROOT/split.json``);
+    Thin wrapper over ``chore_eval.model.items.list_items`` (splits from ``PREP_ROOT/split.json``);
     [] when the variant folder or the split does not exist.
     """
     try:

@@ -33,9 +33,9 @@ from chore_eval.model.checkpoint import CheckpointError, model_from_checkpoint
 from chore_eval.model.config import PRECISIONS
 from chore_eval.model.data import ItemError, ItemSet, find_items
 from chore_eval.model.evaluation import evaluate_items
+from chore_eval.model.items import load_item
 from chore_eval.model.predictor import ChorePredictor
 from chore_eval.model.reconstruction import neural_reconstruction
-from preprocessing.items import load_item
 
 
 def icp_similarity(source: np.ndarray, target: np.ndarray, iterations: int = 30):

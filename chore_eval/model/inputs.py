@@ -1,8 +1,9 @@
-"""Test-time network inputs: the crop rule of DESIGN.md "Test-time crop" and the 5-channel crop.
+"""Test-time network inputs: the release's test crop (``data/test_data.py``: the person shown as at
+depth z0) and the 5-channel crop.
 
 Pure array functions (no file access). The crop centre and the 5-channel image come from
-``preprocessing.crop`` (the training crop), so training and test inputs are made by one code path;
-only the crop side differs at test time. Crop convention and the test-time virtual camera:
+:mod:`chore_eval.model.crop` (the training crop), so training and test inputs are made by one code
+path; only the crop side differs at test time. Crop convention and the test-time virtual camera:
 :mod:`chore_eval.model.sampling`.
 """
 
@@ -13,17 +14,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from chore_eval.geometry.camera import project
+from chore_eval.model.crop import base_crop_side, network_input, training_crop
 from chore_eval.model.sampling import virtual_intrinsics
-from preprocessing.crop import CROP_SIDE_AT_2048, REFERENCE_WIDTH, network_input, training_crop
+from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE, VARIANTS
+
+__all__ = ["InputError", "PreparedView", "base_crop_side", "crop_side_at_test_time", "prepare_test_view"]
 
 
 class InputError(ValueError):
     """Inputs that cannot make a crop (empty masks, no confident keypoints)."""
-
-
-def base_crop_side(image_width: int) -> float:
-    """1200 px scaled to an image ``image_width`` wide (BEHAVE colour images are 2048 wide)."""
-    return CROP_SIDE_AT_2048 * image_width / REFERENCE_WIDTH
 
 
 def _box(points: np.ndarray, enlarge: float) -> tuple[float, float]:
@@ -38,11 +37,11 @@ def crop_side_at_test_time(
     mocap_body25: np.ndarray,
     K: np.ndarray,
     image_width: int,
-    z0: float = 2.2,
+    z0: float = DEFAULT_Z0,
     min_confidence: float = 0.3,
     enlarge: float = 1.1,
 ) -> float:
-    """Crop side (pixels) that makes the person appear as at depth z0 (DESIGN.md "Test-time crop").
+    """Crop side (pixels) that makes the person appear as at depth z0 (the release's test crop).
 
     ``openpose`` (25, 3) detected [u, v, confidence]; ``mocap_vertices`` (V, 3) and ``mocap_body25``
     (25, 3) the initial body mesh and its BODY_25 joints in the camera frame (metres). The mesh is
@@ -82,7 +81,7 @@ class PreparedView:
     K_eff: np.ndarray
     base_side: float
     ratio: float
-    variant: str = "depth-aware"
+    variant: str = DEPTH_AWARE
 
 
 def prepare_test_view(
@@ -94,8 +93,8 @@ def prepare_test_view(
     mocap_vertices: np.ndarray,
     mocap_body25: np.ndarray,
     resolution: int,
-    z0: float = 2.2,
-    variant: str = "depth-aware",
+    z0: float = DEFAULT_Z0,
+    variant: str = DEPTH_AWARE,
 ) -> PreparedView:
     """The network input and virtual camera of one test view (see :class:`PreparedView`).
 
@@ -103,7 +102,7 @@ def prepare_test_view(
     depth-aware variant and stays the base side for the others (their training crops were never
     zoomed). Raises :class:`InputError` when the masks are empty or the keypoints cannot size the crop.
     """
-    if variant not in ("depth-aware", "direct-perspective", "weak-perspective"):
+    if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}")
     try:
         crop = training_crop(person_mask, obj_mask)  # the centre rule is the training one
@@ -111,7 +110,7 @@ def prepare_test_view(
         side = crop_side_at_test_time(openpose, mocap_vertices, mocap_body25, K, color.shape[1], z0)
         ratio = side / base
         K = np.asarray(K, dtype=np.float64)
-        if variant == "depth-aware":
+        if variant == DEPTH_AWARE:
             crop[2] = side
             K_eff = virtual_intrinsics(K, crop[:2], ratio)
         else:

@@ -28,12 +28,13 @@ import torch
 import torch.nn.functional as F
 
 from chore_eval.geometry.camera import project
+from chore_eval.model.variants import DEFAULT_Z0
 
 _MIN_DEPTH = 1e-3  # metres; points nearer than this (or behind the camera) count as outside
 
 
 def project_points(
-    points: torch.Tensor, K: torch.Tensor, projection: str = "perspective", z0: float = 2.2
+    points: torch.Tensor, K: torch.Tensor, projection: str = "perspective", z0: float = DEFAULT_Z0
 ) -> torch.Tensor:
     """(B, N, 3) camera-frame points (metres) and (B, 3, 3) intrinsics → (B, N, 2) pixels."""
     if projection == "perspective":
@@ -63,7 +64,7 @@ def crop_grid(
     K: torch.Tensor,
     crop: torch.Tensor,
     projection: str = "perspective",
-    z0: float = 2.2,
+    z0: float = DEFAULT_Z0,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Normalised ``grid_sample`` coordinates (B, N, 2) in [−1, 1] and an (B, N) inside-the-crop mask.
 

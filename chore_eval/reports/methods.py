@@ -2,14 +2,16 @@
 
 A method is a function ``run(frame, kinect, context) -> {"person": {...}, "obj": {...} or None}`` that
 predicts one view of one frame in that view's colour camera frame (the dicts are those of
-:func:`chore_eval.behave.predictions.write_prediction`). It is registered under a name in
-:data:`METHODS`, here or from another package: every module named in :data:`PLUGIN_MODULES` that can be
-imported is imported, and its ``METHODS`` dict (name → :class:`MethodSpec`) is merged in. For example,
-``baselines/methods.py`` can declare::
+:func:`chore_eval.behave.predictions.write_prediction`). A method is a :class:`MethodSpec` registered
+under its name in the entry-point group :data:`METHOD_GROUP` (``chore_eval.methods``), so any package
+adds one without editing this library; ``baselines`` declares its two in the toolkit's
+``pyproject.toml``::
 
-    from chore_eval.reports.methods import MethodSpec
-    METHODS = {"phosa": MethodSpec(run=run_phosa, help="PHOSA-style heuristic baseline",
-                                   add_arguments=add_phosa_arguments)}
+    [project.entry-points."chore_eval.methods"]
+    phosa = "baselines.methods:PHOSA"
+
+where ``baselines/methods.py`` has ``PHOSA = MethodSpec(run=run_phosa, help=..., add_arguments=...)``
+(see :mod:`chore_eval.common.plugins` for how a source checkout's own entries are found).
 
 Built in: ``mocap``, the simulated or real FrankMocap output of each view (``k<view>.mocap.ply`` when
 present, else ``k<view>.mocap.json`` posed with the body model): human only, the paper's Table 2 baseline.
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import argparse
 import functools
-import importlib
+import sys
 import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -31,8 +33,10 @@ import numpy as np
 from chore_eval.behave import BehaveFormatError, BehaveRoot, FrameRef, ViewCalibration, read_mesh, read_mocap
 from chore_eval.behave.predictions import write_prediction
 from chore_eval.common.parallel import parallel_map
+from chore_eval.common.plugins import group_entry_points
 
-PLUGIN_MODULES = ("baselines.methods",)
+#: The entry-point group methods are registered in.
+METHOD_GROUP = "chore_eval.methods"
 
 
 @dataclass
@@ -108,18 +112,28 @@ METHODS: dict[str, MethodSpec] = {
 }
 
 
+@functools.cache
 def available_methods() -> dict[str, MethodSpec]:
-    """Built-in methods plus those of every importable plugin module (see :data:`PLUGIN_MODULES`)."""
+    """Name → spec of the built-in methods (:data:`METHODS`) and of every entry point in
+    :data:`METHOD_GROUP`, in that order (cached per process). An entry that fails to load, or names
+    neither a :class:`MethodSpec` nor a function, is left out with a warning on stderr."""
     methods = dict(METHODS)
-    for module_name in PLUGIN_MODULES:
+    for ep in group_entry_points(METHOD_GROUP):
+        if ep.name in methods:
+            continue
         try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name and module_name.startswith(exc.name):
-                continue  # the plugin is not there (yet)
-            raise
-        for name, spec in getattr(module, "METHODS", {}).items():
-            methods[name] = spec if isinstance(spec, MethodSpec) else MethodSpec(run=spec)
+            spec = ep.load()
+        except Exception as exc:  # a broken plugin must not take the other methods down
+            print(f"chore-eval: warning: method {ep.name!r} ({ep.value}) failed to load: "
+                  f"{type(exc).__name__}: {exc}", file=sys.stderr)
+            continue
+        if not isinstance(spec, MethodSpec):
+            if not callable(spec):
+                print(f"chore-eval: warning: method {ep.name!r} ({ep.value}) is neither a MethodSpec nor "
+                      "a function", file=sys.stderr)
+                continue
+            spec = MethodSpec(run=spec)
+        methods[ep.name] = spec
     return methods
 
 

@@ -1,5 +1,8 @@
 """The prepared-item file: one compressed ``.npz`` per (variant, sequence, frame, view).
 
+Written by ``chore-prep`` (:mod:`preprocessing`), read by training and held-out evaluation; the format
+lives here, in the library, so both sides share one definition.
+
 Integer arrays (image, labels) are deflated; float arrays are stored uncompressed (noisy float32
 shrinks by only ~7 % and deflating it was most of an item's write time). ``np.load`` reads both.
 
@@ -41,9 +44,8 @@ from pathlib import Path
 
 import numpy as np
 
+from chore_eval.body.skeleton import NUM_PARTS
 from chore_eval.common.atomic import save_npz_atomic
-
-NUM_PARTS = 14
 
 #: Version of the item content. An item without ``format_version`` is version 1.
 ITEM_FORMAT_VERSION = 2

@@ -1,4 +1,7 @@
-"""The CHORE training crop and its 5-channel network input (DESIGN.md §6, "Network").
+"""The CHORE crop rule and its 5-channel network input, as the CHORE release trains: a square of
+1200 pixels at BEHAVE's 2048-pixel width around the centre of the union of the two mask boxes,
+resized to R×R. ``chore-prep`` makes training crops with it; :mod:`chore_eval.model.inputs` makes the
+test-time crop from the same centre rule.
 
 Pixel convention (OpenCV): pixel (i, j) has its centre at u = i, v = j and covers [i − ½, i + ½].
 A crop is (cx, cy, side) in the original image's pixels; crop pixel (p, q) of an R×R crop covers the
@@ -13,6 +16,11 @@ import numpy as np
 #: CHORE's crop side at BEHAVE's 2048-pixel image width; scaled with the width for other sizes.
 CROP_SIDE_AT_2048 = 1200.0
 REFERENCE_WIDTH = 2048
+
+
+def base_crop_side(image_width: int, side_at_2048: float = CROP_SIDE_AT_2048) -> float:
+    """Crop side in pixels: ``side_at_2048`` (1200 px) scaled to an image ``image_width`` wide."""
+    return side_at_2048 * image_width / REFERENCE_WIDTH
 
 
 def mask_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
@@ -42,8 +50,8 @@ def training_crop(
         raise ValueError("person and object masks are both empty")
     x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
     x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
-    width = np.shape(person_mask)[1]
-    return np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0, side_at_2048 * width / REFERENCE_WIDTH])
+    side = base_crop_side(np.shape(person_mask)[1], side_at_2048)
+    return np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0, side])
 
 
 def to_crop_pixels(uv: np.ndarray, crop: np.ndarray, resolution: int) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""The three training-frame variants of CHORE (DESIGN.md §6, "Depth-aware scaling").
+"""The three training-frame variants of CHORE (the paper's depth-aware scaling and the two variants
+of its ablation table), shared by ``chore-prep``, training and the fitter.
 
 Every variant is a similarity ``v ↦ scale·v + shift`` applied to points in a view's colour camera frame
 (metres, x right, y down, z forward):
@@ -19,6 +20,12 @@ DEPTH_AWARE = "depth-aware"
 DIRECT_PERSPECTIVE = "direct-perspective"
 WEAK_PERSPECTIVE = "weak-perspective"
 VARIANTS: tuple[str, ...] = (DEPTH_AWARE, DIRECT_PERSPECTIVE, WEAK_PERSPECTIVE)
+#: The projection the network uses for each variant's items (``ModelConfig.projection``).
+VARIANT_PROJECTION: dict[str, str] = {
+    DEPTH_AWARE: "perspective",
+    DIRECT_PERSPECTIVE: "perspective",
+    WEAK_PERSPECTIVE: "orthographic",
+}
 
 #: CHORE's reference depth of the body centre (metres).
 DEFAULT_Z0 = 2.2
