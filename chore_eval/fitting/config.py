@@ -10,7 +10,7 @@ account is ``FITTER.md`` §1) unless its comment says otherwise. Three named pro
 
 The weights, clamps, thresholds and learning rates are the release's in all three. Steps are counted
 singly: the release's "outer iterations × 10 inner steps" become ``outer·10`` steps, and
-``accumulate_grad`` keeps its one ``zero_grad`` per 10 steps. All frozen dataclasses, so a
+``accumulate_grad_*`` keep its one ``zero_grad`` per 10 steps. All frozen dataclasses, so a
 configuration can be hashed, compared and written to ``k<view>.chore.json`` with :meth:`FitConfig.to_dict`.
 """
 
@@ -168,8 +168,11 @@ class FitQuirks:
     """The release's oddities (FITTER.md §1.13), each a switch. Defaults are the ``fast`` profile's;
     :meth:`release` gives the release's values (``--chore-release-quirks``).
 
-    - ``accumulate_grad``: one ``zero_grad`` per 10 steps, so gradients accumulate (release: on; on in
-      every profile, it is part of the release's effective step size).
+    - ``accumulate_grad_human`` / ``accumulate_grad_object``: one ``zero_grad`` per 10 steps, so
+      gradients accumulate (release: on). ``fast`` turns it off in the human stage: the accumulated sum
+      acts as a 10-step lagged momentum that keeps Adam circling the optimum. Measured on oracle fields
+      (4 views, 250 steps): body v2v 1.7 cm without, 2.0–2.6 cm with it (with or without the decay),
+      and 6 cm drift when started *at* the GT body.
     - ``uniform_decay_human`` / ``uniform_decay_object``: every term multiplied by 1/(1+d) per phase
       (§1.9); under Adam an implicit learning-rate decay. ``fast`` turns it off in the human stage: with
       250 instead of 1 530 steps it would cut the distance Adam travels to a third (FITTER.md §4 risk 2).
@@ -186,7 +189,8 @@ class FitQuirks:
       2.5× the cost); off: only the heads a term reads.
     """
 
-    accumulate_grad: bool = True
+    accumulate_grad_human: bool = False
+    accumulate_grad_object: bool = True
     uniform_decay_human: bool = False
     uniform_decay_object: bool = True
     drop_lower_betas: bool = False
@@ -204,9 +208,9 @@ class FitQuirks:
     @classmethod
     def release(cls) -> FitQuirks:
         """Every quirk as the release has it."""
-        return cls(accumulate_grad=True, uniform_decay_human=True, uniform_decay_object=True,
-                   drop_lower_betas=True, scale_multiplies_init_t=True, origin_at_center=True,
-                   rotation_param="matrix", svd_noise=1e-4, all_heads=True)
+        return cls(accumulate_grad_human=True, accumulate_grad_object=True, uniform_decay_human=True,
+                   uniform_decay_object=True, drop_lower_betas=True, scale_multiplies_init_t=True,
+                   origin_at_center=True, rotation_param="matrix", svd_noise=1e-4, all_heads=True)
 
 
 @dataclass(frozen=True)

@@ -174,15 +174,15 @@ def fit_human(fields: FieldQuery, camera: FitCamera, model, init: HumanInit, ope
     for p in (global_pose, body_pose, other_betas):
         p.requires_grad_(False)
     adam = torch.optim.Adam([top_betas, trans], lr=h.lr_global)
-    phases["H1"] = run_phase("H1", adam, h.global_steps, terms_for("H1"), accumulate=q.accumulate_grad,
+    phases["H1"] = run_phase("H1", adam, h.global_steps, terms_for("H1"), accumulate=q.accumulate_grad_human,
                              decay=decay("H1"))
     for p in (global_pose, body_pose, other_betas):
         p.requires_grad_(True)
     adam = torch.optim.Adam([trans, global_pose, body_pose, top_betas, other_betas], lr=h.lr_pose,
                             betas=(0.9, 0.999))
-    phases["H2"] = run_phase("H2", adam, h.pose_steps, terms_for("H2"), accumulate=q.accumulate_grad,
+    phases["H2"] = run_phase("H2", adam, h.pose_steps, terms_for("H2"), accumulate=q.accumulate_grad_human,
                              decay=decay("H2"))
-    phases["H3"] = run_phase("H3", adam, h.kpt_steps, terms_for("H3"), accumulate=q.accumulate_grad,
+    phases["H3"] = run_phase("H3", adam, h.kpt_steps, terms_for("H3"), accumulate=q.accumulate_grad_human,
                              decay=decay("H3"), early_stop=_early_stop(config))
 
     with torch.no_grad():

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from chore_eval.behave.templates import ObjectTemplate
 from chore_eval.body.skeleton import body_center as joints_body_center
 from chore_eval.fitting.camera import FitCamera
 from chore_eval.fitting.config import EstimateSchedule, FitConfig
@@ -31,6 +32,7 @@ from chore_eval.geometry.camera import backproject
 from chore_eval.geometry.rotations import project_to_so3, rotation_from_pca_axes
 from chore_eval.geometry.sampling import sample_surface
 from chore_eval.model.reconstruction import DEFAULT_BOX, project_to_zero_level, surface_points
+from preprocessing.labels import pca_axes
 
 
 class FitInputError(ValueError):
@@ -314,3 +316,16 @@ def object_init(estimates: FieldEstimates, human_center: np.ndarray, fitted_body
     return ObjectInit(R=R0, t=t0, s=float(scale0), candidates=candidates, samples=samples,
                       source={"rotation": ablation.rotation_init, "rotation_target": rotation_target,
                               "translation": ablation.translation_init, "centre": centre.tolist()})
+
+
+def fit_template(template: ObjectTemplate) -> FitTemplate:
+    """The :class:`FitTemplate` of a BEHAVE template: vertices centred on their mean, PCA axes with the
+    training target's sign rule, and whether the mesh is closed (watertight, consistently wound, positive
+    volume), which lets the silhouette cull back faces."""
+    import trimesh  # lazily: seconds to import
+
+    centred = template.vertices - template.center
+    mesh = trimesh.Trimesh(centred, template.faces, process=False)
+    closed = bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
+    return FitTemplate(name=template.name, vertices=centred, faces=np.asarray(template.faces, dtype=np.int64),
+                       axes=pca_axes(centred), closed=closed)

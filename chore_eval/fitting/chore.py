@@ -1,0 +1,169 @@
+"""One view's CHORE fit, end to end (FITTER.md §3.4): field estimates → body init → human stage →
+object init → object stage → the rigid map back to the real camera; and the outputs it writes.
+
+:func:`fit_view` is pure computation on arrays (the fields, the camera, the masks, OpenPose and the
+FrankMocap estimate); :func:`to_prediction` turns its :class:`ViewFit` into the prediction layout
+``chore-eval score`` reads (real camera frame, metres); :func:`fit_record` into the
+``k<view>.chore.json`` record; :func:`neural_points` into the ``k<view>.neural.npz`` arrays.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from chore_eval.fitting.camera import FitCamera, map_back
+from chore_eval.fitting.config import FitConfig
+from chore_eval.fitting.fields import CountingFields, FieldQuery
+from chore_eval.fitting.human import HumanFit, fit_human
+from chore_eval.fitting.init import (
+    FieldEstimates,
+    FitTemplate,
+    HumanInit,
+    ObjectInit,
+    body_center_target,
+    field_estimates,
+    human_init,
+    object_init,
+)
+from chore_eval.fitting.object import ObjectFit, fit_object
+
+
+@dataclass
+class ViewFit:
+    """Everything one view's fit produced (fit frame unless said otherwise).
+
+    ``human``/``obj`` the fits (``obj`` None without a template); ``t_fix`` (3,) the translation to the
+    real camera; ``estimates`` the field estimates; ``human_init``/``object_init`` the starts;
+    ``timings`` seconds per stage (``estimates``, ``human``, ``object``); ``queries`` point queries per
+    stage and head; ``config`` the configuration it ran with.
+    """
+
+    human: HumanFit
+    obj: ObjectFit | None
+    camera: FitCamera
+    t_fix: np.ndarray
+    estimates: FieldEstimates
+    human_init: HumanInit
+    object_init: ObjectInit | None
+    config: FitConfig
+    timings: dict[str, float] = field(default_factory=dict)
+    queries: dict[str, dict[str, int]] = field(default_factory=dict)
+
+
+def fit_view(fields: FieldQuery, camera: FitCamera, model, template: FitTemplate | None,
+             person_mask: np.ndarray, obj_mask: np.ndarray, openpose: np.ndarray | None,
+             mocap_pose: np.ndarray, mocap_betas: np.ndarray, config: FitConfig, rng: np.random.Generator,
+             rotation_target: str = "pca", pose_prior: tuple[np.ndarray, np.ndarray] | None = None
+             ) -> ViewFit:
+    """Fit one view (FITTER.md §3.4).
+
+    ``fields`` in the fit frame of ``camera``; ``model`` the body model (``--body-model``); ``template``
+    the category's template (None: human only); masks (H, W) in the pixels ``camera.K`` describes,
+    ``obj_mask`` the visible object; ``openpose`` (25, 3) real-image keypoints; ``mocap_pose`` (72,) or
+    the model's layout and ``mocap_betas`` (10,) FrankMocap's estimate; ``rotation_target`` the
+    checkpoint's (``pca`` or ``matrix``); ``rng`` the view's seeded generator (every random choice).
+    """
+    counted = CountingFields(fields)
+    timings: dict[str, float] = {}
+    queries: dict[str, dict[str, int]] = {}
+
+    def stage(name: str, start: float, before: dict[str, int]) -> None:
+        timings[name] = time.perf_counter() - start
+        after = counted.snapshot()
+        queries[name] = {k: after[k] - before.get(k, 0) for k in after}
+
+    start, before = time.perf_counter(), counted.snapshot()
+    estimates = field_estimates(counted, camera, person_mask, obj_mask, rng, config)
+    center = body_center_target(estimates, camera)
+    start_pose = human_init(model, mocap_pose, mocap_betas, center, config.quirks.origin_at_center)
+    stage("estimates", start, before)
+
+    start, before = time.perf_counter(), counted.snapshot()
+    human = fit_human(counted, camera, model, start_pose, openpose, config, rng, z_target=float(center[2]),
+                      pose_prior=pose_prior)
+    stage("human", start, before)
+
+    obj = obj_start = None
+    if template is not None:
+        start, before = time.perf_counter(), counted.snapshot()
+        obj_start = object_init(estimates, center, human.body_center, human.height_ratio, template, config,
+                                rng, rotation_target)
+        obj = fit_object(counted, camera, human, np.asarray(model.faces), np.asarray(model.part_labels),
+                         template, obj_start, obj_mask, person_mask, config, rng)
+        stage("object", start, before)
+    return ViewFit(human=human, obj=obj, camera=camera, t_fix=map_back(camera, human.body_center),
+                   estimates=estimates, human_init=start_pose, object_init=obj_start, config=config,
+                   timings=timings, queries=queries)
+
+
+def to_prediction(fit: ViewFit, faces: np.ndarray, template: FitTemplate | None) -> dict[str, Any]:
+    """The prediction (``write_prediction``'s person/obj dicts) in the real camera frame.
+
+    Person: the fitted pose and betas, ``trans + t_fix``, the posed vertices moved by ``t_fix``.
+    Object (BEHAVE's convention v' = scale·R·(v − c) + translation): ``rotation = R``,
+    ``translation = s·t + t_fix``, ``scale = s`` (CHORE poses s·(R·v + t)).
+    """
+    h = fit.human
+    person = {"pose": h.pose, "betas": h.betas, "trans": h.trans + fit.t_fix,
+              "vertices": h.vertices + fit.t_fix, "faces": np.asarray(faces, dtype=np.int64)}
+    obj = None
+    if fit.obj is not None and template is not None:
+        o = fit.obj
+        translation = o.s * o.t + fit.t_fix
+        obj = {"rotation": o.R, "translation": translation, "scale": float(o.s),
+               "vertices": o.s * template.vertices @ o.R.T + translation,
+               "faces": np.asarray(template.faces, dtype=np.int64)}
+    return {"person": person, "obj": obj}
+
+
+def _phases(phases: dict) -> dict[str, Any]:
+    return {name: p.to_dict() for name, p in phases.items()}
+
+
+def fit_record(fit: ViewFit) -> dict[str, Any]:
+    """The JSON-ready ``k<view>.chore.json`` record: camera (zoom ratio, K_eff, crop), ``t_fix``, the
+    initialisation, the final undecayed weighted terms, steps and early stops per phase, contact counts,
+    timings and point queries per stage, and the full configuration (profile, quirks, ablation)."""
+    est = fit.estimates
+    init: dict[str, Any] = {
+        "estimates": {"mode": est.mode, "counts": est.counts, "body_center": est.body_center.tolist(),
+                      "object_offset": est.object_offset.tolist(),
+                      "rotation_mean": est.rotation_mean.tolist()},
+        "human": {"trans": fit.human_init.trans.tolist(), "betas": fit.human_init.betas.tolist()},
+    }
+    if fit.object_init is not None:
+        oi = fit.object_init
+        init["object"] = {"R": oi.R.tolist(), "t": oi.t.tolist(), "s": oi.s, "candidates": len(oi.candidates),
+                          "samples": len(oi.samples), **oi.source}
+    record: dict[str, Any] = {
+        "profile": fit.config.name,
+        "camera": fit.camera.to_dict(),
+        "t_fix": fit.t_fix.tolist(),
+        "init": init,
+        "human": {"phases": _phases(fit.human.phases), "height_ratio": fit.human.height_ratio,
+                  "body_points": fit.human.body_points, "steps": fit.human.steps,
+                  "early_stop": fit.human.early_stop},
+        "timings": {k: round(v, 4) for k, v in fit.timings.items()},
+        "queries": fit.queries,
+        "config": fit.config.to_dict(),
+    }
+    if fit.obj is not None:
+        o = fit.obj
+        record["object"] = {"phases": _phases(o.phases), "contacts": o.contacts, "R": o.R.tolist(),
+                            "t": o.t.tolist(), "s": float(o.s),
+                            "R_init": None if o.R_init is None else np.asarray(o.R_init).tolist()}
+    return record
+
+
+def neural_points(fit: ViewFit) -> dict[str, np.ndarray]:
+    """``k<view>.neural.npz`` arrays: the points the field estimates were taken over (the neural
+    reconstruction with ``--chore-init neural``), moved to the real camera by ``t_fix``:
+    ``human_points`` (M, 3), ``human_parts`` (M,), ``object_points`` (K, 3), float32/int16."""
+    est = fit.estimates
+    return {"human_points": (est.human_points + fit.t_fix).astype(np.float32),
+            "human_parts": np.asarray(est.human_parts, dtype=np.int16),
+            "object_points": (est.object_points + fit.t_fix).astype(np.float32)}

@@ -1,0 +1,137 @@
+"""Oracle views: a BEHAVE-format view with exact fields computed from its GT meshes, to test and benchmark
+the fitter without a trained network (``tests/test_fit_oracle.py``, ``benchmarks/bench_fit.py``,
+``reports/chore_fitter/``).
+
+The GT body and object are moved into the fit frame of a depth-aware virtual camera
+(:func:`chore_eval.fitting.camera.map_to_fit`) and :class:`~chore_eval.fitting.fields.OracleFields` is
+built on them. The fitter starts from the view's own inputs: its masks, its OpenPose keypoints and its
+FrankMocap estimate (on a ``chore-synth`` dataset: the GT perturbed to 6–8 cm v2v, FrankMocap's error).
+With ``ratio="exact"`` the zoom is z0 / (GT body-centre depth), so the GT body centre lands at depth z0
+as the network's training target says; ``ratio="crop-rule"`` uses the test-time crop rule on the
+FrankMocap mesh, as a real run does (its error then shows in the depth term).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from chore_eval.behave import (
+    BehaveRoot,
+    read_mask,
+    read_mesh,
+    read_mocap,
+    read_object_fit,
+    read_openpose,
+    read_person_fit,
+)
+from chore_eval.body import body_center, load_body_model
+from chore_eval.fitting.camera import FitCamera, fit_camera, map_to_fit
+from chore_eval.fitting.fields import OracleFields
+from chore_eval.fitting.init import FitTemplate, fit_template
+from chore_eval.geometry.camera import scale_intrinsics
+from chore_eval.geometry.rotations import axis_angle_to_matrix
+from chore_eval.metrics.protocols import get_protocol
+from chore_eval.metrics.reconstruction import Reconstruction, score_reconstruction
+from chore_eval.model.inputs import base_crop_side, crop_side_at_test_time, training_crop
+from preprocessing.labels import pca_axes
+
+
+@dataclass
+class OracleView:
+    """One view with exact fields. ``fields``/``camera`` in the fit frame (``shift`` carries real-camera
+    points there); ``person_mask``, ``obj_mask`` (visible), ``openpose`` (25, 3), ``mocap_pose`` (72,),
+    ``mocap_betas`` (10,) the view's inputs; ``model`` the body model of the GT; ``template`` the
+    category's; ``gt`` the GT reconstruction in the real camera frame (for scoring)."""
+
+    fields: OracleFields
+    camera: FitCamera
+    shift: np.ndarray
+    person_mask: np.ndarray
+    obj_mask: np.ndarray
+    openpose: np.ndarray
+    mocap_pose: np.ndarray
+    mocap_betas: np.ndarray
+    model: Any
+    template: FitTemplate
+    gt: Reconstruction
+    category: str
+
+
+def oracle_view(root: BehaveRoot | str, sequence: str, frame: str, kinect: int = 1, ratio: str = "exact",
+                z0: float = 2.2, rotation_target: str = "pca") -> OracleView:
+    """Build the :class:`OracleView` of (sequence, frame, Kinect ``kinect``); the GT body must be the free
+    model's (a ``chore-synth`` dataset) or match a model ``load_body_model`` finds."""
+    root = root if isinstance(root, BehaveRoot) else BehaveRoot(root)
+    seq = root.sequence(sequence)
+    fr = seq.frame(frame)
+    calib = root.calibration(seq, kinect)
+    person_mask = read_mask(fr.view_file("person_mask", kinect))
+    obj_mask = read_mask(fr.view_file("obj_mask", kinect))
+    openpose = read_openpose(fr.view_file("openpose", kinect))
+    mocap = read_mocap(fr.view_file("mocap_json", kinect))
+    K = np.asarray(calib.color_K, dtype=np.float64)
+    W, H = calib.color_size
+    if (H, W) != person_mask.shape:
+        K = scale_intrinsics(K, person_mask.shape[1] / W)
+
+    person_pkl, person_ply = fr.person_fit_paths()
+    body_world, body_faces = read_mesh(person_ply)
+    fit = read_person_fit(person_pkl)
+    model = load_body_model("free" if len(body_world) != 6890 else "smplh", seq.gender)
+    with torch.no_grad():
+        out = model(pose=torch.as_tensor(fit["pose"][None]), betas=torch.as_tensor(fit["betas"][None]),
+                    trans=torch.as_tensor(fit["trans"][None]))
+    center_real = calib.world_to_camera(body_center(out.joints[0].double().numpy()))
+    body_real = calib.world_to_camera(body_world)
+
+    template_raw = root.template(seq.object)
+    obj_pkl, _ = fr.object_fit_paths()
+    obj_fit = read_object_fit(obj_pkl)
+    obj_real = calib.world_to_camera(template_raw.posed(obj_fit["angle"], obj_fit["trans"]))
+    R_wl, t_wl = calib.world_to_local
+    R_obj = R_wl @ axis_angle_to_matrix(obj_fit["angle"])
+
+    crop = training_crop(person_mask, obj_mask)
+    S = base_crop_side(person_mask.shape[1])
+    if ratio == "exact":
+        r = z0 / center_real[2]
+    elif ratio == "crop-rule":
+        with torch.no_grad():
+            m = model(pose=torch.as_tensor(mocap["pose"][None]), betas=torch.as_tensor(mocap["betas"][None]))
+        verts, joints = m.vertices[0].double().numpy(), m.joints[0].double().numpy()
+        width = person_mask.shape[1]
+        side = crop_side_at_test_time(openpose, verts, model.body25(verts, joints), K, width, z0)
+        r = side / S
+    else:
+        raise ValueError(f"unknown ratio {ratio!r}; choose exact or crop-rule")
+    camera = fit_camera(K, np.array([crop[0], crop[1], r * S]), S, "depth-aware", z0)
+    shift = map_to_fit(camera, center_real)
+    target = pca_axes(obj_real) if rotation_target == "pca" else R_obj
+    fields = OracleFields(body_real + shift, body_faces, np.asarray(model.part_labels), obj_real + shift,
+                          template_raw.faces, center_real + shift, target)
+    gt = Reconstruction(body_vertices=body_real, body_faces=body_faces, object_vertices=obj_real,
+                        object_faces=template_raw.faces, object_rotation=R_obj,
+                        object_translation=R_wl @ obj_fit["trans"] + t_wl)
+    return OracleView(fields=fields, camera=camera, shift=shift, person_mask=person_mask, obj_mask=obj_mask,
+                      openpose=openpose, mocap_pose=mocap["pose"], mocap_betas=mocap["betas"], model=model,
+                      template=fit_template(template_raw), gt=gt, category=seq.object)
+
+
+def score_against_gt(view: OracleView, prediction: dict[str, Any], seed: int = 0) -> dict[str, float]:
+    """The toolkit's metrics of a prediction (``to_prediction``'s dict, real camera frame) against the
+    view's GT under the ``chore-paper`` protocol (combined Procrustes, 10 000 samples): Chamfer and v2v
+    in metres, the rotation error in degrees."""
+    person, obj = prediction["person"], prediction.get("obj")
+    pred = Reconstruction(body_vertices=person["vertices"], body_faces=person["faces"])
+    if obj is not None:
+        pred.object_vertices, pred.object_faces = obj["vertices"], obj["faces"]
+        pred.object_rotation, pred.object_translation = obj["rotation"], obj["translation"]
+    scores = score_reconstruction(pred, view.gt, get_protocol("chore-paper", seed),
+                                  np.random.default_rng(seed), K=view.camera.K,
+                                  template_points=view.template.vertices if obj is not None else None,
+                                  contacts=False)
+    return {k: float(v) for k, v in scores.items() if isinstance(v, float) and np.isfinite(v)}
