@@ -26,9 +26,9 @@ import numpy as np
 import torch
 
 from chore_eval.geometry.camera import backproject, project
-from chore_eval.model.config import VARIANT_PROJECTION
 from chore_eval.model.inputs import PreparedView
 from chore_eval.model.sampling import virtual_intrinsics
+from chore_eval.model.variants import VARIANT_PROJECTION
 
 VARIANTS = tuple(VARIANT_PROJECTION)
 

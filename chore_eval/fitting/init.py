@@ -29,10 +29,10 @@ from chore_eval.fitting.camera import FitCamera
 from chore_eval.fitting.config import EstimateSchedule, FitConfig
 from chore_eval.fitting.fields import FieldQuery
 from chore_eval.geometry.camera import backproject
+from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.rotations import project_to_so3, rotation_from_pca_axes
 from chore_eval.geometry.sampling import sample_surface
 from chore_eval.model.reconstruction import DEFAULT_BOX, project_to_zero_level, surface_points
-from preprocessing.labels import pca_axes
 
 
 class FitInputError(ValueError):

@@ -33,11 +33,12 @@ from chore_eval.fitting.camera import FitCamera, fit_camera, map_to_fit
 from chore_eval.fitting.fields import OracleFields
 from chore_eval.fitting.init import FitTemplate, fit_template
 from chore_eval.geometry.camera import scale_intrinsics
+from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.metrics.protocols import get_protocol
 from chore_eval.metrics.reconstruction import Reconstruction, score_reconstruction
-from chore_eval.model.inputs import base_crop_side, crop_side_at_test_time, training_crop
-from preprocessing.labels import pca_axes
+from chore_eval.model.crop import base_crop_side, training_crop
+from chore_eval.model.inputs import crop_side_at_test_time
 
 
 @dataclass
