@@ -15,12 +15,11 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-import tempfile
 from collections.abc import Callable, Sequence
-from pathlib import Path
 from typing import NoReturn
 
 from chore_eval.behave import BehaveFormatError, NotBehaveRootError
+from chore_eval.common import paths
 from chore_eval.common.parallel import default_workers
 from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE, VARIANTS
 
@@ -118,32 +117,6 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def writable(folder: Path) -> bool:
-    """Whether a file can be created in ``folder`` (tried, since permission bits do not tell for root
-    or read-only mounts)."""
-    try:
-        with tempfile.TemporaryFile(dir=folder):
-            return True
-    except OSError:
-        return False
-
-
-def default_output(root: str | Path) -> Path:
-    """Where items go without ``-o``: ``<root>-chore-prep`` beside the dataset (an existing one is
-    reused), else ``./<name>-chore-prep`` when the dataset's parent folder is not writable.
-    ValueError when neither place is writable."""
-    root = Path(root).resolve()
-    name = root.name + DEFAULT_OUT_SUFFIX
-    beside = root.parent / name
-    if (beside.is_dir() and writable(beside)) or (not beside.exists() and writable(root.parent)):
-        return beside
-    here = Path.cwd().resolve()
-    if writable(here):
-        return here / name
-    raise ValueError(f"no -o given and neither {root.parent} nor the working directory {here} is "
-                     "writable: pass -o OUT")
-
-
 def _fail(message: str) -> int:
     print(f"chore-prep: error: {message}", file=sys.stderr)
     return 2
@@ -175,7 +148,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             from chore_eval.behave import BehaveRoot
 
             BehaveRoot(args.root)  # a path that is no BEHAVE root is refused before a folder is chosen
-            args.out = str(default_output(args.root))
+            args.out = str(paths.default_output(args.root, DEFAULT_OUT_SUFFIX))
             print(f"chore-prep: no -o given: writing the items to {args.out}", file=sys.stderr)
         from preprocessing.pipeline import run_prep  # heavy imports only for the real run
 

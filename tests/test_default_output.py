@@ -4,6 +4,7 @@ from pathlib import Path
 
 import pytest
 
+from chore_eval.common import paths
 from preprocessing import cli
 from preprocessing.manifest import read_manifest
 
@@ -16,13 +17,13 @@ def test_default_output_is_beside_the_dataset(behave_tree_writer, capsys):
     assert f"writing the items to {out}" in capsys.readouterr().err
     rows = read_manifest(out / "manifest.csv")
     assert rows and {r["sequence"] for r in rows} == {"Date03_Sub06_monitor"}
-    assert cli.default_output(behave_tree_writer) == out  # an existing folder is reused
+    assert paths.default_output(behave_tree_writer, cli.DEFAULT_OUT_SUFFIX) == out  # reused when it exists
 
 
 def test_read_only_dataset_folder_writes_to_the_working_directory(behave_tree_writer, tmp_path,
                                                                   monkeypatch, capsys):
     dataset_parent = behave_tree_writer.parent.resolve()
-    monkeypatch.setattr(cli, "writable", lambda folder: Path(folder).resolve() != dataset_parent)
+    monkeypatch.setattr(paths, "writable", lambda folder: Path(folder).resolve() != dataset_parent)
     here = tmp_path / "cwd"
     here.mkdir()
     monkeypatch.chdir(here)
@@ -39,7 +40,7 @@ def test_nowhere_writable_and_not_a_root_are_one_line_errors(behave_tree_writer,
     err = capsys.readouterr().err
     assert "not a BEHAVE root" in err and err.count("\n") == 1
     assert not (tmp_path / "nowhere-chore-prep").exists()
-    monkeypatch.setattr(cli, "writable", lambda folder: False)
+    monkeypatch.setattr(paths, "writable", lambda folder: False)
     assert cli.main([str(behave_tree_writer), *ARGS]) == 2
     assert "pass -o OUT" in capsys.readouterr().err
 
@@ -48,4 +49,4 @@ def test_nowhere_writable_and_not_a_root_are_one_line_errors(behave_tree_writer,
 def test_default_name(tmp_path, name):
     root = tmp_path / name
     root.mkdir()
-    assert cli.default_output(root) == tmp_path.resolve() / f"{name}-chore-prep"
+    assert paths.default_output(root, "-x") == tmp_path.resolve() / f"{name}-x"
