@@ -20,7 +20,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from chore_eval.common.plugins import CONSOLE_SCRIPTS, group_entry_points
+from chore_eval.common.plugins import console_main
 from chore_eval.reports.methods import available_methods
 
 #: Human-only methods are scored with body-only Procrustes (the paper's Table 2); the others with the
@@ -30,10 +30,10 @@ HUMAN_ONLY_METHODS = ("mocap",)
 
 def command(program: str) -> Callable[[Sequence[str]], int]:
     """The ``main`` of the toolkit's console script ``program`` (e.g. ``chore-prep``)."""
-    for ep in group_entry_points(CONSOLE_SCRIPTS):
-        if ep.name == program:
-            return ep.load()
-    raise SystemExit(f"demo: no console script {program!r}: is the toolkit installed (pip install -e .)?")
+    try:
+        return console_main(program)
+    except LookupError as exc:
+        raise SystemExit(f"demo: {exc}") from None
 
 
 def _stage(title: str, program: str, argv: list[str]) -> None:

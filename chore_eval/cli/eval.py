@@ -3,6 +3,7 @@
     chore-eval score PRED_ROOT --gt BEHAVE_ROOT [--protocol chore-paper|rhobin|body-only] -o REPORT_DIR
     chore-eval report SCORE_DIR [SCORE_DIR ...] [--ablation] -o DIR
     chore-eval run --method mocap BEHAVE_ROOT -o PRED_ROOT [--split test] [--kinect 1]
+    chore-eval --ablation [BEHAVE_ROOT] [-o OUT] [--rows abcdefg] ...   (the same as: chore-eval ablation)
 
 Bad input ends with a one-line error and exit status 2.
 """
@@ -191,6 +192,86 @@ def cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+# ---- ablation ------------------------------------------------------------------------------------------
+
+def cmd_ablation(args: argparse.Namespace) -> int:
+    from chore_eval.ablation.rows import parse_rows
+    from chore_eval.ablation.runner import AblationOptions, run_ablation
+
+    try:
+        rows = parse_rows(args.rows)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    if args.behave_root is not None and not Path(args.behave_root).is_dir():
+        raise UsageError(f"{args.behave_root}: no such folder")
+    options = AblationOptions(
+        behave_root=None if args.behave_root is None else Path(args.behave_root),
+        out=None if args.output is None else Path(args.output),
+        checkpoints=None if args.checkpoints is None else Path(args.checkpoints),
+        retrain=args.retrain, rows=rows, profile=args.profile, split=args.split, kinect=args.kinect,
+        protocol=args.protocol, min_visibility=args.min_visibility, workers=args.workers, seed=args.seed,
+        overwrite=args.overwrite, resamples=args.resamples)
+    if options.checkpoints is not None and not options.checkpoints.is_dir():
+        raise UsageError(f"--checkpoints {options.checkpoints}: no such folder")
+    summary = run_ablation(options)
+    failed = [name for name, s in summary.stages.items() if s["status"] == "failed"]
+    not_run = [name for name, s in summary.stages.items() if s["status"] == "not run"]
+    print(f"\nablation: report in {summary.report_dir} (ablation.md, table1.md, table2.md); "
+          f"{len(summary.failures)} views failed (failures.csv), {len(failed)} stages failed, "
+          f"{len(not_run)} not run")
+    orderings = summary.report_dir / "orderings.csv"
+    if orderings.is_file() and orderings.stat().st_size > 1:
+        import pandas as pd
+
+        verdicts = pd.read_csv(orderings)["verdict"].str.split(" ").str[0].value_counts()
+        print("ablation: the paper's orderings here: " + ", ".join(f"{n} {v}" for v, n in verdicts.items()))
+    for name in failed + not_run:
+        print(f"warning: {name}: {summary.stages[name]['note']}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
+    from chore_eval.ablation.runner import DEFAULT_DATASET, DEFAULT_OUT, OUT_SUFFIX, PROFILES, PROTOCOLS
+    from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
+
+    parser.add_argument("behave_root", nargs="?", default=None, metavar="BEHAVE_ROOT",
+                        help="BEHAVE-format dataset (default: the demo-scale synthetic dataset in "
+                             f"{DEFAULT_DATASET}, made by chore-synth when it is not there)")
+    parser.add_argument("-o", "--output", default=None, metavar="OUT",
+                        help=f"folder for predictions, scores, state and report (default: {DEFAULT_OUT} "
+                             f"without BEHAVE_ROOT, else BEHAVE_ROOT{OUT_SUFFIX} beside the dataset, or in "
+                             "the working directory when that is not writable; printed)")
+    parser.add_argument("--checkpoints", default=None, metavar="DIR",
+                        help="folder with depth-aware.pt, weak-perspective.pt, direct-perspective.pt (or "
+                             "chore-train run folders of those names); default: the committed reference "
+                             "checkpoints. A missing variant makes its row say so")
+    parser.add_argument("--retrain", action="store_true",
+                        help="retrain the three checkpoints first with their recorded commands "
+                             "(chore-prep --variant all into OUT/items, chore-train into OUT/training/)")
+    parser.add_argument("--rows", default="abcdefg",
+                        help="ablation rows to run, any of abcdefg (g, the reference, always runs); "
+                             "default abcdefg")
+    parser.add_argument("--profile", choices=PROFILES, default="fast",
+                        help="fitter profile of rows b-g (default fast)")
+    parser.add_argument("--split", choices=("test", "train", "all"), default="test",
+                        help="sequences to run and score, from split.json (default test)")
+    parser.add_argument("--kinect", type=int, default=1, help="view to fit and score (default 1)")
+    parser.add_argument("--protocol", choices=PROTOCOLS, default="chore-paper",
+                        help="protocol of the ablation table and Table 1 (Table 2 is always body-only); "
+                             "default chore-paper")
+    parser.add_argument("--min-visibility", type=float, default=0.3,
+                        help="frames scored: visible/full object pixels at least this (default 0.3)")
+    parser.add_argument("--workers", type=int, default=None, help="processes per stage (default: all cores)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the dataset, the fits, the surface samples and the bootstrap "
+                             "(default 0)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="redo stages whose recorded configuration differs (their folders are "
+                             "removed first); without it such a stage is refused")
+    parser.add_argument("--resamples", type=int, default=DEFAULT_RESAMPLES,
+                        help=f"bootstrap resamples per interval (default {DEFAULT_RESAMPLES})")
+
+
 # ---- parser --------------------------------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:
@@ -271,12 +352,32 @@ def build_parser() -> argparse.ArgumentParser:
             spec.add_arguments(group)
             seen.add(spec.add_arguments)
     run.set_defaults(func=cmd_run)
+
+    ablation = sub.add_parser(
+        "ablation", help="the paper's ablation (rows a-g), Table 1 and Table 2 end to end "
+                         "(also: chore-eval --ablation)",
+        description="Run every ablation row (a neural reconstruction only, b weak perspective, c direct "
+                    "perspective, d without rotation init, e without translation init, f without contact, "
+                    "g full) and the baselines (PHOSA-style, naive, FrankMocap) on the same views, score "
+                    "them with one protocol and write ablation.md/.csv, table1.md, table2.md, "
+                    "orderings.csv and plots, with paired bootstrap 95 % intervals of every difference to "
+                    "row g. Resumable: a re-run skips finished stages. 'chore-eval --ablation ...' is the "
+                    "same command.")
+    _add_ablation_arguments(ablation)
+    ablation.set_defaults(func=cmd_ablation)
     return parser
+
+
+def _ablation_flag(argv: list[str]) -> list[str]:
+    """``chore-eval --ablation ...`` → ``chore-eval ablation ...`` (``report --ablation`` is left alone)."""
+    if "--ablation" in argv and (not argv or argv[0] not in ("score", "report", "run", "ablation")):
+        return ["ablation", *(a for a in argv if a != "--ablation")]
+    return argv
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(_ablation_flag(list(sys.argv[1:] if argv is None else argv)))
     try:
         return args.func(args)
     except BehaveFormatError as exc:

@@ -18,7 +18,7 @@ import tomllib
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 
-__all__ = ["DISTRIBUTION", "CONSOLE_SCRIPTS", "group_entry_points", "source_pyproject"]
+__all__ = ["DISTRIBUTION", "CONSOLE_SCRIPTS", "console_main", "group_entry_points", "source_pyproject"]
 
 #: The distribution name of this toolkit (``[project] name`` in pyproject.toml).
 DISTRIBUTION = "chore-toolkit"
@@ -69,3 +69,13 @@ def group_entry_points(group: str) -> list[EntryPoint]:
     for ep in (*own, *others):
         chosen.setdefault(ep.name, ep)
     return list(chosen.values())
+
+
+def console_main(program: str):
+    """The ``main(argv) -> int`` of the toolkit's console script ``program`` (e.g. ``chore-prep``), found
+    by its entry point so the library does not import the package that provides it. LookupError when no
+    such script is declared."""
+    for ep in group_entry_points(CONSOLE_SCRIPTS):
+        if ep.name == program:
+            return ep.load()
+    raise LookupError(f"no console script {program!r}: is the toolkit installed (pip install -e .)?")

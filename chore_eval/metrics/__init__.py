@@ -34,7 +34,13 @@ from chore_eval.metrics.object_pose import (
     rotation_error_deg,
 )
 from chore_eval.metrics.protocols import PROTOCOLS, UNIT_SCALES, Protocol, get_protocol
-from chore_eval.metrics.reconstruction import FRAME_METRICS, Reconstruction, score_reconstruction
+from chore_eval.metrics.reconstruction import (
+    FRAME_METRICS,
+    Reconstruction,
+    protocol_alignment,
+    score_point_clouds,
+    score_reconstruction,
+)
 from chore_eval.metrics.surfaces import chamfer_distance, fscore, fscore_details, nearest_distances, v2v_error
 
 __all__ = [
@@ -42,7 +48,8 @@ __all__ = [
     "SimilarityTransform", "UNIT_SCALES", "auc", "average_recall", "chamfer_distance", "contact_mask",
     "contact_scores", "corresponding_samples", "fscore", "fscore_details", "get_protocol", "mpjpe",
     "mpjpe_per_frame", "mspd", "mspd_points", "mssd", "mssd_points", "nearest_distances", "object_diameter",
-    "object_pose_recalls", "pa_mpjpe", "pa_mpjpe_per_frame", "pck", "reconstruction_contacts",
-    "root_relative_errors", "rotation_error_deg", "sample_surface", "score_reconstruction",
+    "object_pose_recalls", "pa_mpjpe", "pa_mpjpe_per_frame", "pck", "protocol_alignment",
+    "reconstruction_contacts", "root_relative_errors", "rotation_error_deg", "sample_surface",
+    "score_point_clouds", "score_reconstruction",
     "similarity_transform", "v2v_error",
 ]

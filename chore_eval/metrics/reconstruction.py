@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from chore_eval.geometry.procrustes import similarity_transform
+from chore_eval.geometry.procrustes import SimilarityTransform, similarity_transform
 from chore_eval.geometry.sampling import sample_surface
 from chore_eval.metrics.contacts import reconstruction_contacts
 from chore_eval.metrics.joints import auc, mpjpe, pa_mpjpe, pck
@@ -65,17 +65,11 @@ def _surface_chamfer(pred_v: np.ndarray, pred_f: np.ndarray, gt_v: np.ndarray, g
     return chamfer_distance(pred_pts, gt_pts)
 
 
-def score_reconstruction(pred: Reconstruction, gt: Reconstruction, protocol: Protocol,
-                         rng: np.random.Generator, K: np.ndarray | None = None,
-                         template_points: np.ndarray | None = None,
-                         symmetries: Symmetries = None, contacts: bool = True) -> dict[str, float | str]:
-    """All per-frame metrics of :data:`FRAME_METRICS` (NaN where not applicable) plus ``alignment``.
-
-    ``K`` (3, 3) enables MSPD; ``template_points`` (W, 3), the centred template the GT pose acts on,
-    enables MSSD / MSPD / rotation error (with ``symmetries`` as in :mod:`.object_pose`). Raises ValueError
-    when the predicted and GT meshes do not correspond (different vertex counts) where alignment needs it.
-    """
-    out: dict[str, float | str] = dict.fromkeys(FRAME_METRICS, NAN)
+def protocol_alignment(pred: Reconstruction, gt: Reconstruction,
+                       protocol: Protocol) -> tuple[SimilarityTransform, str]:
+    """The protocol's similarity transform from ``pred`` to ``gt`` and what it was estimated on
+    ("body+object", or "body" for the body-only protocol and human-only predictions). ValueError when
+    the meshes do not correspond (different vertex counts) or only the prediction has an object."""
     if gt.object_vertices is None and pred.has_object:
         raise ValueError("the prediction has an object but the ground truth has none")
     if len(pred.body_vertices) != len(gt.body_vertices):
@@ -89,8 +83,40 @@ def score_reconstruction(pred: Reconstruction, gt: Reconstruction, protocol: Pro
     if use_object:
         src.append(pred.object_vertices)
         dst.append(gt.object_vertices)
-    align = similarity_transform(np.concatenate(src), np.concatenate(dst))
-    out["alignment"] = "body+object" if use_object else "body"
+    return similarity_transform(np.concatenate(src), np.concatenate(dst)), ("body+object" if use_object
+                                                                            else "body")
+
+
+def score_point_clouds(human_points: np.ndarray, object_points: np.ndarray | None,
+                       align: SimilarityTransform, gt: Reconstruction, protocol: Protocol,
+                       rng: np.random.Generator) -> dict[str, float]:
+    """Chamfer of reconstructed point clouds (N, 3) / (M, 3), moved by ``align``, to ``protocol.samples``
+    points on each GT surface (ablation row a: the neural reconstruction, aligned by the transform of
+    the fitted meshes). The points are used as they are, without resampling. Metres; NaN for an absent or
+    empty cloud."""
+    out = {"chamfer_human": NAN, "chamfer_object": NAN}
+    for key, points, vertices, faces in (("chamfer_human", human_points, gt.body_vertices, gt.body_faces),
+                                         ("chamfer_object", object_points, gt.object_vertices,
+                                          gt.object_faces)):
+        if points is None or len(points) == 0 or vertices is None:
+            continue
+        gt_points, _ = sample_surface(vertices, faces, protocol.samples, rng)
+        out[key] = chamfer_distance(align(np.asarray(points, dtype=np.float64)), gt_points)
+    return out
+
+
+def score_reconstruction(pred: Reconstruction, gt: Reconstruction, protocol: Protocol,
+                         rng: np.random.Generator, K: np.ndarray | None = None,
+                         template_points: np.ndarray | None = None,
+                         symmetries: Symmetries = None, contacts: bool = True) -> dict[str, float | str]:
+    """All per-frame metrics of :data:`FRAME_METRICS` (NaN where not applicable) plus ``alignment``.
+
+    ``K`` (3, 3) enables MSPD; ``template_points`` (W, 3), the centred template the GT pose acts on,
+    enables MSSD / MSPD / rotation error (with ``symmetries`` as in :mod:`.object_pose`). Raises ValueError
+    when the predicted and GT meshes do not correspond (different vertex counts) where alignment needs it.
+    """
+    out: dict[str, float | str] = dict.fromkeys(FRAME_METRICS, NAN)
+    align, out["alignment"] = protocol_alignment(pred, gt, protocol)
     out["procrustes_scale"] = align.scale
 
     body_aligned = align(pred.body_vertices)

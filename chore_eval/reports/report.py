@@ -98,7 +98,7 @@ def load_score_dir(path: str | Path) -> ScoreRun:
     for key in ("method", "protocol", "unit", "dataset"):
         if key not in meta:
             raise ScoreDirError(f"{meta_path}: no '{key}' entry")
-    frames["message"] = frames["message"].fillna("")
+    frames["message"] = [m if isinstance(m, str) else "" for m in frames["message"]]  # all-empty: float NaN
     return ScoreRun(meta["method"], meta["dataset"], meta["protocol"], meta["unit"], frames, meta)
 
 

@@ -11,6 +11,7 @@ together, e.g. different topologies) or ``low_visibility`` (excluded by the visi
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -218,9 +219,26 @@ def visibility(root: BehaveRoot, task: FrameTask) -> float:
     return visible / full if full else 0.0
 
 
-def score_frame(args: tuple[FrameTask, ScoreConfig]) -> dict[str, Any]:
-    """One row of the per-frame table (see the module docstring for ``status``). Runs in a worker."""
-    task, config = args
+#: ``scorer(recon, gt, protocol, rng, task, config) -> metrics``: the metric step of :func:`score_frame`
+#: (a module-level function, so that workers can receive it). It may raise PredictionMissingError
+#: (status ``missing``) or ValueError / OSError (``failed``).
+FrameScorer = Callable[[Reconstruction, GroundTruth, Any, np.random.Generator, FrameTask, ScoreConfig],
+                       dict[str, Any]]
+
+
+def mesh_scorer(recon: Reconstruction, gt: GroundTruth, protocol, rng: np.random.Generator, task: FrameTask,
+                config: ScoreConfig) -> dict[str, Any]:
+    """The default metric step: every metric of :func:`chore_eval.metrics.score_reconstruction`."""
+    return score_reconstruction(recon, gt.recon, protocol, rng, K=gt.K, template_points=gt.template_points,
+                                symmetries=config.symmetries.get(task.category), contacts=config.contacts)
+
+
+def score_frame(args: tuple[FrameTask, ScoreConfig] | tuple[FrameTask, ScoreConfig, FrameScorer]
+                ) -> dict[str, Any]:
+    """One row of the per-frame table (see the module docstring for ``status``). Runs in a worker.
+    ``args`` may carry a third element, the metric step (default :func:`mesh_scorer`)."""
+    task, config = args[0], args[1]
+    scorer = args[2] if len(args) > 2 else mesh_scorer
     row: dict[str, Any] = {"sequence": task.sequence, "frame": task.frame, "kinect": task.kinect,
                            "category": task.category, "status": "", "message": "", "visibility": np.nan,
                            "human_only": False, "alignment": ""}
@@ -258,10 +276,10 @@ def score_frame(args: tuple[FrameTask, ScoreConfig]) -> dict[str, Any]:
         recon = prediction_reconstruction(pred, gt, root, task, config)
         protocol = get_protocol(config.protocol, config.seed)
         rng = protocol.frame_rng(f"{task.sequence}/{task.frame}/k{task.kinect}")
-        metrics = score_reconstruction(recon, gt.recon, protocol, rng, K=gt.K,
-                                       template_points=gt.template_points,
-                                       symmetries=config.symmetries.get(task.category),
-                                       contacts=config.contacts)
+        metrics = scorer(recon, gt, protocol, rng, task, config)
+    except PredictionMissingError as exc:
+        row.update(status="missing", message=str(exc))
+        return row
     except (ValueError, OSError) as exc:  # BehaveFormatError and the body model's errors included
         row.update(status="failed", message=str(exc))
         return row
@@ -273,12 +291,13 @@ def score_frame(args: tuple[FrameTask, ScoreConfig]) -> dict[str, Any]:
 
 def score_dataset(config: ScoreConfig, workers: int | None = None,
                   rhobin: dict[tuple[str, str, int], Prediction] | None = None,
-                  progress: bool | None = None) -> list[dict[str, Any]]:
-    """Rows of every selected frame in (sequence, frame) order, scored by ``workers`` processes."""
+                  progress: bool | None = None, scorer: FrameScorer = mesh_scorer) -> list[dict[str, Any]]:
+    """Rows of every selected frame in (sequence, frame) order, scored by ``workers`` processes with the
+    metric step ``scorer``."""
     root = _root(config.gt_root)
     tasks = select_frames(root, config, rhobin)
     rows: list[dict[str, Any] | None] = [None] * len(tasks)
-    for index, result in parallel_map(score_frame, [(t, config) for t in tasks], workers=workers,
+    for index, result in parallel_map(score_frame, [(t, config, scorer) for t in tasks], workers=workers,
                                       desc="scoring", unit="frame", disable_progress=progress is False):
         if isinstance(result, Exception):  # a bug, not bad input: keep the frame, say what happened
             task = tasks[index]

@@ -1,0 +1,683 @@
+"""``chore-eval --ablation``: every ablation row and baseline on one dataset, scored with one protocol.
+
+The run is a list of stages, each one documented command of the toolkit (printed before it runs) or,
+for row a, one library call:
+
+1. ``dataset``: without a dataset, ``chore-synth`` makes the demo-scale synthetic one (reused when there);
+2. with ``--retrain``: ``items`` (``chore-prep --variant all``) and ``train/<variant>`` (``chore-train``),
+   the recorded commands of :mod:`chore_eval.ablation.checkpoints`;
+3. per row b–g and per baseline: ``pred/<name>`` (``chore-eval run``) then ``scores/<name>``
+   (``chore-eval score``); row a: ``scores/a_neural_recon`` from row g's saved neural points; for Table 2
+   ``human/<name>`` (``chore-eval score --protocol body-only``) of FrankMocap, PHOSA-style and row g;
+4. ``report``: ``ablation.md``/``.csv``, ``table1.md``, ``table2.md``, ``orderings.csv``, plots and the
+   full comparison ``report.md`` (:mod:`chore_eval.reports.ablation`).
+
+**Resume.** ``OUT/state.json`` records for each stage a fingerprint of what it depends on (options,
+checkpoint digests, the fingerprints of earlier stages) and whether it finished. A finished stage with
+the same fingerprint is skipped; an unfinished one runs again and the methods resume view by view (a
+view whose prediction files exist is read back). A stage whose recorded fingerprint differs is
+refused (its folder holds outputs of another configuration) unless ``--overwrite`` is given, which
+removes that stage's folder first. Scores and reports are cheap and always redone when their inputs
+changed.
+
+**Failures.** A view that fails is recorded by its method (``pred/<name>/run.json``), collected in
+``OUT/failures.csv`` and scored as ``missing``; a stage that fails records its error and the run goes
+on; a row whose checkpoint is missing is listed as not run, with the reason, in every table.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import json
+import shutil
+import sys
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from chore_eval.ablation import checkpoints as ckpt
+from chore_eval.ablation.rows import BASELINES, ROWS, BaselineSpec, RowSpec
+from chore_eval.common.atomic import write_json_atomic, write_text_atomic
+from chore_eval.common.parallel import default_workers
+from chore_eval.common.provenance import write_provenance
+from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
+from chore_eval.reports.paper import ABLATION_BY_KEY
+
+#: The demo-scale synthetic dataset made when no dataset is given (the same as ``make demo``'s).
+DEMO_SEQUENCES, DEMO_FRAMES = 8, 3
+DEFAULT_DATASET = Path("work-data/demo/behave")
+#: Output folder without ``-o``: this when no dataset is given, else ``<BEHAVE_ROOT><OUT_SUFFIX>``.
+DEFAULT_OUT = Path("work-data/ablation")
+OUT_SUFFIX = "-chore-ablation"
+#: Protocols of the main tables (Table 2 is always scored body-only).
+PROTOCOLS = ("chore-paper", "rhobin")
+PROFILES = ("fast", "fast-paper", "release")
+
+#: Prior seconds per unit of work on one core, replaced by the measured rate once a stage of the kind
+#: has run; only used for the overall ETA.
+PRIOR_SECONDS = {"synth": 2.5, "items": 1.0, "train": 0.45, "fit:chore:fast": 30.0,
+                 "fit:chore:fast-paper": 40.0, "fit:chore:release": 600.0, "fit:phosa": 17.0,
+                 "fit:naive": 0.5, "fit:mocap": 0.2, "score": 0.6, "score:neural": 0.3, "report": 8.0}
+PARALLEL_KINDS = ("synth", "items", "fit", "score")
+
+
+class AblationError(ValueError):
+    """The run cannot go on (bad option, a folder made with another configuration); one line."""
+
+
+@dataclass(frozen=True)
+class AblationOptions:
+    """Everything ``chore-eval --ablation`` was asked for (paths resolved by :func:`resolve_paths`)."""
+
+    behave_root: Path | None = None
+    out: Path | None = None
+    checkpoints: Path | None = None
+    retrain: bool = False
+    rows: tuple[str, ...] = tuple(row.key for row in ROWS)
+    profile: str = "fast"
+    split: str = "test"
+    kinect: int = 1
+    protocol: str = "chore-paper"
+    min_visibility: float = 0.3
+    workers: int | None = None
+    seed: int = 0
+    overwrite: bool = False
+    baselines: tuple[str, ...] = tuple(b.name for b in BASELINES)
+    report_dir: Path | None = None
+    resamples: int = DEFAULT_RESAMPLES
+    dataset_folder: Path = DEFAULT_DATASET  # where the demo-scale dataset is made without BEHAVE_ROOT
+    progress: bool = True
+
+
+def resolve_paths(options: AblationOptions) -> AblationOptions:
+    """Fill in the default dataset, output and report folders (absolute paths)."""
+    root = options.behave_root
+    if root is None:
+        root = options.dataset_folder
+        out = options.out or DEFAULT_OUT
+    else:
+        from chore_eval.common.paths import default_output
+
+        out = options.out or default_output(root, OUT_SUFFIX)
+    out = Path(out).resolve()
+    return replace(options, behave_root=Path(root).resolve(), out=out,
+                   report_dir=Path(options.report_dir or out / "report").resolve(),
+                   checkpoints=None if options.checkpoints is None else Path(options.checkpoints).resolve())
+
+
+# ---- commands ------------------------------------------------------------------------------------------
+
+class _Tail(io.TextIOBase):
+    """A stderr that passes everything through and keeps the last lines (for the error of a stage)."""
+
+    def __init__(self, stream: Any):
+        self.stream = stream
+        self.lines: deque[str] = deque(maxlen=40)
+        self._partial = ""
+
+    def write(self, text: str) -> int:
+        self.stream.write(text)
+        parts = (self._partial + text).replace("\r", "\n").split("\n")
+        self._partial = parts.pop()
+        self.lines.extend(p for p in parts if p.strip())
+        return len(text)
+
+    def flush(self) -> None:
+        self.stream.flush()
+
+    def isatty(self) -> bool:
+        return bool(getattr(self.stream, "isatty", lambda: False)())
+
+    def error(self) -> str:
+        for line in reversed(self.lines):
+            if "error:" in line:
+                return line.strip()
+        return self.lines[-1].strip() if self.lines else ""
+
+
+def run_console(program: str, argv: Sequence[str]) -> tuple[int, str]:
+    """Run a toolkit console script in this process: (exit status, its error line or '')."""
+    if program == "chore-eval":
+        from chore_eval.cli.eval import main
+    else:
+        from chore_eval.common.plugins import console_main
+
+        main = console_main(program)
+    tail = _Tail(sys.stderr)
+    with contextlib.redirect_stderr(tail):
+        try:
+            status = main(list(argv))
+        except SystemExit as exc:  # argparse errors
+            status = exc.code if isinstance(exc.code, int) else 2
+        except Exception as exc:  # a bug in a stage must not end the whole run
+            print(f"{program}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
+            status = 1
+    return int(status or 0), (tail.error() if status else "")
+
+
+Runner = Callable[[str, Sequence[str]], tuple[int, str]]
+
+
+# ---- stages --------------------------------------------------------------------------------------------
+
+@dataclass
+class Stage:
+    """One step of the run. ``inputs`` is evaluated when the stage is reached (so it may use digests of
+    checkpoints trained by earlier stages); ``execute`` returns a note (or raises StageFailed)."""
+
+    name: str
+    kind: str
+    units: int
+    inputs: Callable[[], dict[str, Any]]
+    execute: Callable[[], str]
+    output: Path | None = None
+    depends: tuple[str, ...] = ()
+    guarded: bool = False  # True: outputs are resumed view by view, so a changed fingerprint is refused
+
+
+class StageFailed(RuntimeError):
+    """A stage could not do its work; the message says why (the run goes on)."""
+
+
+class StageSkipped(RuntimeError):
+    """A stage cannot run (a checkpoint is missing, an earlier stage failed); the message says why."""
+
+
+def _fingerprint(inputs: dict[str, Any]) -> str:
+    return hashlib.sha256(json.dumps(inputs, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def _duration(seconds: float) -> str:
+    seconds = int(round(seconds))
+    if seconds < 60:
+        return f"{seconds}s"
+    minutes, seconds = divmod(seconds, 60)
+    if minutes < 60:
+        return f"{minutes}m{seconds:02d}s"
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}h{minutes:02d}m"
+
+
+@dataclass
+class RunSummary:
+    """What the run did: each stage's status and note, the failed views, where the report is."""
+
+    out: Path
+    report_dir: Path
+    stages: dict[str, dict[str, Any]] = field(default_factory=dict)
+    failures: list[dict[str, str]] = field(default_factory=list)
+
+
+class AblationRun:
+    """Plans and runs the stages of one ablation (see the module docstring)."""
+
+    def __init__(self, options: AblationOptions, rows: Sequence[RowSpec] = ROWS,
+                 baselines: Sequence[BaselineSpec] = BASELINES, runner: Runner = run_console):
+        self.default_dataset = options.behave_root is None
+        self.options = resolve_paths(options)
+        self.rows = [row for row in rows if row.key in self.options.rows]
+        self.baselines = [b for b in baselines if b.name in self.options.baselines]
+        self.runner = runner
+        self.out: Path = self.options.out  # type: ignore[assignment]
+        self.root: Path = self.options.behave_root  # type: ignore[assignment]
+        self.state_path = self.out / "state.json"
+        self.state: dict[str, Any] = {"stages": {}}
+        self.status: dict[str, str] = {}  # stage name → done | skipped | failed | not run
+        self.notes: dict[str, str] = {}
+        self.failures: list[dict[str, str]] = []
+        self.measured: dict[str, float] = {}
+        self.resolved: dict[str, ckpt.Resolved] = {}
+
+    # -- planning --------------------------------------------------------------------------------------
+
+    @property
+    def workers(self) -> int:
+        return self.options.workers or default_workers()
+
+    def checkpoint_folder(self) -> Path:
+        if self.options.retrain:
+            return self.out / "training"
+        return self.options.checkpoints or ckpt.package_checkpoints()
+
+    def views(self) -> int:
+        """Views of the split seen by the Kinect (0 before the dataset exists: counted after stage 1)."""
+        from chore_eval.behave import BehaveRoot
+
+        if not (self.root / "split.json").is_file() and not (self.root / "sequences").is_dir():
+            return DEMO_SEQUENCES * DEMO_FRAMES // 4
+        root = BehaveRoot(self.root)
+        return sum(len(seq.frames()) for seq in root.sequences()
+                   if (self.options.split == "all" or seq.split == self.options.split)
+                   and self.options.kinect in seq.kinects)
+
+    def _common_run_args(self) -> list[str]:
+        o = self.options
+        args = ["--split", o.split, "--kinect", str(o.kinect), "--seed", str(o.seed)]
+        return args + (["--workers", str(o.workers)] if o.workers else [])
+
+    def _score_args(self, protocol: str) -> list[str]:
+        o = self.options
+        args = ["--gt", str(self.root), "--protocol", protocol, "--split", o.split, "--kinect", str(o.kinect),
+                "--min-visibility", str(o.min_visibility), "--seed", str(o.seed)]
+        return args + (["--workers", str(o.workers)] if o.workers else [])
+
+    def plan(self) -> list[Stage]:
+        stages: list[Stage] = []
+        o = self.options
+        if self.default_dataset:
+            stages.append(self._dataset_stage())
+        if o.retrain:
+            stages += self._training_stages()
+        views = self.views()
+        by_key = {row.key: row for row in self.rows}
+        order = [by_key[k] for k in ("g", "a", "d", "e", "f", "b", "c") if k in by_key]
+        for row in order:
+            if row.key == "a":
+                stages.append(self._neural_stage(row, views))
+                continue
+            stages.append(self._row_prediction_stage(row, views))
+            pred = f"pred/{row.folder}"
+            stages.append(self._score_stage(row.folder, o.protocol, "scores", views, pred))
+            if row.key == "g":
+                stages.append(self._score_stage(row.folder, "body-only", "human", views, pred))
+        for baseline in self.baselines:
+            stages.append(self._baseline_stage(baseline, views))
+            if "table1" in baseline.tables:
+                stages.append(self._score_stage(baseline.name, o.protocol, "scores", views,
+                                                f"pred/{baseline.name}"))
+            if "table2" in baseline.tables:
+                stages.append(self._score_stage(baseline.name, "body-only", "human", views,
+                                                f"pred/{baseline.name}"))
+        stages.append(Stage("report", "report", 1, lambda: {}, self._report))
+        return stages
+
+    def _dataset_stage(self) -> Stage:
+        o = self.options
+        argv = [str(self.root), "--sequences", str(DEMO_SEQUENCES), "--frames", str(DEMO_FRAMES),
+                "--seed", str(o.seed)] + (["--workers", str(o.workers)] if o.workers else [])
+
+        def execute() -> str:
+            if (self.root / "split.json").is_file():
+                return f"reusing the synthetic dataset in {self.root}"
+            self._command("chore-synth", argv)
+            return f"synthetic dataset written to {self.root}"
+
+        return Stage("dataset", "synth", DEMO_SEQUENCES * DEMO_FRAMES, lambda: {"argv": argv[1:]}, execute)
+
+    def _training_stages(self) -> list[Stage]:
+        source = self.options.checkpoints or ckpt.package_checkpoints()
+        recipes = {variant: ckpt.read_recipe(source, variant) for variant in ckpt.VARIANTS}
+        items = self.out / "items"
+        prep = ckpt.prep_command(recipes["depth-aware"], self.root, items)
+        if self.options.overwrite:
+            prep = [*prep, "--overwrite"]
+
+        def run_prep() -> str:
+            status = self._command("chore-prep", prep, allow=(1,))
+            return "some items failed (see items/manifest.csv)" if status == 1 else ""
+
+        stages = [Stage("items", "items", self.views() * 4, lambda: {"argv": prep[1:]}, run_prep, items)]
+        for variant, recipe in recipes.items():
+            run_dir = self.out / "training" / variant
+            steps = _steps(recipe.train)
+
+            def run_train(recipe: ckpt.Recipe = recipe, run_dir: Path = run_dir) -> str:
+                resume = ckpt.newest_run_checkpoint(run_dir) is not None
+                self._command("chore-train", ckpt.train_command(recipe, items, run_dir, resume))
+                return f"trained {run_dir}"
+
+            def inputs(recipe: ckpt.Recipe = recipe) -> dict[str, Any]:
+                return {"train": list(recipe.train), "items": self._fp("items")}
+
+            stages.append(Stage(f"train/{variant}", "train", steps, inputs, run_train, run_dir,
+                                depends=("items",), guarded=True))
+        return stages
+
+    def _checkpoint(self, variant: str) -> ckpt.Resolved:
+        if variant not in self.resolved:
+            self.resolved[variant] = ckpt.resolve(self.checkpoint_folder(), variant)
+        return self.resolved[variant]
+
+    def _row_prediction_stage(self, row: RowSpec, views: int) -> Stage:
+        pred = self.out / "pred" / row.folder
+        depends = (f"train/{row.checkpoint}",) if self.options.retrain and row.checkpoint else ()
+
+        def argv() -> list[str]:
+            args = ["run", "--method", row.method, str(self.root), "-o", str(pred), *self._common_run_args()]
+            if row.method == "chore":
+                args += ["--chore-profile", self.options.profile]
+            if row.checkpoint_option and row.checkpoint:
+                args += [row.checkpoint_option, str(self._checkpoint(row.checkpoint).path)]
+            return args + list(row.args)
+
+        def inputs() -> dict[str, Any]:
+            found = self._checkpoint(row.checkpoint) if row.checkpoint else None
+            if found is not None and found.path is None:
+                raise StageSkipped(f"not run: {found.reason}; pass --checkpoints DIR or --retrain")
+            return {"method": row.method, "options": _portable(argv(), self.root, pred),
+                    "checkpoint": found.digest if found else None, "dataset": str(self.root)}
+
+        def execute() -> str:
+            return self._predict(argv(), pred)
+
+        return Stage(f"pred/{row.folder}", f"fit:{row.method}:{self.options.profile}"
+                     if row.method == "chore" else f"fit:{row.method}", views, inputs, execute, pred,
+                     depends, guarded=True)
+
+    def _baseline_stage(self, baseline: BaselineSpec, views: int) -> Stage:
+        pred = self.out / "pred" / baseline.name
+        argv = ["run", "--method", baseline.name, str(self.root), "-o", str(pred), *self._common_run_args(),
+                *baseline.args]
+        return Stage(f"pred/{baseline.name}", f"fit:{baseline.name}", views,
+                     lambda: {"options": _portable(argv, self.root, pred), "dataset": str(self.root)},
+                     lambda: self._predict(argv, pred), pred, guarded=True)
+
+    def _score_stage(self, name: str, protocol: str, folder: str, views: int, pred_stage: str) -> Stage:
+        out = self.out / folder / name
+        pred = self.out / "pred" / name
+        argv = ["score", str(pred), *self._score_args(protocol), "--method", name, "-o", str(out)]
+
+        def execute() -> str:
+            self._command("chore-eval", argv)
+            return ""
+
+        return Stage(f"{folder}/{name}", "score", views,
+                     lambda: {"options": _portable(argv, self.root, out), "pred": self._fp(pred_stage)},
+                     execute, out, depends=(pred_stage,))
+
+    def _neural_stage(self, row: RowSpec, views: int) -> Stage:
+        g_pred = self.out / "pred" / ABLATION_BY_KEY["g"].folder
+        out = self.out / "scores" / row.folder
+        o = self.options
+
+        def execute() -> str:
+            from chore_eval.ablation.neural import score_neural_reconstruction
+            from chore_eval.metrics import get_protocol
+            from chore_eval.reports.report import write_score_dir
+            from chore_eval.reports.scoring import ScoreConfig
+
+            protocol = get_protocol(o.protocol, o.seed)
+            config = ScoreConfig(gt_root=str(self.root), pred_root=str(g_pred), method=row.folder,
+                                 protocol=protocol.name, split=o.split, kinect=o.kinect,
+                                 min_visibility=o.min_visibility, joints=False, contacts=False, seed=o.seed)
+            rows = score_neural_reconstruction(config, workers=o.workers)
+            if not rows:
+                raise StageFailed("no frames selected")
+            run = write_score_dir(out, rows, config.to_json(), protocol.unit, self.root.name)
+            frames = run.frames[run.frames["status"] == "scored"]
+            if not len(frames):
+                first = run.frames["message"].iloc[0]
+                return f"no view scored ({first})"
+            return (f"neural points per view: {frames['neural_points_human'].mean():.0f} human, "
+                    f"{frames['neural_points_object'].mean():.0f} object")
+
+        return Stage(f"scores/{row.folder}", "score:neural", views,
+                     lambda: {"protocol": o.protocol, "seed": o.seed, "split": o.split, "kinect": o.kinect,
+                              "min_visibility": o.min_visibility, "pred": self._fp(f"pred/{g_pred.name}")},
+                     execute, out, depends=(f"pred/{g_pred.name}",))
+
+    # -- execution -------------------------------------------------------------------------------------
+
+    def _command(self, program: str, argv: Sequence[str], allow: tuple[int, ...] = ()) -> int:
+        print(f"$ {program} {' '.join(_quote(a) for a in argv)}", flush=True)
+        status, error = self.runner(program, argv)
+        if status and status not in allow:
+            raise StageFailed(error or f"{program} exited with status {status}")
+        return status
+
+    def _predict(self, argv: list[str], pred: Path) -> str:
+        self._command("chore-eval", argv)
+        record_path = pred / "run.json"
+        record = json.loads(record_path.read_text(encoding="utf-8")) if record_path.is_file() else {}
+        failures = record.get("failures", [])
+        stage = f"pred/{pred.name}"
+        self.failures = [f for f in self.failures if f["stage"] != stage]
+        self.failures += [{"stage": stage, **{k: str(v) for k, v in f.items()}} for f in failures]
+        written = record.get("written", 0)
+        if failures:
+            first = failures[0].get("reason", "")
+            return f"{written} views predicted, {len(failures)} failed (first: {first})"
+        return f"{written} views predicted"
+
+    def _fp(self, stage: str) -> str | None:
+        entry = self.state["stages"].get(stage)
+        return entry.get("fingerprint") if entry else None
+
+    def _load_state(self) -> None:
+        if self.state_path.is_file():
+            try:
+                self.state = json.loads(self.state_path.read_text(encoding="utf-8"))
+            except ValueError as exc:
+                raise AblationError(f"{self.state_path}: unreadable ({exc}); remove it to start "
+                                    "over") from None
+        self.state.setdefault("stages", {})
+        failures = self.out / "failures.csv"
+        if failures.is_file() and failures.stat().st_size > 1:
+            self.failures = pd.read_csv(failures, dtype=str).fillna("").to_dict("records")
+
+    def _save_state(self) -> None:
+        write_json_atomic(self.state_path, self.state)
+        table = pd.DataFrame(self.failures, columns=["stage", "sequence", "frame", "kinect", "reason"])
+        write_text_atomic(self.out / "failures.csv", table.to_csv(index=False, lineterminator="\n"))
+
+    def _remaining(self, stages: list[Stage], start: int) -> float:
+        total = 0.0
+        for stage in stages[start:]:
+            entry = self.state["stages"].get(stage.name, {})
+            if entry.get("status") == "done" and stage.name != "report":
+                continue
+            per_unit = self.measured.get(stage.kind, PRIOR_SECONDS.get(stage.kind, 1.0))
+            total += per_unit * max(1, stage.units) / self._parallel(stage)
+        return total
+
+    def _parallel(self, stage: Stage) -> int:
+        """How many units of ``stage`` run at once (its processes)."""
+        if stage.kind.split(":")[0] not in PARALLEL_KINDS:
+            return 1
+        return min(self.workers, max(1, stage.units))
+
+    def _run_stage(self, stage: Stage) -> None:
+        for dependency in stage.depends:
+            if self.status.get(dependency, "done") not in ("done", "skipped"):
+                raise StageSkipped(f"not run: {dependency} {self.status[dependency]}")
+        inputs = stage.inputs()
+        fingerprint = _fingerprint(inputs)
+        entry = self.state["stages"].get(stage.name)
+        if entry and entry.get("fingerprint") != fingerprint and stage.guarded and stage.output is not None \
+                and stage.output.exists():
+            if not self.options.overwrite:
+                changed = sorted(k for k in set(inputs) | set(entry.get("inputs", {}))
+                                 if inputs.get(k) != entry.get("inputs", {}).get(k))
+                raise AblationError(f"{stage.output} was made with another configuration (changed: "
+                                    f"{', '.join(changed) or 'unknown'}): pass --overwrite to redo it, or "
+                                    "use another -o")
+            shutil.rmtree(stage.output)
+        if entry and entry.get("fingerprint") == fingerprint and entry.get("status") == "done" \
+                and stage.name != "report":
+            self.status[stage.name] = "skipped"
+            self.notes[stage.name] = entry.get("note", "")
+            return
+        self.state["stages"][stage.name] = {"fingerprint": fingerprint, "inputs": inputs, "status": "started"}
+        self._save_state()
+        started = time.monotonic()
+        try:
+            note = stage.execute()
+        except StageFailed as exc:
+            self.state["stages"][stage.name].update(status="failed", note=str(exc))
+            self.status[stage.name], self.notes[stage.name] = "failed", str(exc)
+            self._save_state()
+            return
+        seconds = time.monotonic() - started
+        self.measured[stage.kind] = seconds * self._parallel(stage) / max(1, stage.units)
+        self.state["stages"][stage.name].update(status="done", note=note, seconds=round(seconds, 2),
+                                                units=stage.units)
+        self.status[stage.name], self.notes[stage.name] = "done", note
+        self._save_state()
+
+    def run(self) -> RunSummary:
+        """Run (or resume) every stage; returns the summary. AblationError for what stops the run."""
+        o = self.options
+        self.out.mkdir(parents=True, exist_ok=True)
+        self._load_state()
+        default = " (the demo-scale synthetic default; reused when there)" if self.default_dataset else ""
+        retrained = " (retrained here)" if o.retrain else ""
+        print(f"ablation: dataset {self.root}{default}\nablation: output {self.out}; report {o.report_dir}"
+              f"\nablation: checkpoints {self.checkpoint_folder()}{retrained}", flush=True)
+        stages = self.plan()
+        planned = {stage.name for stage in stages}
+        self.failures = [f for f in self.failures if f.get("stage") in planned]  # this run's stages only
+        began = time.monotonic()
+        for index, stage in enumerate(stages):
+            print(f"\n== [{index + 1}/{len(stages)}] {stage.name}", flush=True)
+            try:
+                self._run_stage(stage)
+            except StageSkipped as exc:
+                self.status[stage.name], self.notes[stage.name] = "not run", str(exc)
+            status, note = self.status[stage.name], self.notes.get(stage.name, "")
+            if note:
+                print(f"ablation: {stage.name} {status}: {note}", flush=True,
+                      file=sys.stderr if status in ("failed", "not run") else sys.stdout)
+            if stage.name == "dataset" and self.status[stage.name] == "done":
+                stages = stages[:index + 1] + self.plan()[1:]  # the view counts are known now
+            remaining = self._remaining(stages, index + 1)
+            print(f"ablation: {index + 1}/{len(stages)} stages, {_duration(time.monotonic() - began)} elapsed"
+                  + (f", about {_duration(remaining)} left" if index + 1 < len(stages) else ""), flush=True)
+        write_provenance(self.out, self.record(), {"ablation": o.seed})
+        return RunSummary(self.out, o.report_dir, {name: {"status": self.status[name],
+                                                          "note": self.notes.get(name, "")}
+                                                   for name in self.status}, self.failures)
+
+    def record(self) -> dict[str, Any]:
+        """The run's configuration for provenance files (JSON-ready)."""
+        o = self.options
+        return {"behave_root": str(self.root), "out": str(self.out),
+                "checkpoints": str(self.checkpoint_folder()),
+                "retrain": o.retrain, "rows": "".join(o.rows), "profile": o.profile, "split": o.split,
+                "kinect": o.kinect, "protocol": o.protocol, "min_visibility": o.min_visibility,
+                "seed": o.seed, "baselines": list(o.baselines), "bootstrap_resamples": o.resamples,
+                "checkpoint_sha256": {v: r.digest for v, r in self.resolved.items() if r.digest}}
+
+    # -- report ----------------------------------------------------------------------------------------
+
+    def _row_note(self, row: RowSpec) -> str:
+        """Why a row has no scores, or what the reader should know about its scores."""
+        stages = [f"scores/{row.folder}"]
+        if row.key != "a":
+            stages.insert(0, f"pred/{row.folder}")
+        for name in stages:
+            status = self.status.get(name)
+            if status == "not run":
+                return self.notes[name]
+            if status == "failed":
+                return f"failed: {self.notes[name]}"
+        if row.key == "a":
+            return self.notes.get(stages[0], "")
+        return self.notes[stages[0]] if "failed" in self.notes.get(stages[0], "") else ""
+
+    def _report(self) -> str:
+        from chore_eval.reports.ablation import (
+            ReportSettings,
+            ablation_entries,
+            write_ablation,
+            write_orderings,
+            write_table1,
+            write_table2,
+        )
+        from chore_eval.reports.report import ScoreDirError, load_score_dir, write_comparison
+
+        def load(folder: Path):
+            try:
+                return load_score_dir(folder)
+            except ScoreDirError:
+                return None
+
+        o = self.options
+        report = o.report_dir
+        settings = ReportSettings(seed=o.seed, resamples=o.resamples)
+        rows = {row.folder: load(self.out / "scores" / row.folder) for row in self.rows}
+        notes = {row.folder: self._row_note(row) for row in self.rows}
+        for folder, run in rows.items():
+            if run is None and not notes[folder]:
+                notes[folder] = "not run"
+        profile = f" Fitter profile `{o.profile}`."
+        definitions = {row.key: row.definition + ("." if row.key == "a" else "." + profile)
+                       for row in self.rows}
+        tables = [write_ablation(report, ablation_entries(rows, notes), settings, definitions)]
+        g = rows.get(ABLATION_BY_KEY["g"].folder)
+        main = {"chore": g, **{b.name: load(self.out / "scores" / b.name) for b in self.baselines
+                               if "table1" in b.tables}}
+        tables.append(write_table1(report, main, settings, self._method_notes(main, "scores")))
+        human = {b.name: load(self.out / "human" / b.name) for b in self.baselines if "table2" in b.tables}
+        human["chore"] = load(self.out / "human" / ABLATION_BY_KEY["g"].folder)
+        human = {name: human[name] for name in ("mocap", "phosa", "chore") if name in human}
+        tables.append(write_table2(report, human, settings, self._method_notes(human, "human")))
+        write_orderings(report, tables)
+        runs = [run for run in rows.values() if run is not None]
+        runs += [run for name, run in main.items() if name != "chore" and run is not None]
+        if runs:
+            write_comparison(report, [_named(r) for r in runs], {**self.record(), "ablation": True},
+                             ablation=True)
+        write_provenance(report, self.record(), {"bootstrap": o.seed})
+        return f"report written to {report}"
+
+    def _method_notes(self, runs: dict[str, Any], folder: str) -> dict[str, str]:
+        notes = {}
+        for name, run in runs.items():
+            stage = f"pred/{ABLATION_BY_KEY['g'].folder if name == 'chore' else name}"
+            if run is None:
+                status = self.status.get(stage, "not run")
+                notes[name] = f"{status}: {self.notes.get(stage, '')}".rstrip(": ")
+            elif name == "mocap":
+                notes[name] = ("simulated: the synthetic dataset draws each view's FrankMocap error "
+                               "(6–8 cm v2v) by construction, so this row measures the simulator")
+        return notes
+
+
+def _named(run):
+    from chore_eval.reports.report import ScoreRun
+
+    return ScoreRun(run.method, run.dataset, run.protocol, run.unit, run.frames, run.meta, label=run.method)
+
+
+def _steps(argv: tuple[str, ...]) -> int:
+    for flag in ("--steps",):
+        if flag in argv and argv.index(flag) + 1 < len(argv):
+            try:
+                return int(argv[argv.index(flag) + 1])
+            except ValueError:
+                pass
+    return 1000
+
+
+def _portable(argv: Sequence[str], root: Path, out: Path) -> list[str]:
+    """``argv`` without what does not change results (paths of the dataset and output, worker count)."""
+    keep, skip = [], False
+    for token in argv:
+        if skip:
+            skip = False
+            continue
+        if token == "--workers":
+            skip = True
+            continue
+        if token in (str(root), str(out)) or token.endswith(".pt"):
+            continue
+        keep.append(token)
+    return keep
+
+
+def _quote(text: str) -> str:
+    import shlex
+
+    return shlex.quote(text)
+
+
+def run_ablation(options: AblationOptions, **kwargs: Any) -> RunSummary:
+    """Run (or resume) the ablation described by ``options`` (see the module docstring)."""
+    return AblationRun(options, **kwargs).run()

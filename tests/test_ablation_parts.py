@@ -1,0 +1,103 @@
+"""The ablation's pieces: row selection, checkpoint lookup and recipes, row a's point-cloud metric."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from chore_eval.ablation import checkpoints as ckpt
+from chore_eval.ablation.rows import ROWS, parse_rows
+from chore_eval.geometry.rotations import axis_angle_to_matrix
+from chore_eval.geometry.sampling import sample_surface
+from chore_eval.metrics import Reconstruction, get_protocol, protocol_alignment, score_point_clouds
+
+
+def test_rows_are_the_paper_rows_and_g_is_always_run():
+    assert "".join(row.key for row in ROWS) == "abcdefg"
+    assert parse_rows("ba") == ("a", "b", "g") and parse_rows("abcdefg") == tuple("abcdefg")
+    assert parse_rows("a,c") == ("a", "c", "g")
+    with pytest.raises(ValueError, match="expected letters among abcdefg"):
+        parse_rows("ah")
+    by_key = {row.key: row for row in ROWS}
+    assert by_key["e"].args == ("--chore-translation-init", "body", "--chore-no-ocent")
+    assert by_key["d"].args == ("--chore-rotation-init", "identity")
+    assert by_key["f"].args == ("--chore-no-contact",) and "--chore-save-neural" in by_key["g"].args
+    assert (by_key["b"].checkpoint, by_key["c"].checkpoint) == ("weak-perspective", "direct-perspective")
+
+
+def _save(path, variant):
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"model": {}, "config": {}, "variant": variant}, path)
+
+
+def test_checkpoint_lookup_file_run_folder_and_missing(tmp_path):
+    _save(tmp_path / "depth-aware.pt", "depth-aware")
+    _save(tmp_path / "weak-perspective" / "checkpoints" / "step_0000100.pt", "weak-perspective")
+    _save(tmp_path / "weak-perspective" / "checkpoints" / "step_0000200.pt", "weak-perspective")
+    assert ckpt.resolve(tmp_path, "depth-aware").path == tmp_path / "depth-aware.pt"
+    found = ckpt.resolve(tmp_path, "weak-perspective")
+    assert found.path.name == "step_0000200.pt" and len(found.digest) == 64
+    missing = ckpt.resolve(tmp_path, "direct-perspective")
+    assert missing.path is None and "no direct-perspective checkpoint" in missing.reason
+    _save(tmp_path / "direct-perspective.pt", "weak-perspective")
+    with pytest.raises(ckpt.CheckpointSetError, match="a weak-perspective checkpoint where"):
+        ckpt.resolve(tmp_path, "direct-perspective")
+
+
+def test_recipe_commands_are_retargeted(tmp_path):
+    record = {"command": ["train.py", "/lead/prep", "-o", "/lead/run", "--config", "tiny", "--steps", "1600",
+                          "--seed", "0", "--variant", "weak-perspective", "--batch", "4", "--resume"],
+              "prep_command": ["chore-prep", "/lead/synth", "-o", "/lead/prep", "--variant", "depth-aware",
+                               "--resolution", "256", "--points", "2000,20000,20000", "--seed", "0"]}
+    (tmp_path / "weak-perspective.provenance.json").write_text(json.dumps(record))
+    recipe = ckpt.read_recipe(tmp_path, "weak-perspective")
+    prep = ckpt.prep_command(recipe, tmp_path / "data", tmp_path / "items")
+    assert prep == [str(tmp_path / "data"), "-o", str(tmp_path / "items"), "--variant", "all", "--resolution",
+                    "256", "--points", "2000,20000,20000", "--seed", "0"]
+    fresh = ckpt.train_command(recipe, tmp_path / "items", tmp_path / "run", resume=False)
+    assert fresh[:3] == [str(tmp_path / "items"), "-o", str(tmp_path / "run")]
+    assert "--resume" not in fresh and fresh[fresh.index("--steps") + 1] == "1600"
+    assert fresh[fresh.index("--variant") + 1] == "weak-perspective"
+    resumed = ckpt.train_command(recipe, tmp_path / "items", tmp_path / "run", resume=True)
+    assert resumed[-1] == "--resume" and "--batch" not in resumed and "--config" not in resumed
+    assert resumed[resumed.index("--steps") + 1] == "1600"  # the run's length is kept
+    with pytest.raises(ckpt.CheckpointSetError, match="no recipe for the depth-aware checkpoint"):
+        ckpt.read_recipe(tmp_path, "depth-aware")
+    (tmp_path / "depth-aware.json").write_text(json.dumps({"command": record["command"]}))
+    with pytest.raises(ckpt.CheckpointSetError, match="prep_command"):
+        ckpt.read_recipe(tmp_path, "depth-aware")
+
+
+def _box(extents, center):
+    mesh = trimesh.creation.box(extents=extents)
+    return np.asarray(mesh.vertices) + center, np.asarray(mesh.faces)
+
+
+def test_neural_points_are_moved_by_the_fits_alignment():
+    body_v, body_f = _box((0.4, 1.6, 0.3), (0.0, 0.0, 2.2))
+    obj_v, obj_f = _box((0.3, 0.3, 0.3), (0.4, 0.2, 2.0))
+    gt = Reconstruction(body_v, body_f, object_vertices=obj_v, object_faces=obj_f)
+    rng = np.random.default_rng(0)
+    human, obj = sample_surface(body_v, body_f, 3000, rng)[0], sample_surface(obj_v, obj_f, 3000, rng)[0]
+    # The fit and its points are one similarity away from the GT: the alignment undoes it exactly.
+    R, s, t = axis_angle_to_matrix(np.array([0.2, -0.5, 0.1])), 1.2, np.array([0.3, -0.1, 0.4])
+
+    def move(x):
+        return s * x @ R.T + t
+
+    fit = Reconstruction(move(body_v), body_f, object_vertices=move(obj_v), object_faces=obj_f)
+    protocol = get_protocol("chore-paper")
+    align, alignment = protocol_alignment(fit, gt, protocol)
+    assert alignment == "body+object" and align.scale == pytest.approx(1 / s)
+    moved = score_point_clouds(move(human), move(obj), align, gt, protocol, np.random.default_rng(1))
+    exact = score_point_clouds(human, obj, protocol_alignment(gt, gt, protocol)[0], gt, protocol,
+                               np.random.default_rng(1))
+    assert moved["chamfer_human"] == pytest.approx(exact["chamfer_human"], rel=1e-6)
+    assert moved["chamfer_object"] == pytest.approx(exact["chamfer_object"], rel=1e-6)
+    assert exact["chamfer_object"] < 0.02  # two samplings of the same surface
+    # points 5 cm off after the alignment: worse by centimetres; no object cloud, no object Chamfer
+    shifted = score_point_clouds(obj + [0.05, 0, 0], None, protocol_alignment(gt, gt, protocol)[0],
+                                 Reconstruction(obj_v, obj_f), protocol, np.random.default_rng(1))
+    assert shifted["chamfer_human"] > exact["chamfer_object"] + 0.03 and np.isnan(shifted["chamfer_object"])

@@ -1,0 +1,200 @@
+"""The ablation runner's plumbing on the session's synthetic tree, with stub rows (no fitter involved).
+
+Row g is a stub method that predicts the ground truth (and saves noisy GT surface points as its neural
+reconstruction), row d runs the naive baseline, row f the naive baseline failing on one view, rows b and
+c need checkpoints that are absent; the baselines are naive and FrankMocap. The checkpoints are
+placeholder files with the keys the runner reads (the stub methods never load them).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from chore_eval.ablation.rows import BaselineSpec, RowSpec
+from chore_eval.ablation.runner import AblationError, AblationOptions, AblationRun, run_console
+from chore_eval.behave import read_mesh, read_object_fit
+from chore_eval.cli.eval import main as eval_main
+from chore_eval.geometry.rotations import axis_angle_to_matrix
+from chore_eval.geometry.sampling import sample_surface
+from chore_eval.reports import methods
+
+FAIL_FRAME = "t0004.000"
+
+
+def _gt_view(frame, kinect, context):
+    calib = context.calibration
+    body_v, body_f = read_mesh(frame.person_fit_paths()[1])
+    obj_v, obj_f = read_mesh(frame.object_fit_paths()[1])
+    fit = read_object_fit(frame.object_fit_paths()[0])
+    R_wl, t_wl = calib.world_to_local
+    return (calib.world_to_camera(body_v), body_f, calib.world_to_camera(obj_v), obj_f,
+            R_wl @ axis_angle_to_matrix(fit["angle"]), R_wl @ fit["trans"] + t_wl)
+
+
+def run_oracle(frame, kinect, context):
+    """Row g's stand-in: the GT meshes, plus 'neural' points (GT samples with 1 cm noise)."""
+    body_v, body_f, obj_v, obj_f, R, t = _gt_view(frame, kinect, context)
+    rng = context.rng
+    human = sample_surface(body_v, body_f, 400, rng)[0] + rng.normal(0, 0.01, (400, 3))
+    obj = sample_surface(obj_v, obj_f, 300, rng)[0] + rng.normal(0, 0.01, (300, 3))
+    folder = Path(context.options["output"]) / frame.sequence.name / frame.name
+    folder.mkdir(parents=True, exist_ok=True)
+    np.savez(folder / f"k{kinect}.neural.npz", human_points=human, object_points=obj)
+    return {"person": {"vertices": body_v, "faces": body_f},
+            "obj": {"vertices": obj_v, "faces": obj_f, "rotation": R, "translation": t, "scale": 1.0}}
+
+
+def run_flaky(frame, kinect, context):
+    """The naive baseline, failing on one view (a failing view is recorded and the run goes on)."""
+    if frame.name == FAIL_FRAME:
+        raise RuntimeError("stub failure")
+    return methods.available_methods()["naive"].run(frame, kinect, context)
+
+
+@pytest.fixture
+def oracle_method(monkeypatch):
+    monkeypatch.setitem(methods.METHODS, "oracle", methods.MethodSpec(run=run_oracle, help="test oracle"))
+    monkeypatch.setitem(methods.METHODS, "flaky", methods.MethodSpec(run=run_flaky, help="test flaky"))
+    methods.available_methods.cache_clear()
+    yield
+    methods.available_methods.cache_clear()
+
+
+STUB_ROWS = (
+    RowSpec("a", None, definition="neural points of g", method="", checkpoint_option=None),
+    RowSpec("b", "weak-perspective", method="naive", checkpoint_option=None, definition="weak"),
+    RowSpec("c", "direct-perspective", method="naive", checkpoint_option=None, definition="direct"),
+    RowSpec("d", "depth-aware", method="naive", checkpoint_option=None, definition="naive as d"),
+    RowSpec("f", "depth-aware", method="flaky", checkpoint_option=None, definition="naive failing once"),
+    RowSpec("g", "depth-aware", method="oracle", checkpoint_option=None, definition="the oracle"),
+)
+STUB_BASELINES = (BaselineSpec("naive", ("table1",)), BaselineSpec("mocap", ("table2",)))
+
+
+def _checkpoints(folder: Path, variants=("depth-aware",)) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    for variant in variants:
+        torch.save({"model": {}, "config": {}, "variant": variant}, folder / f"{variant}.pt")
+    return folder
+
+
+class Recorder:
+    """The runner's command runner, recording each command."""
+
+    def __init__(self):
+        self.calls: list[tuple[str, list[str]]] = []
+
+    def __call__(self, program, argv):
+        self.calls.append((program, list(argv)))
+        return run_console(program, argv)
+
+    def commands(self, word):
+        return [argv for _, argv in self.calls if argv and argv[0] == word]
+
+
+@pytest.fixture
+def tree(synth_root):
+    return synth_root
+
+
+def _options(tree, out, checkpoints, **kw):
+    kw.setdefault("baselines", ("naive", "mocap"))
+    return AblationOptions(behave_root=tree, out=out, checkpoints=checkpoints, workers=1, resamples=500, **kw)
+
+
+@pytest.mark.slow
+def test_every_row_gets_a_score_folder_and_resume_skips_finished_work(tree, tmp_path, oracle_method):
+    checkpoints = _checkpoints(tmp_path / "ckpt")
+    out = tmp_path / "run"
+    recorder = Recorder()
+    run = AblationRun(_options(tree, out, checkpoints, rows=tuple("abcdfg")), rows=STUB_ROWS,
+                      baselines=STUB_BASELINES, runner=recorder)
+    summary = run.run()
+    # every row that can run has a score folder; b and c say why they did not run
+    for folder in ("a_neural_recon", "d_no_rotation_init", "f_no_contact", "g_full", "naive"):
+        assert (out / "scores" / folder / "frames.csv").is_file(), folder
+    for folder in ("g_full", "naive", "mocap"):
+        if folder != "naive":
+            assert (out / "human" / folder / "frames.csv").is_file(), folder
+    assert summary.stages["pred/b_weak_perspective"]["status"] == "not run"
+    assert "no weak-perspective checkpoint" in summary.stages["pred/b_weak_perspective"]["note"]
+    table = pd.read_csv(out / "report" / "ablation.csv").set_index("name")
+    assert list(table.index) == ["a", "b", "c", "d", "f", "g"]
+    assert table.loc["b", "status"] == "not run" and "weak-perspective" in table.loc["b", "note"]
+    md = (out / "report" / "ablation.md").read_text()
+    assert "no weak-perspective checkpoint" in md and "no direct-perspective checkpoint" in md
+    # the failing view is recorded, scored as missing, and the run went on
+    failures = pd.read_csv(out / "failures.csv")
+    assert list(failures["stage"]) == ["pred/f_no_contact"] and "stub failure" in failures["reason"].iloc[0]
+    f = pd.read_csv(out / "scores" / "f_no_contact" / "frames.csv").set_index("frame")
+    assert f.loc[FAIL_FRAME, "status"] == "missing" and (f.drop(FAIL_FRAME)["status"] == "scored").all()
+    assert "1 failed" in table.loc["f", "note"]
+    # row a: the noisy GT points, aligned by g's (exact) fit: about 2 × 1 cm of noise, far below naive
+    a = pd.read_csv(out / "scores" / "a_neural_recon" / "frames.csv")
+    scored = a[a["status"] == "scored"]
+    assert len(scored) == 2 and (scored["neural_points_human"] == 400).all()
+    assert scored["chamfer_object"].between(0.005, 0.05).all()
+    assert table.loc["d", "object_diff"] > 0  # naive is worse than the oracle: g < d on the object
+    for name in ("table1.md", "table2.md", "orderings.csv", "ablation_differences.png", "report.md"):
+        assert (out / "report" / name).is_file(), name
+    assert "FrankMocap (simulated)" in (out / "report" / "table2.md").read_text()
+    state = json.loads((out / "state.json").read_text())
+    assert state["stages"]["pred/g_full"]["status"] == "done"
+
+    # a second run does no work but the report
+    again = Recorder()
+    summary = AblationRun(_options(tree, out, checkpoints, rows=tuple("abcdfg")), rows=STUB_ROWS,
+                          baselines=STUB_BASELINES, runner=again).run()
+    assert again.calls == []
+    assert {s["status"] for name, s in summary.stages.items() if name.startswith(("pred/", "scores/"))} \
+        <= {"skipped", "not run"}
+    assert summary.stages["report"]["status"] == "done"
+
+    # another configuration is refused for predictions, then redone with --overwrite
+    with pytest.raises(AblationError, match="another configuration.*--overwrite"):
+        AblationRun(_options(tree, out, checkpoints, rows=tuple("abcdfg"), seed=1), rows=STUB_ROWS,
+                    baselines=STUB_BASELINES, runner=again).run()
+    third = Recorder()
+    AblationRun(_options(tree, out, checkpoints, rows=tuple("dg"), seed=1, overwrite=True), rows=STUB_ROWS,
+                baselines=STUB_BASELINES, runner=third).run()
+    assert len(third.commands("run")) == 4  # g, d and the two baselines
+
+
+def test_added_checkpoint_runs_only_its_row(tree, tmp_path, oracle_method):
+    checkpoints = _checkpoints(tmp_path / "ckpt")
+    out = tmp_path / "run"
+    rows = tuple("bg")
+    AblationRun(_options(tree, out, checkpoints, rows=rows, baselines=()), rows=STUB_ROWS, baselines=(),
+                runner=Recorder()).run()
+    _checkpoints(checkpoints, ("weak-perspective",))
+    recorder = Recorder()
+    summary = AblationRun(_options(tree, out, checkpoints, rows=rows, baselines=()), rows=STUB_ROWS,
+                          baselines=(), runner=recorder).run()
+    assert [argv[argv.index("-o") + 1] for argv in recorder.commands("run")] == \
+        [str(out.resolve() / "pred" / "b_weak_perspective")]
+    assert summary.stages["pred/b_weak_perspective"]["status"] == "done"
+
+
+def test_a_checkpoint_of_the_wrong_variant_is_refused(tree, tmp_path, oracle_method):
+    checkpoints = _checkpoints(tmp_path / "ckpt")
+    torch.save({"model": {}, "config": {}, "variant": "depth-aware"}, checkpoints / "weak-perspective.pt")
+    with pytest.raises(ValueError, match="a depth-aware checkpoint where the weak-perspective one"):
+        AblationRun(_options(tree, tmp_path / "out", checkpoints, rows=("b", "g")), rows=STUB_ROWS,
+                    baselines=(), runner=Recorder()).run()
+
+
+def test_cli_flag_and_subcommand_are_the_same_command(tree, tmp_path, capsys):
+    assert eval_main(["--ablation", str(tree), "--rows", "xyz"]) == 2
+    err = capsys.readouterr().err
+    assert "--rows 'xyz'" in err and err.count("\n") == 1
+    assert eval_main(["ablation", str(tmp_path / "nowhere")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        eval_main(["--ablation", "--help"])
+    assert "neural reconstruction only" in capsys.readouterr().out
