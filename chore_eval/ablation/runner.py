@@ -561,7 +561,7 @@ class AblationRun:
                 "checkpoints": str(self.checkpoint_folder()),
                 "retrain": o.retrain, "rows": "".join(o.rows), "profile": o.profile, "split": o.split,
                 "kinect": o.kinect, "protocol": o.protocol, "min_visibility": o.min_visibility,
-                "seed": o.seed, "baselines": list(o.baselines), "bootstrap_resamples": o.resamples,
+                "seed": o.seed, "baseline_methods": list(o.baselines), "bootstrap_resamples": o.resamples,
                 "checkpoint_sha256": {v: r.digest for v, r in self.resolved.items() if r.digest}}
 
     # -- report ----------------------------------------------------------------------------------------
