@@ -43,6 +43,10 @@ class ModelConfig:
         return self.channels + self.stem_channels + 3
 
 
+#: LossConfig.pose_reduction choices (chore_eval.model.losses explains each).
+POSE_REDUCTIONS = ("release", "masked_points")
+
+
 @dataclass(frozen=True)
 class LossConfig:
     """Loss weights and thresholds of DESIGN.md §6 (metres)."""
@@ -57,6 +61,15 @@ class LossConfig:
     pose_mask_distance: float = 0.05  # pose terms only at points this close to the GT surface
     # Part cross-entropy only at points this close to the body (None: every point, the release).
     parts_mask_distance: float | None = None
+    # How the pose terms are averaged (chore_eval.model.losses): "release" (CHORE's get_errors, exactly)
+    # or "masked_points" (over the masked points only; tiny's deviation).
+    pose_reduction: str = "release"
+
+    def __post_init__(self) -> None:
+        if self.pose_reduction not in POSE_REDUCTIONS:
+            raise ValueError(
+                f"unknown pose_reduction {self.pose_reduction!r}; choose one of {list(POSE_REDUCTIONS)}"
+            )
 
 
 @dataclass(frozen=True)
@@ -127,12 +140,21 @@ def _build(cls: type, values: dict[str, Any]) -> Any:
     return cls(**fixed)
 
 
+#: The pose reduction of configurations saved before ``LossConfig.pose_reduction`` existed.
+LEGACY_POSE_REDUCTION = "masked_points"
+
+
 def config_from_dict(data: dict[str, Any]) -> ChoreConfig:
-    """Inverse of :meth:`ChoreConfig.to_dict`; raises ValueError on unknown keys."""
+    """Inverse of :meth:`ChoreConfig.to_dict`; raises ValueError on unknown keys. A saved ``loss``
+    section without ``pose_reduction`` (runs made before it existed) gets the reduction those runs
+    trained with, :data:`LEGACY_POSE_REDUCTION`."""
+    loss = dict(data.get("loss", {}))
+    if "loss" in data:
+        loss.setdefault("pose_reduction", LEGACY_POSE_REDUCTION)
     return ChoreConfig(
         name=str(data.get("name", "custom")),
         model=_build(ModelConfig, data.get("model", {})),
-        loss=_build(LossConfig, data.get("loss", {})),
+        loss=_build(LossConfig, loss),
         train=_build(TrainConfig, data.get("train", {})),
     )
 
@@ -167,12 +189,15 @@ def tiny_config() -> ChoreConfig:
         # only within 5 cm of the body (where the fitter uses them and where they are evaluated) at ten
         # times the paper's weight: measured runs learnt parts faster at 0.02 and 0.06 than at 0.006,
         # 0.15 was no better than 0.06, and the UDFs kept a wide margin over their target.
+        # Pose terms averaged over the masked points ("masked_points"), not the release's all-entries
+        # mean: the weights above were tuned under this reduction; not compared with "release" at scale.
         loss=LossConfig(
             w_rotation=5.0,
             w_object_offset=100.0,
             w_body_center=100.0,
             w_parts=0.06,
             parts_mask_distance=0.05,
+            pose_reduction="masked_points",
         ),
         train=TrainConfig(
             points_per_image=5000,

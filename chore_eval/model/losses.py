@@ -1,9 +1,21 @@
 """CHORE training losses (DESIGN.md §6), each a pure function on tensors.
 
-Reductions (our reading of the release, stated once here): point-wise terms (UDF L1, part
-cross-entropy) are summed over the points of an item and averaged over the batch; pose terms (rotation,
-object offset, body centre) are squared errors summed over their components and averaged over the
-masked points of the batch. The total is averaged over the stacks (intermediate supervision).
+Reductions: point-wise terms (UDF L1, part cross-entropy) are summed over the points of an item and
+averaged over the batch, as the release's ``CHORE.get_errors``. The pose terms (rotation, object
+offset, body centre) follow ``LossConfig.pose_reduction`` (``config.POSE_REDUCTIONS``):
+
+- ``release`` (the ``paper`` configuration): exactly ``get_errors``: the squared error times the mask,
+  averaged over all B·D·N entries, masked-out zeros included (D = 9 rotation, 3 per centre). The
+  release's object-offset term multiplies its (B, 3, N) error by the rotation term's (B, 1, 1, N)
+  mask, which broadcasts to (B, B, 3, N): item b's error at point n is weighted by the fraction of the
+  batch's items whose n-th point is near the object, not by its own mask (an oddity of the release,
+  reproduced because the paper's network was trained with it; it vanishes at batch 1).
+- ``masked_points`` (the ``tiny`` configuration, a deviation): squared errors summed over their
+  components and averaged over the masked points of the batch. Its effective weights are 3–90× the
+  release's for the same nominal weight; ``tiny``'s weights were tuned under it on the CPU (the
+  reference runs of reports/training), and it was never compared with ``release`` at scale.
+
+The total is averaged over the stacks (intermediate supervision).
 """
 
 from __future__ import annotations
@@ -72,6 +84,21 @@ def masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> 
     return (err * weight).sum() / weight.sum().clamp(min=1.0)
 
 
+def release_masked_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean over all B·N·D entries of mask·(pred − target)², masked-out zeros included (the release's
+    rotation and body-centre terms); (B, N, D) pred, (B, D) target, (B, N) mask."""
+    err = (pred - target[:, None, :]) ** 2
+    return (err * mask.to(err.dtype)[..., None]).mean()
+
+
+def release_offset_mse(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """The release's object-offset term: mean over all B·N·D entries of m̄[n]·(pred − target)², m̄ (N,)
+    the batch mean of the (B, N) mask (its (B, 1, 1, N) × (B, 3, N) broadcast, see the module
+    docstring); (B, N, D) pred, (B, D) target."""
+    err = (pred - target[:, None, :]) ** 2
+    return (err * mask.to(err.dtype).mean(dim=0)[None, :, None]).mean()
+
+
 def outside_targets(udf: torch.Tensor, inside: torch.Tensor, outside_udf: float) -> torch.Tensor:
     """(B, N, 2) UDF targets with points outside the crop set to ``outside_udf``."""
     return torch.where(inside[..., None], udf, torch.full_like(udf, outside_udf))
@@ -87,14 +114,18 @@ def stack_loss(
     parts = targets.parts
     if cfg.parts_mask_distance is not None:
         parts = torch.where(targets.udf[..., 0] < cfg.parts_mask_distance, parts, torch.full_like(parts, -1))
+    if cfg.pose_reduction == "release":
+        pose_mse, offset_mse = release_masked_mse, release_offset_mse
+    else:
+        pose_mse = offset_mse = masked_mse
     return {
         "udf_human": cfg.w_udf_human * clamped_l1(out.udf[..., 0], udf_gt[..., 0], cfg.udf_clamp),
         "udf_object": cfg.w_udf_object * clamped_l1(out.udf[..., 1], udf_gt[..., 1], cfg.udf_clamp),
         "parts": cfg.w_parts * part_cross_entropy(out.parts, parts),
-        "rotation": cfg.w_rotation * masked_mse(out.rotation, targets.rotation, near_object),
+        "rotation": cfg.w_rotation * pose_mse(out.rotation, targets.rotation, near_object),
         "object_offset": cfg.w_object_offset
-        * masked_mse(out.centers[..., 3:], targets.object_offset, near_object),
-        "body_center": cfg.w_body_center * masked_mse(out.centers[..., :3], targets.body_center, near_human),
+        * offset_mse(out.centers[..., 3:], targets.object_offset, near_object),
+        "body_center": cfg.w_body_center * pose_mse(out.centers[..., :3], targets.body_center, near_human),
     }
 
 
