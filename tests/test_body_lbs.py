@@ -223,16 +223,15 @@ def test_smpl_pose_on_smplh_model_and_conversions(tmp_path, rng):
     pose156 = smpl_to_smplh_pose(pose72)
     assert pose156.shape == (2, 156)
     np.testing.assert_array_equal(pose156[:, :69], pose72[:, :69])
-    assert not pose156[:, 69:].any()
-    back = smplh_to_smpl_pose(pose156)
-    np.testing.assert_array_equal(back[:, :69], pose72[:, :69])
-    assert not back[:, 69:].any()  # SMPL-H joint 37 (right index1) was zeroed
+    # SMPL's right hand (joint 23) fills SMPL-H joint 37 (right index1), as the challenge does.
+    np.testing.assert_array_equal(pose156[:, 111:114], pose72[:, 69:72])
+    assert not pose156[:, 69:111].any() and not pose156[:, 114:].any()
+    np.testing.assert_array_equal(smplh_to_smpl_pose(pose156), pose72)
     t72 = torch.as_tensor(pose72)
     np.testing.assert_allclose(
         model(pose=t72).vertices.numpy(), model(pose=torch.as_tensor(pose156)).vertices.numpy()
     )
-    torch_back = smplh_to_smpl_pose(smpl_to_smplh_pose(t72))
-    assert torch.equal(torch_back[:, :69], t72[:, :69])
+    assert torch.equal(smplh_to_smpl_pose(smpl_to_smplh_pose(t72)), t72)
 
 
 def test_evaluation_joints_pick_0_to_22_and_37():

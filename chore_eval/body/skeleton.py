@@ -85,7 +85,9 @@ SMPLH_PARENTS: np.ndarray = np.array(
 )
 SMPL_PARENTS: np.ndarray = np.array(_BODY_PARENTS + (20, 21), dtype=np.int64)
 
-EVALUATION_JOINT_IDS: np.ndarray = np.array(list(range(23)) + [37], dtype=np.int64)
+#: SMPL-H joint 37 (right index1), where SMPL's right hand joint 23 sits.
+SMPLH_RIGHT_INDEX1 = 37
+EVALUATION_JOINT_IDS: np.ndarray = np.array(list(range(23)) + [SMPLH_RIGHT_INDEX1], dtype=np.int64)
 
 PART_NAMES: tuple[str, ...] = (
     "head",
@@ -183,22 +185,31 @@ def body_center(joints: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
 
 
 def smpl_to_smplh_pose(pose72: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
-    """(..., 72) SMPL pose to (..., 156) SMPL-H: keep joints 0..22 (69 values), zero the fingers."""
+    """(..., 72) SMPL pose to (..., 156) SMPL-H: joints 0..22 kept (SMPL's left hand 22 becomes the left
+    index1), SMPL's right hand 23 becomes SMPL-H joint 37 (right index1), the other fingers zero.
+
+    As the BEHAVE/RHOBIN challenge evaluators do (``smpl2smplh_pose``): the two hand joints sit where
+    SMPL's do, so both hands keep their rotation. Inverse of :func:`smplh_to_smpl_pose` on its image.
+    """
     if pose72.shape[-1] != 72:
         raise ValueError(f"expected a (..., 72) SMPL pose, got shape {tuple(pose72.shape)}")
+    right = 3 * SMPLH_RIGHT_INDEX1
     if isinstance(pose72, torch.Tensor):
-        pad = pose72.new_zeros(pose72.shape[:-1] + (156 - 69,))
-        return torch.cat([pose72[..., :69], pad], dim=-1)
-    pose72 = np.asarray(pose72)
-    pad = np.zeros(pose72.shape[:-1] + (156 - 69,), dtype=pose72.dtype)
-    return np.concatenate([pose72[..., :69], pad], axis=-1)
+        out = pose72.new_zeros(pose72.shape[:-1] + (156,))
+    else:
+        pose72 = np.asarray(pose72)
+        out = np.zeros(pose72.shape[:-1] + (156,), dtype=pose72.dtype)
+    out[..., :69] = pose72[..., :69]
+    out[..., right : right + 3] = pose72[..., 69:72]
+    return out
 
 
 def smplh_to_smpl_pose(pose156: np.ndarray | torch.Tensor) -> np.ndarray | torch.Tensor:
     """(..., 156) SMPL-H pose to (..., 72) SMPL: joints 0..22, then joint 37 as SMPL's right hand."""
     if pose156.shape[-1] != 156:
         raise ValueError(f"expected a (..., 156) SMPL-H pose, got shape {tuple(pose156.shape)}")
-    parts = [pose156[..., :69], pose156[..., 3 * 37 : 3 * 38]]
+    right = 3 * SMPLH_RIGHT_INDEX1
+    parts = [pose156[..., :69], pose156[..., right : right + 3]]
     if isinstance(pose156, torch.Tensor):
         return torch.cat(parts, dim=-1)
     return np.concatenate(parts, axis=-1)
