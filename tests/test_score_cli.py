@@ -282,3 +282,31 @@ def test_symmetries_and_categories(tree, tmp_path):
     assert set(plain["sequence"]) == {MONITOR} and len(plain) == 3
     assert (plain["rotation_error"] > 179).all() and (plain["mssd"] > 0.05).all()
     assert (sym["rotation_error"] < 1e-3).all() and (sym["mssd"] < 1e-6).all()
+
+
+def test_object_scale_follows_each_format(tree, tmp_path):
+    """s ≠ 1: the layout poses s·R·v + t, a results.pkl (R·v + t)·s as the challenge's evaluator does."""
+    import pickle
+
+    s = 1.1
+    template = BehaveRoot(tree).template("monitor")
+    expected_mssd = (s - 1) * np.linalg.norm(template.vertices - template.center, axis=1).max()
+    results, layout = {}, tmp_path / "layout"
+    for frame in _frames(tree, MONITOR):
+        gt = _gt_in_view(tree, MONITOR, frame)
+        results[f"{MONITOR}/{frame}/k1"] = {"vertices": gt["body"][0], "obj_rot": gt["R"],
+                                            "obj_trans": gt["t"] / s, "obj_scale": s}
+        write_prediction(layout, MONITOR, frame, 1, person={"vertices": gt["body"][0], "faces": gt["body"][1]},
+                         obj={"rotation": gt["R"], "translation": gt["t"], "scale": s})
+    (tmp_path / "results.pkl").write_bytes(pickle.dumps(results))
+    common = ["--gt", str(tree), "--split", "all", "--categories", "monitor", "--no-joints", "--no-contacts",
+              "--workers", "1"]
+    assert main(["score", str(tmp_path / "results.pkl"), "--format", "rhobin", *common,
+                 "-o", str(tmp_path / "rhobin")]) == 0
+    assert main(["score", str(layout), *common, "-o", str(tmp_path / "scored_layout")]) == 0
+    for name in ("rhobin", "scored_layout"):
+        df = pd.read_csv(tmp_path / name / "frames.csv")
+        assert (df["status"] == "scored").all() and len(df) == 3
+        # Both put the object centre on the GT's: only the (s − 1) growth about it remains.
+        np.testing.assert_allclose(df["mssd"], expected_mssd, rtol=1e-6)
+        assert (df["rotation_error"] < 1e-3).all()

@@ -201,8 +201,10 @@ def _rhobin_entry(where: str, person: dict[str, Any], obj: dict[str, Any] | None
         if obj is not None:
             R = _array(obj["rotation"], (3, 3), "obj_rot")
             _check_rotation(R, "obj_rot")
-            out_obj = {"rotation": R, "translation": _array(obj["translation"], (3,), "obj_trans"),
-                       "scale": float(obj.get("scale", 1.0))}
+            scale = float(obj.get("scale", 1.0))
+            # The challenge poses (R·v + t)·s; the layout's s·R·v + t' needs t' = s·t.
+            translation = scale * _array(obj["translation"], (3,), "obj_trans")
+            out_obj = {"rotation": R, "translation": translation, "scale": scale}
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{where}: {exc}") from None
     return Prediction(person=out_person, obj=out_obj, source=where)
@@ -220,6 +222,12 @@ def read_rhobin_results(path: str | Path, kinect: int = 1) -> dict[tuple[str, st
       "obj_trans"}}`` with image ids ``<sequence>/<frame>/k<view>`` (``_`` separators accepted too).
 
     Entries without object keys are human-only. A malformed entry raises ValueError naming the file and key.
+
+    Object pose: the challenge's evaluator (``compute_overts_pred``) poses the template as
+    (R·v + t)·s, CHORE's s·(R·v + t) (the scale acts about the camera centre), so with s ≈ 1.1 and
+    t ≈ 2.2 m the object sits ~20 cm deeper than the layout's s·R·v + t would put it. The returned
+    predictions are in the layout's convention: translation = s·t. The CVPR'24 per-image evaluator
+    has no scale; an ``obj_scale`` there (accepted as an extension) follows the same rule.
     """
     path = Path(path)
     data = load_fit_pickle(path)
