@@ -18,7 +18,9 @@ def release_get_errors(preds_per_stack, df_h, df_o, parts_gt, pca_gt, body_cente
     loss_weights = [1.0, 1.0, 0.006, 500, 1000, 1000]
 
     def get_df_loss(df_gt, df_pred):
-        loss_df = F.l1_loss(torch.clamp(df_pred, max=max_dist), torch.clamp(df_gt, max=max_dist), reduction="none")
+        loss_df = F.l1_loss(
+            torch.clamp(df_pred, max=max_dist), torch.clamp(df_gt, max=max_dist), reduction="none"
+        )
         return loss_df.sum(-1).mean()
 
     losses_all, error = 0.0, 0.0
@@ -55,7 +57,8 @@ def _fixed_batch(B: int = 3, N: int = 64, stacks: int = 2):
     )
     outputs = [
         FieldOutput(
-            udf=torch.rand(B, N, 2, generator=g) * 0.09,  # below the clamp: the toolkit's UDF deviation is inactive
+            # Below the clamp, where the toolkit's UDF deviation is inactive.
+            udf=torch.rand(B, N, 2, generator=g) * 0.09,
             parts=torch.randn(B, N, 14, generator=g),
             rotation=torch.randn(B, N, 9, generator=g),
             centers=torch.randn(B, N, 6, generator=g),

@@ -88,7 +88,7 @@ def cmd_score(args: argparse.Namespace) -> int:
     config = ScoreConfig(
         gt_root=str(root.path), pred_root=str(pred_root.resolve()), method=_method_name(args),
         protocol=protocol.name, prediction_format=args.format, split=args.split, kinect=args.kinect,
-        min_visibility=args.min_visibility,
+        min_visibility=args.min_visibility, keep_unknown_visibility=args.keep_unknown_visibility,
         categories=[c for c in args.categories.split(",") if c] if args.categories else None,
         joints=not args.no_joints, contacts=not args.no_contacts, body_model_dir=args.model_dir,
         seed=args.seed, symmetries=_load_symmetries(args.symmetries),
@@ -107,8 +107,10 @@ def cmd_score(args: argparse.Namespace) -> int:
     run = write_score_dir(args.output, rows, config.to_json(), protocol.unit,
                           args.dataset_name or root.path.name)
     c = run.meta["counts"]
-    print(f"{config.method}: {c['scored']}/{c['selected']} frames scored ({c['low_visibility']} below "
-          f"visibility, {c['missing']} missing, {c['unreadable']} unreadable, {c['failed']} failed, "
+    human_track = f", {c['human_track']} for the human track only" if c["human_track"] else ""
+    print(f"{config.method}: {c['scored']}/{c['selected']} frames scored{human_track} ({c['low_visibility']} "
+          f"below visibility, {c['no_full_mask']} without obj_rend_full, {c['missing']} missing, "
+          f"{c['unreadable']} unreadable, {c['failed']} failed, "
           f"{c['gt_error']} GT errors) → {Path(args.output) / 'report.md'}")
     notes = run.frames.loc[run.frames["status"] == "scored", "message"].fillna("").astype(str)
     if (notes != "").any():
@@ -298,7 +300,11 @@ def build_parser() -> argparse.ArgumentParser:
     score.add_argument("--kinect", type=int, default=1, help="view to score (default 1, as in the paper)")
     score.add_argument("--min-visibility", type=float, default=0.3,
                        help="keep frames whose visible/full object pixel ratio is at least this "
-                            "(default 0.3; 0 keeps every frame)")
+                            "(default 0.3; 0 keeps every frame). Under --protocol rhobin the excluded "
+                            "frames are still scored for the challenge's human track")
+    score.add_argument("--keep-unknown-visibility", action="store_true",
+                       help="score frames without k<view>.obj_rend_full (visibility unknown); by default "
+                            "they are dropped, as CHORE does, and listed in the report")
     score.add_argument("--categories", default=None,
                        help="comma-separated object categories to keep (e.g. a BEHAVE⁻⁻ subset)")
     score.add_argument("--method", default=None,

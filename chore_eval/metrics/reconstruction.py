@@ -1,9 +1,12 @@
 """Per-frame scoring of one human–object reconstruction against its ground truth (pure arrays).
 
-Everything is in one view's colour camera frame, in metres. The reconstruction metrics (Chamfer, v2v)
-are computed after a similarity Procrustes from prediction to GT estimated on the body vertices, plus the
-object vertices when the protocol says so and the prediction has an object; the same transform moves both
-predicted meshes. Pose metrics (joints, object 6DoF) and contacts use the unaligned prediction.
+Everything is in one view's colour camera frame, in metres. The reconstruction Chamfers
+(``chamfer_human``, ``chamfer_object``) are computed after a similarity Procrustes from prediction to GT
+estimated on the body vertices, plus the object vertices when the protocol says so and the prediction
+has an object; the same transform moves both predicted meshes. The human-only metrics (``v2v_human``,
+``chamfer_human_body``) are always after a Procrustes on the body vertices alone, for every method, as
+the paper's human table (Table 2) does. Pose metrics (joints, object 6DoF) and contacts use the
+unaligned prediction.
 """
 
 from __future__ import annotations
@@ -30,7 +33,7 @@ NAN = float("nan")
 
 #: The per-frame metrics :func:`score_reconstruction` returns (distances in metres).
 FRAME_METRICS = (
-    "chamfer_human", "chamfer_object", "v2v_human", "procrustes_scale",
+    "chamfer_human", "chamfer_object", "v2v_human", "chamfer_human_body", "procrustes_scale",
     "mpjpe", "pa_mpjpe", "pck", "auc",
     "mssd", "mspd", "rotation_error", "object_diameter",
     "contact_precision", "contact_recall", "contact_f1",
@@ -118,11 +121,13 @@ def score_reconstruction(pred: Reconstruction, gt: Reconstruction, protocol: Pro
     out: dict[str, float | str] = dict.fromkeys(FRAME_METRICS, NAN)
     align, out["alignment"] = protocol_alignment(pred, gt, protocol)
     out["procrustes_scale"] = align.scale
+    use_object = out["alignment"] == "body+object"
 
     body_aligned = align(pred.body_vertices)
     out["chamfer_human"] = _surface_chamfer(body_aligned, pred.body_faces, gt.body_vertices, gt.body_faces,
                                             protocol.samples, rng)
-    out["v2v_human"] = v2v_error(body_aligned, gt.body_vertices)
+    body_only = similarity_transform(pred.body_vertices, gt.body_vertices) if use_object else align
+    out["v2v_human"] = v2v_error(body_only(pred.body_vertices), gt.body_vertices)
     if pred.has_object:
         obj_faces = pred.object_faces if pred.object_faces is not None else gt.object_faces
         out["chamfer_object"] = _surface_chamfer(align(pred.object_vertices), obj_faces, gt.object_vertices,
@@ -141,6 +146,11 @@ def score_reconstruction(pred: Reconstruction, gt: Reconstruction, protocol: Pro
         out["contact_precision"] = scores["precision"]
         out["contact_recall"] = scores["recall"]
         out["contact_f1"] = scores["f1"]
+    if use_object:  # drawn last, so the samples of every other metric do not depend on it
+        out["chamfer_human_body"] = _surface_chamfer(body_only(pred.body_vertices), pred.body_faces,
+                                                     gt.body_vertices, gt.body_faces, protocol.samples, rng)
+    else:
+        out["chamfer_human_body"] = out["chamfer_human"]
     return out
 
 

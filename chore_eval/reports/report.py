@@ -27,8 +27,10 @@ from chore_eval.common.atomic import write_json_atomic, write_text_atomic
 from chore_eval.common.provenance import write_provenance
 from chore_eval.reports.plots import plot_category_bars, plot_error_cdf
 from chore_eval.reports.tables import (
+    RHOBIN_COVERAGE,
     category_table,
     counts,
+    coverage,
     frames_frame,
     mean_std,
     recall_table,
@@ -70,6 +72,8 @@ def write_score_dir(out_dir: str | Path, rows: list[dict[str, Any]], config: dic
                    frames=df, meta={})
     run.meta = {"method": run.method, "dataset": dataset, "protocol": run.protocol, "unit": unit,
                 "counts": counts(df), "object_pose_recall": _json_floats(recall_table(df)), "config": config}
+    if run.protocol == "rhobin":
+        run.meta["coverage"] = {track: _json_floats(c) for track, c in coverage(df).items()}
     write_text_atomic(out / "frames.csv", _csv_text(df))
     write_text_atomic(out / "summary.csv", _csv_text(summary_table(df, unit)))
     write_text_atomic(out / "categories.csv", _csv_text(category_table(df, unit)))
@@ -197,24 +201,44 @@ def _recall_table(runs: list[ScoreRun]) -> list[str]:
 def _status_lines(run: ScoreRun, limit: int = 50) -> list[str]:
     c = counts(run.frames)
     cfg = run.meta.get("config", {})
+    unknown = ("kept (--keep-unknown-visibility)" if cfg.get("keep_unknown_visibility")
+               else "dropped, as CHORE does")
+    human_track = (f", {c.get('human_track', 0)} below the visibility rule scored for the human track only"
+                   if run.protocol == "rhobin" else "")
     lines = [
         f"- **{run.name}**: {c['selected']} frames selected (split {cfg.get('split', '?')}, Kinect "
         f"{cfg.get('kinect', '?')}, visible/full object pixels ≥ {cfg.get('min_visibility', '?')}): "
-        f"{c['scored']} scored ({c['human_only']} human-only), {c['low_visibility']} below the visibility "
-        f"threshold, {c['missing']} missing, {c['unreadable']} unreadable, {c['failed']} failed, "
+        f"{c['scored']} scored ({c['human_only']} human-only){human_track}, {c['low_visibility']} below the "
+        f"visibility threshold, {c.get('no_full_mask', 0)} without obj_rend_full ({unknown}), "
+        f"{c['missing']} missing, {c['unreadable']} unreadable, {c['failed']} failed, "
         f"{c['gt_error']} with broken ground truth; visibility unknown (no full mask) for "
         f"{c['visibility_unknown']}."
     ]
+    if run.protocol == "rhobin":
+        for track, cov in coverage(run.frames).items():
+            verdict = "complete" if cov["complete"] else "**incomplete** (the challenge would not score it)"
+            lines.append(f"  - {track} track coverage: {cov['predicted']}/{cov['frames']} frames predicted "
+                         f"({100 * cov['fraction']:.1f} %; the challenge needs ≥ {100 * RHOBIN_COVERAGE:.1f} "
+                         f"%): {verdict}")
     notes = run.frames.loc[run.frames["status"] == "scored", "message"].fillna("").astype(str)
     notes = notes[notes != ""]
     if len(notes):
         lines.append(f"  - {len(notes)} scored frames carry a note, first: {notes.iloc[0]}")
-    bad = run.frames[run.frames["status"].isin(["missing", "unreadable", "failed", "gt_error"])]
+    bad = run.frames[run.frames["status"].isin(["missing", "unreadable", "failed", "gt_error",
+                                                "no_full_mask"])]
     for r in bad.head(limit).itertuples():
         lines.append(f"  - `{r.sequence}/{r.frame}/k{r.kinect}` {r.status}: {r.message}")
     if len(bad) > limit:
         lines.append(f"  - … and {len(bad) - limit} more (see frames.csv)")
     return lines
+
+
+HUMAN_CAPTION = (
+    "v2v and SMPL Chamfer after a Procrustes on the body vertices alone, for every method (the paper's "
+    "human table, Table 2), whatever the protocol; the SMPL Chamfer of the reconstruction table above is "
+    "after the protocol's alignment (body + object for methods with an object). MPJPE is root-relative, "
+    "PA-MPJPE after a Procrustes on the joints, PCK and AUC on the root-relative joints."
+)
 
 
 def render_markdown(runs: list[ScoreRun], title: str, ablation: bool = False) -> str:
@@ -230,9 +254,10 @@ def render_markdown(runs: list[ScoreRun], title: str, ablation: bool = False) ->
         lines += ["## Ablation", "", *ablation_table(runs), ""]
     lines += ["## Reconstruction (Chamfer distance)", "", *paper_table(runs), ""]
     lines += ["## Per category", "", *per_category_table(runs), ""]
-    lines += ["## Human", "", *_metric_table(runs, [("v2v_human", "v2v", 2), ("mpjpe", "MPJPE", 1),
-                                                   ("pa_mpjpe", "PA-MPJPE", 1), ("pck", "PCK@50mm", 3),
-                                                   ("auc", "AUC 0-200mm", 3)]), ""]
+    lines += ["## Human", "", HUMAN_CAPTION, "",
+              *_metric_table(runs, [("v2v_human", "v2v", 2), ("chamfer_human_body", "SMPL Chamfer", 2),
+                                    ("mpjpe", "MPJPE", 1), ("pa_mpjpe", "PA-MPJPE", 1),
+                                    ("pck", "PCK@50mm", 3), ("auc", "AUC 0-200mm", 3)]), ""]
     if not all(_human_only(r) for r in runs):
         lines += ["## Object pose", "",
                   *_metric_table(runs, [("mssd", "MSSD", 1), ("mspd", "MSPD", 1),

@@ -5,7 +5,11 @@ the fit files (moved into the scored view's colour camera frame), load each pred
 the pure :func:`chore_eval.metrics.score_reconstruction`. Every selected frame yields one row, whatever
 happened to it: ``status`` is ``scored``, ``missing`` (no prediction), ``unreadable`` (a prediction file
 is broken), ``gt_error`` (a GT file is missing or broken), ``failed`` (prediction and GT do not fit
-together, e.g. different topologies) or ``low_visibility`` (excluded by the visibility rule).
+together, e.g. different topologies), ``low_visibility`` (excluded by the visibility rule),
+``no_full_mask`` (no ``obj_rend_full``, so the visibility is unknown: dropped as CHORE does, unless
+``keep_unknown_visibility``) or ``human_track`` (``rhobin`` only: a frame the visibility rule excludes
+from the joint and object tracks, scored for the challenge's human track, which has no visibility
+filter: only :data:`HUMAN_TRACK_METRICS` are kept).
 """
 
 from __future__ import annotations
@@ -30,7 +34,10 @@ from chore_eval.common.parallel import parallel_map
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.metrics import FRAME_METRICS, Reconstruction, get_protocol, score_reconstruction
 
-STATUSES = ("scored", "missing", "unreadable", "gt_error", "failed", "low_visibility")
+STATUSES = ("scored", "missing", "unreadable", "gt_error", "failed", "low_visibility", "no_full_mask",
+            "human_track")
+#: The metrics of the RHOBIN human track (no visibility filter), kept on ``human_track`` rows.
+HUMAN_TRACK_METRICS = ("v2v_human", "chamfer_human_body", "mpjpe", "pa_mpjpe", "pck", "auc")
 
 
 @dataclass
@@ -45,6 +52,7 @@ class ScoreConfig:
     split: str = "test"  # "test", "train" or "all"
     kinect: int = 1
     min_visibility: float = 0.3
+    keep_unknown_visibility: bool = False  # score frames without obj_rend_full (CHORE drops them)
     categories: list[str] | None = None
     joints: bool = True
     contacts: bool = True
@@ -244,11 +252,16 @@ def score_frame(args: tuple[FrameTask, ScoreConfig] | tuple[FrameTask, ScoreConf
                            "human_only": False, "alignment": ""}
     row.update(dict.fromkeys(FRAME_METRICS, np.nan))
     root = _root(config.gt_root)
+    excluded, why = "", ""  # the visibility rule's verdict ("low_visibility" or "no_full_mask") and why
     try:
         if config.min_visibility > 0:
             row["visibility"] = visibility(root, task)
-            if row["visibility"] < config.min_visibility:  # NaN (no full mask) is kept
-                row["status"] = "low_visibility"
+            if np.isnan(row["visibility"]) and not config.keep_unknown_visibility:
+                excluded, why = "no_full_mask", f"no k{task.kinect}.obj_rend_full: visibility unknown"
+            elif row["visibility"] < config.min_visibility:
+                excluded, why = "low_visibility", f"visibility {row['visibility']:.2f}"
+            if excluded and config.protocol != "rhobin":
+                row.update(status=excluded, message=why if excluded == "no_full_mask" else "")
                 return row
     except BehaveFormatError as exc:
         row.update(status="gt_error", message=exc.reason(root.path))
@@ -267,6 +280,8 @@ def score_frame(args: tuple[FrameTask, ScoreConfig] | tuple[FrameTask, ScoreConf
         row.update(status="unreadable", message=exc.reason(config.pred_root))
         return row
     row["human_only"] = pred.human_only
+    if excluded:  # rhobin: the human track only, whose metrics do not look at the object
+        pred = Prediction(person=pred.person, obj=None, source=pred.source)
     try:
         gt = load_ground_truth(root, task, config)
     except BehaveFormatError as exc:
@@ -286,6 +301,10 @@ def score_frame(args: tuple[FrameTask, ScoreConfig] | tuple[FrameTask, ScoreConf
     row.update(metrics)
     row["status"] = "scored"
     row["message"] = gt.note
+    if excluded:
+        row.update({m: np.nan for m in FRAME_METRICS if m not in HUMAN_TRACK_METRICS}, alignment="",
+                   status="human_track",
+                   message="; ".join(filter(None, [f"human track only ({why})", gt.note])))
     return row
 
 

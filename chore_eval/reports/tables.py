@@ -20,6 +20,7 @@ SUMMARY_METRICS: tuple[tuple[str, str, str], ...] = (
     ("chamfer_human", "SMPL Chamfer", "protocol"),
     ("chamfer_object", "Object Chamfer", "protocol"),
     ("v2v_human", "SMPL v2v", "protocol"),
+    ("chamfer_human_body", "SMPL Chamfer (body-aligned)", "protocol"),
     ("mpjpe", "MPJPE", "mm"),
     ("pa_mpjpe", "PA-MPJPE", "mm"),
     ("pck", "PCK@50mm", "fraction"),
@@ -32,7 +33,13 @@ SUMMARY_METRICS: tuple[tuple[str, str, str], ...] = (
     ("contact_f1", "Contact F1", "fraction"),
 )
 
-COUNT_COLUMNS = ("selected", "scored", "missing", "unreadable", "gt_error", "failed", "low_visibility")
+COUNT_COLUMNS = ("selected", "scored", "missing", "unreadable", "gt_error", "failed", "low_visibility",
+                 "no_full_mask", "human_track")
+#: Statuses whose rows hold metrics (``human_track`` rows only the human track's, the rest NaN).
+METRIC_STATUSES = ("scored", "human_track")
+#: The RHOBIN challenge's coverage rule: a track is scored only when at least this fraction of its
+#: frames has a prediction (CVPR'23 joint track; its CVPR'24 tracks required 98 % of the images).
+RHOBIN_COVERAGE = 0.975
 
 
 def frames_frame(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
@@ -67,9 +74,28 @@ def counts(df: pd.DataFrame) -> dict[str, int]:
     return out
 
 
+def coverage(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
+    """The challenge's coverage rule per track: frames, predicted, fraction, complete (≥
+    :data:`RHOBIN_COVERAGE`). Human track: every selected frame with readable GT; joint track: those
+    the visibility rule keeps. Predicted = scored (``failed`` and ``unreadable`` predictions count as
+    not predicted, as the challenge could not score them)."""
+    status = df["status"] if len(df) else pd.Series(dtype=str)
+    valid = status != "gt_error"
+    joint = valid & ~status.isin(["low_visibility", "no_full_mask", "human_track"])
+    out = {}
+    for track, frames, predicted in (("human", valid, status.isin(METRIC_STATUSES)),
+                                     ("joint", joint, status == "scored")):
+        n, k = int(frames.sum()), int((frames & predicted).sum())
+        fraction = k / n if n else float("nan")
+        out[track] = {"frames": n, "predicted": k, "fraction": fraction,
+                      "complete": bool(n) and fraction >= RHOBIN_COVERAGE}
+    return out
+
+
 def summary_table(df: pd.DataFrame, protocol_unit: str) -> pd.DataFrame:
-    """One row per metric over the scored frames: label, unit, mean, std, median, frames (non-NaN count)."""
-    scored = df[df["status"] == "scored"]
+    """One row per metric over the frames that hold metrics (:data:`METRIC_STATUSES`): label, unit,
+    mean, std, median, frames (non-NaN count)."""
+    scored = df[df["status"].isin(METRIC_STATUSES)]
     records = []
     for metric, label, unit_key in SUMMARY_METRICS:
         values = scored[metric].astype(float).dropna() * _scale(unit_key, protocol_unit)
