@@ -35,10 +35,10 @@ from chore_eval.reports.methods import MethodSpec, RunContext
 
 
 @functools.lru_cache(maxsize=4)
-def _body_model(name: str, gender: str, model_dir: str | None):
+def _body_model(name: str, gender: str, model_dir: str | None, part_labels: str | None = None):
     from chore_eval.body import load_body_model
 
-    return load_body_model(model=name, gender=gender, model_dir=model_dir)
+    return load_body_model(model=name, gender=gender, model_dir=model_dir, part_labels=part_labels)
 
 
 @functools.lru_cache(maxsize=2)
@@ -128,7 +128,7 @@ def _inputs_and_template(frame: FrameRef, kinect: int, context: RunContext):
     heur_path = str(context.options.get("phosa_heuristics") or HEURISTICS_FILE)
     inputs = read_view_inputs(frame, kinect, context)
     model = _body_model(context.options.get("body_model") or "free", frame.sequence.gender,
-                        context.options.get("model_dir"))
+                        context.options.get("model_dir"), context.options.get("part_labels"))
     person = place_person(inputs, model)
     category = frame.sequence.object
     template, centered, faces, parts, closed = _template(str(context.root.path), category, heur_path)

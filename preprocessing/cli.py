@@ -112,6 +112,10 @@ def build_parser() -> argparse.ArgumentParser:
                              "of 4000 frames or more)")
     parser.add_argument("--seed", type=int, default=0, metavar="S",
                         help="random seed; the same seed writes the same bytes (default 0)")
+    parser.add_argument("--part-labels", default=None, metavar="FILE",
+                        help="CHORE's per-vertex part file (smpl_parts_dense.pkl, 14 lists of vertex ids; "
+                             "yours, not shipped) to label the parts of 6890-vertex SMPL-H bodies instead "
+                             "of the default labels from the skinning weights")
     parser.add_argument("--overwrite", action="store_true",
                         help="redo items that are already done (default: resume, skipping them)")
     return parser

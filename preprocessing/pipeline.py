@@ -94,20 +94,23 @@ def _check_resumable(out: Path, config: PrepConfig, overwrite: bool) -> None:
         )
 
 
-def _preflight_body_model(root: BehaveRoot, item: tuple[str, str, int]) -> None:
-    """Stop the run early, with one clear error, when the user's SMPL-H files are missing: every item
-    would fail the same way. Other problems of that item are left to the item itself."""
-    from chore_eval.body import BodyModelNotFoundError
+def _preflight_body_model(root: BehaveRoot, item: tuple[str, str, int], part_labels: str | None) -> None:
+    """Stop the run early, with one clear error, when the user's SMPL-H files are missing or the part
+    file does not fit the body model: every item would fail the same way. Other problems of that item
+    are left to the item itself."""
+    from chore_eval.body import BodyModelNotFoundError, PartLabelsError
 
     seq = root.sequence(item[0])
     _, ply = seq.frame(item[1]).person_fit_paths()
     try:
         vertices, _ = read_mesh(ply)
-        prepare.body_model(len(vertices), seq.gender)
+        prepare.body_model(len(vertices), seq.gender, part_labels)
     except BodyModelNotFoundError as exc:
         raise PrepInputError(
             f"no body model for {ply} ({len(vertices)} vertices, {seq.gender}): {exc}"
         ) from None
+    except PartLabelsError as exc:
+        raise PrepInputError(f"--part-labels: {exc}") from None
     except (BehaveFormatError, ValueError):
         return
 
@@ -178,7 +181,7 @@ def prepare_dataset(
     workers = default_workers() if workers is None else max(1, int(workers))
     items, skips = plan_items(behave, split, kinects, workers)
     if items:
-        _preflight_body_model(behave, items[0])
+        _preflight_body_model(behave, items[0], config.part_labels)
     out.mkdir(parents=True, exist_ok=True)
     write_provenance(
         out,
@@ -265,7 +268,18 @@ def config_from_args(args: Namespace) -> PrepConfig:
         queries=QuerySettings(counts=counts),
         resolution=resolution,
         seed=int(getattr(args, "seed", 0) or 0),
+        part_labels=_part_labels_file(getattr(args, "part_labels", None)),
     )
+
+
+def _part_labels_file(value: object) -> str | None:
+    """--part-labels as an absolute path (workers may run elsewhere); ValueError when it is no file."""
+    if value is None or value == "":
+        return None
+    path = Path(str(value)).expanduser().resolve()
+    if not path.is_file():
+        raise ValueError(f"--part-labels {value}: no such file")
+    return str(path)
 
 
 def _kinects(value: object) -> list[int] | None:

@@ -7,6 +7,7 @@ pool runs; it never raises for a bad item but returns manifest rows saying what 
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -53,6 +54,14 @@ KEPT_REASON = "kept valid existing file"
 RECOMPUTED_PREFIX = "recomputed item format "
 
 
+def file_digest(path: str | Path) -> str:
+    """``sha256:<hex>`` of a file's bytes (what a resumed run must have used), or why it is unreadable."""
+    try:
+        return "sha256:" + hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError as exc:
+        return f"unreadable {path} ({exc.strerror})"
+
+
 @dataclass(frozen=True)
 class PrepConfig:
     """Everything that decides the content of an item file (and so must match on resume)."""
@@ -64,6 +73,7 @@ class PrepConfig:
     seed: int = 0
     scale_range: tuple[float, float] = DEFAULT_SCALE_RANGE
     crop_side_at_2048: float = CROP_SIDE_AT_2048
+    part_labels: str | None = None  # CHORE's part file for SMPL-topology bodies (None: skinning weights)
 
     def content_settings(self) -> dict[str, Any]:
         """JSON-ready settings that an existing item must have been made with to be kept on resume."""
@@ -78,6 +88,7 @@ class PrepConfig:
             "seed": self.seed,
             "scale_range": list(self.scale_range),
             "crop_side_at_2048": self.crop_side_at_2048,
+            "part_labels": None if self.part_labels is None else file_digest(self.part_labels),
         }
 
 
@@ -120,13 +131,14 @@ def _root(path: str) -> BehaveRoot:
     return _ROOTS[path]
 
 
-def body_model(num_vertices: int, gender: str) -> Any:
-    """The body model that matches a GT mesh of ``num_vertices`` (cached per process)."""
-    key = (num_vertices, gender)
+def body_model(num_vertices: int, gender: str, part_labels: str | None = None) -> Any:
+    """The body model that matches a GT mesh of ``num_vertices`` (cached per process); ``part_labels``:
+    CHORE's part file to label its vertices with (``chore_eval.body.read_part_labels``)."""
+    key = (num_vertices, gender, part_labels)
     if key not in _BODY_MODELS:
         from chore_eval.body import body_model_for_mesh
 
-        _BODY_MODELS[key] = body_model_for_mesh(num_vertices, gender)
+        _BODY_MODELS[key] = body_model_for_mesh(num_vertices, gender, part_labels=part_labels)
     return _BODY_MODELS[key]
 
 
@@ -150,8 +162,11 @@ def body_center_of(joints: np.ndarray) -> np.ndarray:
     return np.asarray(body_center(joints), dtype=np.float64)
 
 
-def load_view_inputs(root: BehaveRoot, sequence: str, frame: str, kinect: int) -> ViewInputs:
+def load_view_inputs(
+    root: BehaveRoot, sequence: str, frame: str, kinect: int, part_labels: str | None = None
+) -> ViewInputs:
     """Read one item's GT fits, meshes, calibration and images, and move the meshes to the view frame.
+    Body parts come from the body model's skinning weights, or from the ``part_labels`` file.
 
     Raises :class:`BehaveFormatError` or ValueError with a message naming the file and the problem.
     """
@@ -163,7 +178,7 @@ def load_view_inputs(root: BehaveRoot, sequence: str, frame: str, kinect: int) -
     person_fit = read_person_fit(person_pkl)
     human_world, human_faces = read_mesh(person_ply)
     try:
-        model = body_model(len(human_world), seq.gender)
+        model = body_model(len(human_world), seq.gender, part_labels)
     except (ValueError, FileNotFoundError) as exc:  # no model of that size/gender, or no user files
         raise ValueError(f"{person_ply}: {exc}") from exc
     model_vertices, joints = posed_body(model, person_fit)
@@ -293,7 +308,9 @@ def prepare_item(task: ItemTask) -> list[dict]:
         return rows
 
     try:
-        inputs = load_view_inputs(_root(task.root), task.sequence, task.frame, task.kinect)
+        inputs = load_view_inputs(
+            _root(task.root), task.sequence, task.frame, task.kinect, config.part_labels
+        )
         da_scale = depth_aware_scale(inputs.geometry.body_center, config.z0)
         skip = scale_skip_reason(da_scale, config.scale_range)
         if skip is None:

@@ -80,7 +80,7 @@ def _mid_hip(joints: np.ndarray) -> np.ndarray:
 
 @pytest.fixture
 def stand_in_body(monkeypatch):
-    monkeypatch.setattr(prepare, "body_model", lambda num_vertices, gender: BODY)
+    monkeypatch.setattr(prepare, "body_model", lambda num_vertices, gender, part_labels=None: BODY)
     monkeypatch.setattr(prepare, "body_center_of", _mid_hip)
     return BODY
 

@@ -16,7 +16,7 @@ from chore_eval.body.files import (
 )
 from chore_eval.body.keypoints import BODY25_NAMES, body25_keypoints
 from chore_eval.body.model import BodyModel, BodyModelData, BodyOutput
-from chore_eval.body.parts import part_labels_from_weights
+from chore_eval.body.parts import PartLabelsError, part_labels_from_weights, read_part_labels
 from chore_eval.body.skeleton import (
     EVALUATION_JOINT_IDS,
     NUM_PARTS,
@@ -61,6 +61,8 @@ __all__ = [
     "free_model_path",
     "load_body_model",
     "part_labels_from_weights",
+    "PartLabelsError",
+    "read_part_labels",
     "read_model_file",
     "smpl_to_smplh_pose",
     "smplh_to_smpl_pose",

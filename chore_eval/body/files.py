@@ -23,6 +23,7 @@ import scipy.sparse
 from chore_eval.behave.safe_pickle import PickleReadError, UnsafePickleError, load_pickle
 from chore_eval.body.keypoints import LANDMARK_NAMES, SMPL_LANDMARKS
 from chore_eval.body.model import BodyModel, BodyModelData
+from chore_eval.body.parts import read_part_labels
 from chore_eval.body.skeleton import NUM_SMPL_JOINTS, NUM_SMPLH_JOINTS
 
 __all__ = [
@@ -261,13 +262,18 @@ def _parse_model(path: Path) -> BodyModelData:
 
 
 def load_body_model(
-    model: str = "free", gender: str = "neutral", model_dir: str | Path | None = None
+    model: str = "free",
+    gender: str = "neutral",
+    model_dir: str | Path | None = None,
+    part_labels: str | Path | None = None,
 ) -> BodyModel:
     """The body model ``model`` ("free" | "smplh" | "smpl") for ``gender`` ("neutral" | "male" | "female").
 
     "free" reads the shipped free model; "smplh" and "smpl" look for the user's files in ``model_dir`` or
-    ``$CHORE_BODY_MODELS``. Raises ``BodyModelNotFoundError`` (naming the files and folders searched) or
-    ``BodyModelError`` (a file that is not a usable model).
+    ``$CHORE_BODY_MODELS``. ``part_labels``: CHORE's per-vertex part file (``smpl_parts_dense.pkl``) to
+    use instead of the skinning-based labels (``parts.read_part_labels``; it must label this model's
+    vertices). Raises ``BodyModelNotFoundError`` (naming the files and folders searched),
+    ``BodyModelError`` (a file that is not a usable model) or ``PartLabelsError``.
     """
     if model not in MODELS:
         raise ValueError(f"unknown body model {model!r}; expected one of {', '.join(MODELS)}")
@@ -288,7 +294,10 @@ def load_body_model(
         raise BodyModelError(f"{path}: has {data.parents.shape[0]} joints; a SMPL model has 24")
     if not data.gender:
         data = dataclasses.replace(data, gender=gender)
-    return BodyModel(data)
+    body = BodyModel(data)
+    if part_labels is not None:
+        body.use_part_labels(read_part_labels(part_labels, body.num_vertices), str(part_labels))
+    return body
 
 
 @functools.cache
@@ -302,14 +311,20 @@ def free_model_num_vertices() -> int:
     return _free_num_vertices()
 
 
-def body_model_for_mesh(num_vertices: int, gender: str, model_dir: str | Path | None = None) -> BodyModel:
+def body_model_for_mesh(
+    num_vertices: int,
+    gender: str,
+    model_dir: str | Path | None = None,
+    part_labels: str | Path | None = None,
+) -> BodyModel:
     """The model whose meshes have ``num_vertices``: the free model when it matches, else the user's
-    SMPL-H (6890 vertices). Used by readers of ground-truth fits."""
+    SMPL-H (6890 vertices). Used by readers of ground-truth fits. ``part_labels`` as in
+    :func:`load_body_model` (a 6890-vertex file cannot label the free model: PartLabelsError)."""
     _check_gender(gender)
     if num_vertices == _free_num_vertices():
-        return load_body_model("free", gender)
+        return load_body_model("free", gender, part_labels=part_labels)
     if num_vertices == SMPL_NUM_VERTICES:
-        return load_body_model("smplh", gender, model_dir)
+        return load_body_model("smplh", gender, model_dir, part_labels=part_labels)
     raise BodyModelError(
         f"no body model with {num_vertices} vertices: the free model has {_free_num_vertices()}, "
         f"SMPL-H has {SMPL_NUM_VERTICES}"

@@ -73,6 +73,7 @@ class BodyModel(torch.nn.Module):
         self.parents = np.array(data.parents, dtype=np.int64)
         self.landmarks = dict(data.landmarks) if data.landmarks else None
         self.part_labels = part_labels_from_weights(self.skinning_weights)
+        self.part_labels_source = "skinning weights"
         self._levels = [torch.as_tensor(level) for level in kinematic_levels(self.parents)]
         self.register_buffer("parents_t", torch.from_numpy(self.parents), persistent=False)
 
@@ -92,6 +93,14 @@ class BodyModel(torch.nn.Module):
         else:
             self.posedirs_t = None
         self._cast_cache: dict[torch.dtype, dict[str, torch.Tensor]] = {}
+
+    def use_part_labels(self, labels: np.ndarray, source: str) -> None:
+        """Replace the skinning-based ``part_labels`` by (V,) labels 0..13 read from ``source``."""
+        labels = np.asarray(labels, dtype=np.int64)
+        if labels.shape != (self.num_vertices,):
+            raise ValueError(f"{source}: {labels.shape} part labels for a {self.num_vertices}-vertex model")
+        self.part_labels = labels
+        self.part_labels_source = source
 
     @property
     def num_vertices(self) -> int:

@@ -175,9 +175,20 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 # ---- run -----------------------------------------------------------------------------------------------
 
+def _check_part_labels(args: argparse.Namespace) -> None:
+    """Fail once, before any view, when --part-labels does not fit --body-model (the file's error)."""
+    from chore_eval.body import load_body_model
+
+    args.part_labels = str(Path(args.part_labels).expanduser().resolve())
+    gender = "neutral" if args.body_model == "free" else "male"  # official SMPL-H files have no neutral
+    load_body_model(args.body_model, gender, args.model_dir, part_labels=args.part_labels)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from chore_eval.reports.methods import run_method
 
+    if getattr(args, "part_labels", None):
+        _check_part_labels(args)
     options = {k: v for k, v in vars(args).items() if k not in ("func", "command")}
     result = run_method(args.method, args.gt_root, args.output, split=args.split, kinect=args.kinect,
                         options=options, seed=args.seed, workers=args.workers)

@@ -104,6 +104,10 @@ def _add_mocap_arguments(parser: argparse.ArgumentParser) -> None:
                         help="body model that poses mocap.json when a view has no mocap.ply (default: free)")
     parser.add_argument("--model-dir", default=None,
                         help="folder with the user's SMPL/SMPL-H model files (for --body-model smpl/smplh)")
+    parser.add_argument("--part-labels", default=None, metavar="FILE",
+                        help="CHORE's per-vertex part file (smpl_parts_dense.pkl; yours, not shipped) for "
+                             "methods that use body parts (phosa's part interaction, the CHORE fitter) "
+                             "with a 6890-vertex --body-model smplh/smpl (default: the skinning-based parts)")
 
 
 METHODS: dict[str, MethodSpec] = {
