@@ -6,6 +6,9 @@ Metrics (last stack, points drawn like training points, metres):
   the constant with the lowest L1 on them, so the ratio is a conservative one);
 - ``part_accuracy``: argmax part = label, over points within 2 cm of the body;
 - ``rotation_mse``, ``body_center_error``, ``object_offset_error`` over the loss masks.
+
+:func:`mean_rotation_fields` gives, per item, the mean predicted rotation field over the near-object
+points, from which the fitter initialises the object's rotation (``heldout`` measures that error).
 """
 
 from __future__ import annotations
@@ -85,3 +88,26 @@ def evaluate_items(
     result["body_center_error"] = float(np.mean(center_err)) if center_err else float("nan")
     result["object_offset_error"] = float(np.mean(offset_err)) if offset_err else float("nan")
     return result
+
+
+@torch.no_grad()
+def mean_rotation_fields(
+    model: ChoreNet,
+    items: ItemSet,
+    indices: list[int],
+    config: ChoreConfig,
+    device: torch.device | str = "cpu",
+) -> np.ndarray:
+    """(n, 3, 3) mean of the last stack's rotation field (row-major 3×3: PCA axes as rows, or the
+    rotation, per ``config.train.rotation_target``) over each item's points whose GT object UDF is
+    below ``config.loss.pose_mask_distance`` (the rotation loss's mask; points drawn as at
+    validation); NaN for an item without such points."""
+    model.eval()
+    out = np.full((len(indices), 3, 3), np.nan)
+    for row, index in enumerate(indices):
+        batch = items.batch([index], VALIDATION_EPOCH).to(device)
+        last = model(batch.image, batch.points, batch.K, batch.crop)[-1]
+        near = batch.targets.udf[0, :, 1] < config.loss.pose_mask_distance
+        if near.any():
+            out[row] = last.rotation[0][near].double().mean(dim=0).reshape(3, 3).cpu().numpy()
+    return out

@@ -13,6 +13,13 @@ camera frame, and (b) after a similarity (Procrustes) alignment of the combined 
 estimated by iterated closest points, since reconstructed points have no correspondences. The
 reconstruction runs in ``--precision`` (the predictor's rule, recorded in the JSON); field metrics in
 float32.
+
+With ``--behave-root``, ``rotation_init`` gives the error of the fitter's rotation initialisation on
+every evaluated item: R0 = SO3(B̄ᵀ·A) (``chore_eval.fitting.init.rotation_init``) from the mean
+predicted axes B̄ over the near-object points and the PCA axes A of the category's template (the
+BEHAVE root's), against the item's GT rotation, as the angle to the nearest symmetric equivalent
+(``chore_eval.metrics.symmetries``): per category the views, the symmetry used, the median and the
+quartiles, in degrees.
 """
 
 from __future__ import annotations
@@ -26,13 +33,16 @@ import torch
 
 from chore_eval.behave import BehaveRoot, read_mesh
 from chore_eval.common.atomic import write_json_atomic
+from chore_eval.fitting.init import rotation_init
+from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.procrustes import similarity_transform
 from chore_eval.geometry.sampling import sample_surface
 from chore_eval.metrics.surfaces import chamfer_distance, nearest_distances
+from chore_eval.metrics.symmetries import category_symmetry, symmetric_rotation_error_deg
 from chore_eval.model.checkpoint import CheckpointError, model_from_checkpoint
 from chore_eval.model.config import PRECISIONS
 from chore_eval.model.data import ItemError, ItemSet, find_items
-from chore_eval.model.evaluation import evaluate_items
+from chore_eval.model.evaluation import evaluate_items, mean_rotation_fields
 from chore_eval.model.items import load_item
 from chore_eval.model.predictor import ChorePredictor
 from chore_eval.model.reconstruction import neural_reconstruction
@@ -70,6 +80,42 @@ def gt_surfaces(root: BehaveRoot, item_path: Path, item: dict, count: int, rng: 
     return out
 
 
+def _describe(category: str) -> str:
+    symmetry = category_symmetry(category)
+    if symmetry.full:
+        return "every rotation"
+    if symmetry.axis is not None:
+        return f"every turn about the template's {'xyz'[int(np.argmax(np.abs(symmetry.axis)))]} axis"
+    return f"{len(symmetry.rotations) + 1} rotations" if symmetry.rotations else "none"
+
+
+def rotation_init_errors(
+    root: BehaveRoot, paths: list[Path], mean_fields: np.ndarray, rotation_target: str
+) -> dict:
+    """The rotation initialisation error of each item (module docstring), summarised per category."""
+    axes: dict[str, np.ndarray] = {}
+    errors: dict[str, list[float]] = {}
+    for path, mean in zip(paths, mean_fields, strict=True):
+        category = root.sequence(path.parent.parent.name).object
+        if category not in axes:
+            axes[category] = pca_axes(root.template(category).vertices)
+        if not np.all(np.isfinite(mean)):
+            continue  # no near-object point drawn for this view
+        R0 = rotation_init(mean, axes[category], target=rotation_target)
+        R_gt = load_item(path)["object_rotation"]
+        errors.setdefault(category, []).append(
+            symmetric_rotation_error_deg(R0, R_gt, category_symmetry(category))
+        )
+    summary = {}
+    for category, values in sorted(errors.items()):
+        q1, median, q3 = np.percentile(values, [25, 50, 75])
+        summary[category] = {"views": len(values), "symmetry": _describe(category),
+                             "median_deg": float(median), "q1_deg": float(q1), "q3_deg": float(q3)}
+    every = [v for values in errors.values() for v in values]
+    return {"target": rotation_target, "per_category": summary,
+            "median_deg": float(np.median(every)) if every else float("nan"), "views": len(every)}
+
+
 def evaluate_checkpoint(
     checkpoint: Path,
     prep_root: Path,
@@ -95,14 +141,16 @@ def evaluate_checkpoint(
     f = result["fields"]
     f["udf_l1_ratio_human"] = f["udf_l1_human_constant"] / max(f["udf_l1_human"], 1e-12)
     f["udf_l1_ratio_object"] = f["udf_l1_object_constant"] / max(f["udf_l1_object"], 1e-12)
-    if behave_root is None or recon_items <= 0:
+    if behave_root is None:
         return result
     root = BehaveRoot(behave_root)
+    fields = mean_rotation_fields(model, items, list(range(len(paths))), config)
+    result["rotation_init"] = rotation_init_errors(root, paths, fields, config.train.rotation_target)
     predictor = ChorePredictor(model, config, precision=precision)
     result["precision"] = predictor.precision.to_dict()
     rng = np.random.default_rng(seed)
     rows = []
-    for path in paths[:recon_items]:
+    for path in paths[: max(recon_items, 0)]:
         item = load_item(path)
         view = predictor.encode(item["image"], item["K"], item["crop"])
         rec = neural_reconstruction(predictor, view, rng)
@@ -171,7 +219,12 @@ def main(argv: list[str] | None = None) -> int:
     text = json.dumps(result, indent=2)
     print(
         json.dumps(
-            {"fields": result["fields"], "reconstruction_mean": result.get("reconstruction_mean")}, indent=2
+            {
+                "fields": result["fields"],
+                "rotation_init": result.get("rotation_init"),
+                "reconstruction_mean": result.get("reconstruction_mean"),
+            },
+            indent=2,
         )
     )
     if args.output:
