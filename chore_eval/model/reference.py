@@ -1,0 +1,133 @@
+"""The committed reference checkpoints: one ``tiny`` network per preprocessing variant, and their recipe.
+
+Files (package data, ``chore_eval/model/checkpoints/``):
+- ``<variant>.pt`` for ``depth-aware``, ``direct-perspective`` and ``weak-perspective``: the network's
+  weights stored as float16 (about 2 MB; the largest change of any field this causes is stated in
+  ``recipe.json``), its configuration, variant, seed and step. No optimiser state: they are for
+  inference (``ChorePredictor.from_checkpoint``), not for resuming.
+- ``recipe.json``: the commands that made the data and trained each checkpoint, the measured training
+  time and the held-out numbers. ``python -m chore_eval.model.reference retrain`` runs those commands
+  again into a work folder.
+
+Usage::
+
+    path = reference_checkpoint("depth-aware")        # raises ReferenceError naming the file if missing
+    python -m chore_eval.model.reference export RUN/checkpoints/step_0008000.pt depth-aware
+    python -m chore_eval.model.reference retrain WORK [--variants depth-aware,...] [--dry-run]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from chore_eval.common.atomic import atomic_path
+from chore_eval.model.checkpoint import load_checkpoint
+
+REFERENCE_DIR = Path(__file__).resolve().parent / "checkpoints"
+RECIPE_FILE = REFERENCE_DIR / "recipe.json"
+REFERENCE_VARIANTS = ("depth-aware", "direct-perspective", "weak-perspective")
+STORAGE_DTYPE = torch.float16  # 10 mantissa bits: weight rounding far below the fields' errors
+
+
+class ReferenceError(FileNotFoundError):
+    """A reference checkpoint or the recipe is missing; the message names the file."""
+
+
+def reference_checkpoint(variant: str = "depth-aware") -> Path:
+    """Path of the committed reference checkpoint of ``variant``."""
+    if variant not in REFERENCE_VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; choose one of {list(REFERENCE_VARIANTS)}")
+    path = REFERENCE_DIR / f"{variant}.pt"
+    if not path.is_file():
+        raise ReferenceError(f"{path}: no committed {variant} reference checkpoint "
+                             f"(make one with `python -m chore_eval.model.reference retrain`)")
+    return path
+
+
+def export_checkpoint(source: str | Path, destination: str | Path,
+                      dtype: torch.dtype = STORAGE_DTYPE) -> Path:
+    """Write the inference part of training checkpoint ``source`` to ``destination`` (atomically):
+    weights cast to ``dtype`` (floating tensors only), configuration, variant, seed and step."""
+    state = load_checkpoint(source)
+    weights = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state["model"].items()}
+    slim = {"model": weights, "config": state["config"], "variant": state.get("variant", "depth-aware"),
+            "seed": state.get("seed"), "step": state.get("step"), "total_steps": state.get("total_steps"),
+            "toolkit_version": state.get("toolkit_version"), "weights_dtype": str(dtype).split(".")[-1]}
+    destination = Path(destination)
+    destination.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(destination) as tmp:
+        torch.save(slim, tmp)
+    return destination
+
+
+def read_recipe(path: str | Path = RECIPE_FILE) -> dict[str, Any]:
+    """The recipe: ``{"data": [commands], "checkpoints": {variant: {"train": [commands], ...}}}``."""
+    path = Path(path)
+    if not path.is_file():
+        raise ReferenceError(f"{path}: no recipe for the reference checkpoints")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ReferenceError(f"{path}: not valid JSON ({exc})") from None
+
+
+def recipe_commands(work: str | Path, variants: tuple[str, ...] = REFERENCE_VARIANTS,
+                    recipe: dict[str, Any] | None = None) -> list[list[str]]:
+    """The recipe's commands for ``variants`` with ``{work}`` replaced by ``work``: the data commands
+    first, then each variant's training and export (to ``{work}/checkpoints/<variant>.pt``)."""
+    recipe = read_recipe() if recipe is None else recipe
+    unknown = [v for v in variants if v not in recipe["checkpoints"]]
+    if unknown:
+        raise ValueError(f"the recipe has no checkpoint for {unknown}")
+    lines = list(recipe["data"])
+    for variant in variants:
+        lines += recipe["checkpoints"][variant]["train"]
+    commands = [[part.replace("{work}", str(work)) for part in shlex.split(line)] for line in lines]
+    return [[sys.executable, *c[1:]] if c[0] == "python" else c for c in commands]
+
+
+def retrain(work: str | Path, variants: tuple[str, ...] = REFERENCE_VARIANTS, dry_run: bool = False) -> None:
+    """Run the recipe's commands into ``work`` (each is resumable, so a re-run continues)."""
+    for command in recipe_commands(work, variants):
+        print("+ " + shlex.join(command), flush=True)
+        if not dry_run:
+            subprocess.run(command, check=True)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m chore_eval.model.reference", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    export = sub.add_parser("export", help="write a training checkpoint's weights as a reference checkpoint")
+    export.add_argument("source", type=Path, help="training checkpoint (RUN/checkpoints/step_*.pt)")
+    export.add_argument("destination", help="a variant name (writes the package's file) or a .pt path")
+    again = sub.add_parser("retrain", help="run the recorded recipe into a work folder")
+    again.add_argument("work", type=Path, help="folder for the data, items, runs and checkpoints")
+    again.add_argument("--variants", default=",".join(REFERENCE_VARIANTS),
+                       help="comma-separated variants to retrain (default: all three)")
+    again.add_argument("--dry-run", action="store_true", help="print the commands without running them")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "export":
+            dest = Path(args.destination)
+            if args.destination in REFERENCE_VARIANTS:
+                dest = REFERENCE_DIR / f"{args.destination}.pt"
+            print(export_checkpoint(args.source, dest))
+        else:
+            retrain(args.work, tuple(v for v in args.variants.split(",") if v), args.dry_run)
+    except (ReferenceError, ValueError, subprocess.CalledProcessError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

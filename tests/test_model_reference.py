@@ -1,0 +1,64 @@
+"""Reference checkpoints: float16 export keeps the fields, the recipe expands, missing files are named."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from chore_eval.model import reference
+from chore_eval.model.checkpoint import save_checkpoint
+from chore_eval.model.config import tiny_config
+from chore_eval.model.network import ChoreNet
+from chore_eval.model.predictor import ChorePredictor
+
+
+def _training_checkpoint(path):
+    torch.manual_seed(0)
+    config = tiny_config()
+    model = ChoreNet(config.model)
+    save_checkpoint(path, {"model": model.state_dict(), "optimizer": {}, "config": config.to_dict(),
+                           "variant": "direct-perspective", "seed": 3, "step": 7, "total_steps": 7})
+    return model
+
+
+def test_export_stores_float16_weights_and_keeps_the_fields(tmp_path) -> None:
+    model = _training_checkpoint(tmp_path / "step.pt")
+    out = reference.export_checkpoint(tmp_path / "step.pt", tmp_path / "ref.pt")
+    state = torch.load(out, weights_only=True)
+    assert state["variant"] == "direct-perspective" and state["step"] == 7 and "optimizer" not in state
+    assert all(v.dtype == torch.float16 for v in state["model"].values() if v.is_floating_point())
+    assert out.stat().st_size < 0.6 * (tmp_path / "step.pt").stat().st_size
+    full, slim = ChorePredictor(model.eval(), None), ChorePredictor.from_checkpoint(out, device="cpu")
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 255, (5, 128, 128), dtype=np.uint8)
+    K = np.array([[245.0, 0, 256], [0, 245.0, 192], [0, 0, 1]])
+    crop = np.array([256.0, 192.0, 300.0])
+    points = torch.as_tensor(rng.normal([0, 0, 2.2], 0.3, (500, 3)), dtype=torch.float32)
+    a = full.query(full.encode(image, K, crop), points)
+    b = slim.query(slim.encode(image, K, crop), points)
+    inside = a.inside
+    assert torch.equal(inside, b.inside)
+    # float16 weights: a relative change far below the fields' own errors (centimetres)
+    assert torch.allclose(a.udf_human[inside], b.udf_human[inside], atol=2e-3)
+    assert not torch.equal(a.udf_human[inside], b.udf_human[inside])  # the weights really were rounded
+
+
+def test_missing_reference_names_the_file(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(reference, "REFERENCE_DIR", tmp_path)
+    with pytest.raises(reference.ReferenceError, match=str(tmp_path / "weak-perspective.pt")):
+        reference.reference_checkpoint("weak-perspective")
+    with pytest.raises(ValueError, match="unknown variant"):
+        reference.reference_checkpoint("orthographic")
+
+
+def test_recipe_commands_fill_the_work_folder() -> None:
+    recipe = {"data": ["python -m chore_eval.cli.synth {work}/behave --seed 20"],
+              "checkpoints": {"depth-aware": {"train": ["chore-train {work}/prep -o '{work}/runs/a b'"]}}}
+    commands = reference.recipe_commands("/w", ("depth-aware",), recipe)
+    assert commands == [[sys.executable, "-m", "chore_eval.cli.synth", "/w/behave", "--seed", "20"],
+                        ["chore-train", "/w/prep", "-o", "/w/runs/a b"]]
+    with pytest.raises(ValueError, match="weak-perspective"):
+        reference.recipe_commands("/w", ("weak-perspective",), recipe)
