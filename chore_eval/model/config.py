@@ -183,12 +183,14 @@ def tiny_config() -> ChoreConfig:
         ),
         # Centre terms a tenth of the paper's, rotation a hundredth: with 5 000 points they would
         # otherwise outweigh the UDF terms about tenfold and steer the shared encoder during the few
-        # hundred steps a CPU run has. The sign-ambiguous PCA rotation target never goes to zero: even
-        # at a tenth, after 600 steps its gradient on the encoder was 2.4x the part term's and 7x the
-        # human UDF's (reports/training/README.md), so it gets another factor ten. Parts are learnt
-        # only within 5 cm of the body (where the fitter uses them and where they are evaluated) at ten
-        # times the paper's weight: measured runs learnt parts faster at 0.02 and 0.06 than at 0.006,
-        # 0.15 was no better than 0.06, and the UDFs kept a wide margin over their target.
+        # hundred steps a CPU run has. The PCA rotation target of item format 1 (largest-entry sign
+        # rule, which jumps as the object turns) never went to zero: even at a tenth, after 600 steps
+        # its gradient on the encoder was 2.4x the part term's and 7x the human UDF's
+        # (reports/training/README.md), so it got another factor ten; not re-measured with format 2.
+        # Parts are learnt only within 5 cm of the body (where the fitter uses them and where they are
+        # evaluated) at ten times the paper's weight: measured runs learnt parts faster at 0.02 and
+        # 0.06 than at 0.006, 0.15 was no better than 0.06, and the UDFs kept a wide margin over their
+        # target.
         # Pose terms averaged over the masked points ("masked_points"), not the release's all-entries
         # mean: the weights above were tuned under this reduction; not compared with "release" at scale.
         loss=LossConfig(
