@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from chore_eval.render import raycast
 from chore_eval.synth import render
 from chore_eval.synth.generate import FrameTask, SynthConfig, make_frame, plan_dataset, render_frame
 
@@ -50,12 +51,12 @@ def raycaster_ratio(scale: float) -> tuple[float, float, float]:
     vertices = np.concatenate([pv, ov])
     faces = np.concatenate([person["faces"], obj["faces"] + len(pv)])
     rig = task.rig
-    rays = render.camera_rays(rig.K, rig.size, rig.cam_R[1], rig.cam_t[1]).astype(np.float64)
+    rays = raycast.camera_rays(rig.K, rig.size, rig.cam_R[1], rig.cam_t[1]).astype(np.float64)
 
     frame = render.FrameScene(pv, person["faces"], np.ones((len(person["faces"]), 3)), ov, obj["faces"],
                               np.ones((len(obj["faces"]), 3)), task.room, np.array([0.0, 1.0, 0.0]))
-    scene = render._scene([(frame.person_vertices, frame.person_faces),
-                           (frame.object_vertices, frame.object_faces)])
+    scene = raycast.mesh_scene([(frame.person_vertices, frame.person_faces),
+                                (frame.object_vertices, frame.object_faces)])
     import open3d as o3d
 
     start = time.perf_counter()

@@ -17,7 +17,7 @@ import numpy as np
 
 from chore_eval.behave.errors import BehaveFormatError
 from chore_eval.behave.readers import read_json
-from chore_eval.geometry.camera import intrinsics_matrix, invert_rigid, transform_points
+from chore_eval.geometry.camera import intrinsics_matrix, invert_rigid, scale_intrinsics, transform_points
 
 __all__ = ["ViewCalibration", "load_calibration", "calibration_paths", "rigid_from_json"]
 
@@ -122,6 +122,23 @@ class ViewCalibration:
         if table.ndim != 3 or table.shape[2] != 2:
             raise BehaveFormatError(path, "wrong shape", f"shape {table.shape}, expected (H, W, 2)")
         return table
+
+    def color_K_for(self, size: tuple[int, int]) -> np.ndarray:
+        """(3, 3) colour intrinsics for an image of ``size`` (W, H): ``color_K``, rescaled by the width
+        ratio when the image is not at the calibration's size (a resized copy of the colour image)."""
+        if tuple(size) == tuple(self.color_size):
+            return np.asarray(self.color_K, dtype=np.float64)
+        return scale_intrinsics(self.color_K, size[0] / self.color_size[0])
+
+    @classmethod
+    def color_only(cls, K: np.ndarray, size: tuple[int, int], kinect: int = 1) -> ViewCalibration:
+        """The calibration of a photo with known colour intrinsics only (an image outside BEHAVE): no
+        distortion, the depth camera is the colour camera, every transform is the identity."""
+        K = np.asarray(K, dtype=np.float64)
+        identity = (np.eye(3), np.zeros(3))
+        return cls(kinect=kinect, color_K=K, color_dist=np.zeros(8), color_size=tuple(size), depth_K=K,
+                   depth_dist=np.zeros(8), depth_size=tuple(size), color_to_depth=identity,
+                   depth_to_color=identity, local_to_world=identity, world_to_local=identity)
 
     def world_to_camera(self, points: np.ndarray) -> np.ndarray:
         """(..., 3) world points (Kinect 1 colour frame) → this Kinect's colour camera frame."""

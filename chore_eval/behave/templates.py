@@ -18,7 +18,7 @@ from chore_eval.geometry.rotations import axis_angle_to_matrix
 
 __all__ = [
     "BEHAVE_OBJECTS", "SIMPLIFIED_TEMPLATE_FILES", "simplified_template_file", "template_paths",
-    "ObjectTemplate", "pose_object", "load_template",
+    "ObjectTemplate", "pose_object", "load_template", "template_files", "TemplateLibrary",
 ]
 
 BEHAVE_OBJECTS = (
@@ -47,7 +47,13 @@ def template_paths(root: str | Path, name: str) -> tuple[Path, Path]:
     When the canonical simplified file is absent, a single ``<name>*_f<N>.ply`` in the folder is used
     (other simplification levels); the returned paths may not exist.
     """
-    folder = Path(root) / "objects" / name
+    return template_files(Path(root) / "objects", name)
+
+
+def template_files(objects_dir: str | Path, name: str) -> tuple[Path, Path]:
+    """:func:`template_paths` in a folder laid out like BEHAVE's ``objects/`` (``<name>/<name>_f1000.ply``
+    and so on)."""
+    folder = Path(objects_dir) / name
     simplified = folder / simplified_template_file(name)
     if not simplified.is_file() and folder.is_dir():
         others = sorted(folder.glob(f"{name}*_f*.ply"))
@@ -95,3 +101,40 @@ def load_template(root: str | Path, name: str) -> ObjectTemplate:
         raise BehaveFormatError(simplified, "missing", f"no template for object '{name}'")
     vertices, faces = read_mesh(simplified)
     return ObjectTemplate(name=name, vertices=vertices, faces=faces, path=simplified)
+
+
+class TemplateLibrary:
+    """Templates by category for photos outside a BEHAVE tree: from ``folder`` when given (BEHAVE's
+    ``objects/`` layout: ``folder/<name>/<name>_f1000.ply``; a folder holding ``objects/`` is accepted
+    too), else the toolkit's procedural template of that category (the ones ``chore-synth`` writes)."""
+
+    def __init__(self, folder: str | Path | None = None) -> None:
+        self.folder = None if folder is None else Path(folder).expanduser().resolve()
+        if self.folder is not None:
+            if not self.folder.is_dir():
+                raise BehaveFormatError(self.folder, "missing", "no such templates folder")
+            if (self.folder / "objects").is_dir():
+                self.folder = self.folder / "objects"
+        self._cache: dict[str, ObjectTemplate] = {}
+
+    def template(self, name: str) -> ObjectTemplate:
+        """The simplified template of ``name`` (cached); ValueError naming the choices when unknown."""
+        if name not in self._cache:
+            if self.folder is not None:
+                simplified, _ = template_files(self.folder, name)
+                if not simplified.is_file():
+                    known = sorted(p.name for p in self.folder.iterdir() if p.is_dir())
+                    raise ValueError(f"unknown object category '{name}': no template {simplified} "
+                                     f"(categories in {self.folder}: {', '.join(known) or 'none'})")
+                vertices, faces = read_mesh(simplified)
+                self._cache[name] = ObjectTemplate(name=name, vertices=vertices, faces=faces, path=simplified)
+            else:
+                # Imported here: the BEHAVE layer needs the generator's templates only for photos.
+                from chore_eval.synth.templates import CATEGORIES, build_template
+
+                if name not in CATEGORIES:
+                    raise ValueError(f"unknown object category '{name}': the toolkit's templates are "
+                                     f"{', '.join(CATEGORIES)} (give --templates for others)")
+                built = build_template(name)
+                self._cache[name] = ObjectTemplate(name=name, vertices=built.vertices, faces=built.faces)
+        return self._cache[name]

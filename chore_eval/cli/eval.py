@@ -4,6 +4,8 @@
     chore-eval report SCORE_DIR [SCORE_DIR ...] [--ablation] -o DIR
     chore-eval run --method mocap BEHAVE_ROOT -o PRED_ROOT [--split test] [--kinect 1]
     chore-eval --ablation [BEHAVE_ROOT] [-o OUT] [--rows abcdefg] ...   (the same as: chore-eval ablation)
+    chore-eval render PRED_ROOT [--gt BEHAVE_ROOT] -o DIR
+    chore-eval export-demo-layout BEHAVE_ROOT -o DIR [--split test] [--kinect 1] [--scale F]
 
 Bad input ends with a one-line error and exit status 2.
 """
@@ -140,7 +142,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     # records the same provenance.
     out = Path(args.output).resolve()
     score_dirs = [os.path.relpath(Path(f).resolve(), out) for f in args.score_dirs]
-    config = {"score_dirs": score_dirs, "ablation": args.ablation}
+    config = {"score_dirs": score_dirs, "ablation": args.ablation, "gallery": not args.no_gallery}
     if args.ablation:
         from chore_eval.reports.ablation import (
             ReportSettings,
@@ -166,7 +168,8 @@ def cmd_report(args: argparse.Namespace) -> int:
             settings = ReportSettings(seed=args.seed)
             config.update(settings_record(settings), reference=reference)
             write_ablation(args.output, entries, settings, reference=reference)
-    path = write_comparison(args.output, runs, config, ablation=args.ablation)
+    path = write_comparison(args.output, runs, config, ablation=args.ablation, gallery=not args.no_gallery,
+                            workers=args.workers)
     written = args.ablation and (Path(args.output) / "ablation.md").is_file()
     print(f"{len(runs)} score folders combined → {path}"
           + (f" and {Path(args.output) / 'ablation.md'}" if written else ""))
@@ -285,6 +288,41 @@ def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"bootstrap resamples per interval (default {DEFAULT_RESAMPLES})")
 
 
+# ---- render, export-demo-layout ------------------------------------------------------------------------
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from chore_eval.render.views import RenderInputError, render_folder
+
+    try:
+        result = render_folder(args.pred_root, args.output, gt_root=args.gt, seed=args.seed,
+                               max_side=args.max_side or None, workers=args.workers)
+    except RenderInputError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"{len(result.rendered)} views drawn, {len(result.failures)} failed → {args.output}")
+    if result.failures:
+        first = result.failures[0]
+        print(f"warning: first failure {first['view']}: {first['reason']}", file=sys.stderr)
+    return 0
+
+
+def cmd_export_demo_layout(args: argparse.Namespace) -> int:
+    from chore_eval.behave.demo_export import export_demo_layout
+
+    if args.scale <= 0:
+        raise UsageError(f"--scale {args.scale}: must be positive")
+    if args.person_margin is not None and args.person_margin < 0:
+        raise UsageError(f"--person-margin {args.person_margin}: must be 0 or more")
+    result = export_demo_layout(args.gt_root, args.output, split=args.split, kinect=args.kinect,
+                                scale=args.scale, person_margin=args.person_margin)
+    print(f"{len(result.written)} image folders written, {len(result.failures)} views skipped "
+          f"→ {args.output}")
+    if result.failures:
+        first = result.failures[0]
+        print(f"warning: first skipped {first['sequence']}/{first['frame']}: {first['reason']}",
+              file=sys.stderr)
+    return 0
+
+
 # ---- parser --------------------------------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:
@@ -347,6 +385,12 @@ def build_parser() -> argparse.ArgumentParser:
                              "named g_full or g_...; a folder a_... to g_... stands for the paper's row)")
     report.add_argument("--seed", type=int, default=0,
                         help="with --ablation: seed of the bootstrap resamples (default 0)")
+    report.add_argument("--no-gallery", action="store_true",
+                        help="leave out the gallery (per method the best, median and worst frames by object "
+                             "Chamfer, drawn over the input image and from the side beside the GT; it needs "
+                             "the predictions and the dataset the score folders name)")
+    report.add_argument("--workers", type=int, default=None, help="processes drawing the gallery "
+                                                                  "(default: all cores)")
     report.set_defaults(func=cmd_report)
 
     methods = available_methods()
@@ -382,6 +426,46 @@ def build_parser() -> argparse.ArgumentParser:
                     "same command.")
     _add_ablation_arguments(ablation)
     ablation.set_defaults(func=cmd_ablation)
+
+    from chore_eval.render.views import DEFAULT_MAX_SIDE
+
+    render = sub.add_parser(
+        "render", help="draw every prediction: overlay on the input image, side view, glTF scene",
+        description="Per view: the reconstruction over the input image (human and object in two colours, "
+                    "contact points marked), a side view (turned 90° about the vertical axis through the "
+                    "scene centre) and a scene.glb; with --gt the ground truth beside it in the same views. "
+                    "Ray cast on the CPU (Open3D), no OpenGL.")
+    render.add_argument("pred_root", metavar="PRED_ROOT", help="prediction folder written by chore-eval run")
+    render.add_argument("--gt", default=None, metavar="BEHAVE_ROOT",
+                        help="BEHAVE-format root: draw its ground truth beside the prediction (its images "
+                             "are the inputs; default: the dataset named in PRED_ROOT/run.json, no GT)")
+    render.add_argument("-o", "--output", required=True, metavar="DIR",
+                        help="folder for the pictures (same sub-folders as PRED_ROOT; may be PRED_ROOT)")
+    render.add_argument("--max-side", type=int, default=DEFAULT_MAX_SIDE,
+                        help=f"longer side of the pictures in pixels; larger inputs are shrunk (default "
+                             f"{DEFAULT_MAX_SIDE}; 0 = the input's size)")
+    render.add_argument("--seed", type=int, default=0, help="seed of the contact point samples (default 0)")
+    render.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    render.set_defaults(func=cmd_render)
+
+    export = sub.add_parser(
+        "export-demo-layout", help="write BEHAVE views as photos in CHORE's demo layout",
+        description="Write each frame of a split, seen by one Kinect, as OUT/<sequence>_<frame>/k1.* in "
+                    "CHORE's demo layout (colour, person mask, visible object mask as k1.obj_mask, OpenPose, "
+                    "FrankMocap json and ply), with OUT/export.json naming each folder's source view and the "
+                    "exact intrinsics of its pixels. Without --scale or --person-margin the files are "
+                    "copied byte for byte.")
+    export.add_argument("gt_root", metavar="BEHAVE_ROOT", help="BEHAVE-format dataset root")
+    export.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for the image folders")
+    export.add_argument("--split", choices=("test", "train", "all"), default="test",
+                        help="sequences to export, from split.json (default test)")
+    export.add_argument("--kinect", type=int, default=1, help="view to export (default 1)")
+    export.add_argument("--scale", type=float, default=1.0,
+                        help="resample every image by this factor (default 1: copy the files)")
+    export.add_argument("--person-margin", type=float, default=None, metavar="FRACTION",
+                        help="crop each image to the box of the person and object masks grown by this "
+                             "fraction of its size on each side (images of other sizes and shapes)")
+    export.set_defaults(func=cmd_export_demo_layout)
     return parser
 
 

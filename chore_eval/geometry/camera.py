@@ -77,3 +77,33 @@ def invert_rigid(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64).reshape(3)
     return R.T, -R.T @ t
+
+
+#: Mean crop centre of BEHAVE's training views in 2048×1536 pixels (CHORE's release, data/test_data.py).
+BEHAVE_MEAN_CROP_CENTER = (1008.0, 995.0)
+
+
+def behave_resize_scale(size: tuple[int, int]) -> float:
+    """CHORE's factor bringing an image of ``size`` (W, H) to BEHAVE's colour space: 2048/W for a
+    landscape image (W > H), else 1536/H."""
+    w, h = size
+    return KINECT_COLOR_SIZE[0] / w if w > h else KINECT_COLOR_SIZE[1] / h
+
+
+def chore_image_intrinsics(size: tuple[int, int], box_center: tuple[int, int]) -> np.ndarray:
+    """The (3, 3) intrinsics CHORE assumes for an image that is not from BEHAVE, in its own pixels.
+
+    CHORE's release (``data/test_data.py`` with ``use_mean_center``, as ``recon/recon_fit_coco.py`` and
+    ``demo.py`` run it) resizes the image by s = :func:`behave_resize_scale` (pixel coordinates times s),
+    shifts it so that the crop centre c = round(s·box_center) lands on the training set's mean crop
+    centre m = :data:`BEHAVE_MEAN_CROP_CENTER`, and treats the result as a Kinect 1 colour image
+    (:func:`kinect_color_intrinsics`). A pixel u of the image is therefore u' = s·u − c + m in the
+    Kinect image, so in the image's own pixels the camera is f' = f/s, c' = (c_K − m + c)/s.
+    ``box_center`` is the release's integer centre ``(bmin + bmax) // 2`` of the union of the person and
+    object mask boxes (``bmax`` one past the last pixel).
+    """
+    s = behave_resize_scale(size)
+    center = np.round(s * np.asarray(box_center, dtype=np.float64))
+    shift = center - np.asarray(BEHAVE_MEAN_CROP_CENTER)
+    return intrinsics_matrix(KINECT_COLOR_FX / s, KINECT_COLOR_FY / s, (KINECT_COLOR_CX + shift[0]) / s,
+                             (KINECT_COLOR_CY + shift[1]) / s)

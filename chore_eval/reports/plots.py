@@ -1,7 +1,8 @@
 """Report plots (matplotlib, Agg backend, PNG): error CDF per method and per-category bars.
 
 Each function takes {method name: per-frame DataFrame} and writes one PNG atomically. PNG metadata
-carries no timestamp, so the same data gives the same bytes.
+carries no timestamp, so the same data gives the same bytes. Each method keeps one colour in every panel
+(and in the report's pictures): :func:`chore_eval.render.colors.method_colors`.
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import pandas as pd  # noqa: E402
 
 from chore_eval.common.atomic import atomic_path  # noqa: E402
 from chore_eval.metrics import UNIT_SCALES  # noqa: E402
+from chore_eval.render.colors import RGB, method_colors  # noqa: E402
 
 PANELS = (("chamfer_human", "SMPL"), ("chamfer_object", "Object"))
 
@@ -33,9 +35,12 @@ def _scored(df: pd.DataFrame, metric: str, scale: float) -> np.ndarray:
     return np.sort(values * scale)
 
 
-def plot_error_cdf(methods: dict[str, pd.DataFrame], unit: str, path: str | Path) -> Path:
-    """Cumulative fraction of frames below each Chamfer error, SMPL and object panels, one line per method."""
+def plot_error_cdf(methods: dict[str, pd.DataFrame], unit: str, path: str | Path,
+                   colors: dict[str, RGB] | None = None) -> Path:
+    """Cumulative fraction of frames below each Chamfer error, SMPL and object panels, one line per method
+    (``colors``: {method: RGB}, default :func:`method_colors` of the methods in order)."""
     scale = UNIT_SCALES[unit]
+    colors = colors or method_colors(methods)
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.15, top=0.9, wspace=0.25)
     for ax, (metric, title) in zip(axes, PANELS, strict=True):
@@ -43,7 +48,8 @@ def plot_error_cdf(methods: dict[str, pd.DataFrame], unit: str, path: str | Path
         for name, df in methods.items():
             values = _scored(df, metric, scale)
             if len(values):
-                ax.step(values, np.arange(1, len(values) + 1) / len(values), where="post", label=name)
+                ax.step(values, np.arange(1, len(values) + 1) / len(values), where="post", label=name,
+                        color=colors[name])
                 drawn = True
         ax.set_title(f"{title} Chamfer distance")
         ax.set_xlabel(f"error ({unit})")
@@ -58,10 +64,12 @@ def plot_error_cdf(methods: dict[str, pd.DataFrame], unit: str, path: str | Path
     return _save(fig, Path(path))
 
 
-def plot_category_bars(methods: dict[str, pd.DataFrame], unit: str, path: str | Path) -> Path:
+def plot_category_bars(methods: dict[str, pd.DataFrame], unit: str, path: str | Path,
+                       colors: dict[str, RGB] | None = None) -> Path:
     """Mean (bar) and std (whisker) Chamfer error per object category, grouped by method, SMPL and object
-    panels."""
+    panels (``colors`` as in :func:`plot_error_cdf`)."""
     scale = UNIT_SCALES[unit]
+    colors = colors or method_colors(methods)
     categories = sorted({str(c) for df in methods.values()
                          for c in df.loc[df["status"] == "scored", "category"].dropna()})
     fig, axes = plt.subplots(2, 1, figsize=(max(6.0, 0.6 * len(categories) * max(1, len(methods))), 6.5))
@@ -81,7 +89,8 @@ def plot_category_bars(methods: dict[str, pd.DataFrame], unit: str, path: str | 
                       for c in categories]
             means = [g.mean() if len(g) else 0.0 for g in groups]
             stds = [g.std(ddof=0) if len(g) else 0.0 for g in groups]
-            ax.bar(x + (i - (len(methods) - 1) / 2) * width, means, width, yerr=stds, capsize=2, label=name)
+            ax.bar(x + (i - (len(methods) - 1) / 2) * width, means, width, yerr=stds, capsize=2, label=name,
+                   color=colors[name])
         ax.set_xticks(x, categories, rotation=30, ha="right")
         ax.set_ylabel(f"{title} Chamfer ({unit})")
         ax.grid(axis="y", alpha=0.3)

@@ -10,7 +10,8 @@ A score folder (written by ``chore-eval score``) holds::
     report.md        the tables in markdown, linking cdf.png and categories.png
     provenance.json  command, configuration, toolkit version, seeds
 
-``chore-eval report`` reads several such folders and writes the same kinds of files for the comparison.
+``chore-eval report`` reads several such folders and writes the same kinds of files for the comparison,
+plus ``gallery/<method>/{best,median,worst}.jpg`` (:mod:`chore_eval.reports.gallery`).
 """
 
 from __future__ import annotations
@@ -25,6 +26,8 @@ import pandas as pd
 
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
 from chore_eval.common.provenance import write_provenance
+from chore_eval.render.colors import method_colors
+from chore_eval.reports.gallery import write_galleries
 from chore_eval.reports.plots import plot_category_bars, plot_error_cdf
 from chore_eval.reports.tables import (
     RHOBIN_COVERAGE,
@@ -241,8 +244,31 @@ HUMAN_CAPTION = (
 )
 
 
-def render_markdown(runs: list[ScoreRun], title: str, ablation: bool = False) -> str:
-    """The report: main table, per-category table, human pose, object pose, contacts, plots, frame status."""
+def gallery_lines(sections: list[dict[str, Any]], unit: str) -> list[str]:
+    """The gallery section of a report from :func:`chore_eval.reports.gallery.write_galleries`."""
+    lines = ["## Gallery", "",
+             "Per method, the frames with the lowest, median and highest object Chamfer: the prediction "
+             "over the input image and seen from the side (left; contact points in yellow), the ground "
+             "truth in the same views (right). Side views turn the scene 90° about the vertical axis "
+             "through the prediction's centre (the camera is on the left). `chore-eval render` draws every "
+             "frame.", ""]
+    for section in sections:
+        lines += [f"### {section['name']}", ""]
+        if section["note"]:
+            lines += [f"No gallery: {section['note']}.", ""]
+            continue
+        rows = section["rows"]
+        header = [f"{r['rank']}: `{r['view']}`, object Chamfer {r['value']:.2f} {unit}" for r in rows]
+        cells = [f"not drawn ({r['problem']})" if r["problem"] else
+                 f"![{section['name']} {r['rank']}]({r['path']})" for r in rows]
+        lines += [*_table(header, [cells]), ""]
+    return lines
+
+
+def render_markdown(runs: list[ScoreRun], title: str, ablation: bool = False,
+                    gallery: list[dict[str, Any]] | None = None) -> str:
+    """The report: main table, per-category table, human pose, object pose, contacts, plots, the gallery
+    (sections of :func:`chore_eval.reports.gallery.write_galleries`, when given), frame status."""
     unit = runs[0].unit
     lines = [f"# {title}", ""]
     protocols = sorted({r.protocol for r in runs})
@@ -268,26 +294,35 @@ def render_markdown(runs: list[ScoreRun], title: str, ablation: bool = False) ->
                   *_metric_table(runs, [("contact_precision", "precision", 3),
                                         ("contact_recall", "recall", 3), ("contact_f1", "F1", 3)]), ""]
     lines += ["## Plots", "", "![Chamfer error CDF](cdf.png)", "", "![Chamfer per category](categories.png)",
-              "", "## Frames", ""]
+              ""]
+    if gallery is not None:
+        lines += gallery_lines(gallery, unit)
+    lines += ["## Frames", ""]
     for run in runs:
         lines += _status_lines(run)
     return "\n".join(lines) + "\n"
 
 
-def write_report(out_dir: str | Path, runs: list[ScoreRun], title: str, ablation: bool = False) -> Path:
-    """Write report.md, cdf.png and categories.png for ``runs`` into ``out_dir``; returns report.md."""
+def write_report(out_dir: str | Path, runs: list[ScoreRun], title: str, ablation: bool = False,
+                 gallery: bool = False, workers: int | None = None) -> Path:
+    """Write report.md, cdf.png and categories.png (and, with ``gallery``, the pictures of
+    :mod:`chore_eval.reports.gallery`) for ``runs`` into ``out_dir``; returns report.md. Each run keeps
+    one colour in every plot and picture."""
     out = Path(out_dir)
     methods = {run.name: run.frames for run in runs}
-    plot_error_cdf(methods, runs[0].unit, out / "cdf.png")
-    plot_category_bars(methods, runs[0].unit, out / "categories.png")
+    colors = method_colors(methods)
+    plot_error_cdf(methods, runs[0].unit, out / "cdf.png", colors)
+    plot_category_bars(methods, runs[0].unit, out / "categories.png", colors)
+    sections = write_galleries(out, runs, colors, workers=workers) if gallery else None
     path = out / "report.md"
-    write_text_atomic(path, render_markdown(runs, title, ablation))
+    write_text_atomic(path, render_markdown(runs, title, ablation, sections))
     return path
 
 
 def write_comparison(out_dir: str | Path, runs: list[ScoreRun], config: dict[str, Any],
-                     ablation: bool = False) -> Path:
-    """Combine several score folders: summary.csv (one block per method), categories.csv, report.md, plots.
+                     ablation: bool = False, gallery: bool = True, workers: int | None = None) -> Path:
+    """Combine several score folders: summary.csv (one block per method), categories.csv, report.md, plots
+    and (``gallery``) each method's best, median and worst frames.
 
     All runs must share a display unit (one protocol family); ValueError otherwise.
     """
@@ -313,6 +348,6 @@ def write_comparison(out_dir: str | Path, runs: list[ScoreRun], config: dict[str
     write_text_atomic(out / "summary.csv", _csv_text(pd.concat(summaries, ignore_index=True)))
     write_text_atomic(out / "categories.csv", _csv_text(pd.concat(categories, ignore_index=True)))
     title = "Ablation" if ablation else "Comparison: " + ", ".join(names)
-    path = write_report(out, runs, title, ablation)
+    path = write_report(out, runs, title, ablation, gallery=gallery, workers=workers)
     write_provenance(out, config)
     return path

@@ -1,8 +1,9 @@
 """Ray-cast rendering of a synthetic frame: colour, depth and exact masks for each Kinect view.
 
-One Open3D ``RaycastingScene`` per frame holds the person, the object and a procedural room (floor and
-walls) in the scene frame; every view casts one ray per pixel centre from its camera. Directions have
-unit z in the camera frame, so the hit distance *is* the depth (metres along the optical axis).
+One Open3D ``RaycastingScene`` per frame (the toolkit's ray caster, :mod:`chore_eval.render.raycast`)
+holds the person, the object and a procedural room (floor and walls) in the scene frame; every view
+casts one ray per pixel centre from its camera. Directions have unit z in the camera frame, so the hit
+distance *is* the depth (metres along the optical axis).
 Shading: per-face albedo × (ambient + diffuse·n·l), with hard shadows from one directional light (a
 second ray per pixel towards the light, blocked by the person and the object). The full object
 silhouette comes from a second scene holding the object alone.
@@ -15,9 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
+from chore_eval.render.raycast import MISS, camera_rays, mesh_scene
+
 #: Geometry ids in the frame scene, in the order they are added.
 PERSON, OBJECT, ROOM = 0, 1, 2
-_MISS = np.iinfo(np.uint32).max
 
 
 @dataclass
@@ -100,52 +102,17 @@ class RenderedView:
     obj_full: np.ndarray
 
 
-def _scene(parts: list[tuple[np.ndarray, np.ndarray]]) -> o3d.t.geometry.RaycastingScene:
-    scene = o3d.t.geometry.RaycastingScene()
-    for v, f in parts:
-        scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(v, dtype=np.float32)),
-                            o3d.core.Tensor(np.ascontiguousarray(f, dtype=np.uint32)))
-    return scene
-
-
-_DIRECTIONS: dict[tuple, np.ndarray] = {}
-
-
-def camera_directions(K: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """(H·W, 3) float32 camera-frame ray directions (x, y, 1) through every pixel centre (cached)."""
-    key = (np.asarray(K, dtype=np.float64).tobytes(), tuple(size))
-    if key not in _DIRECTIONS:
-        w, h = size
-        u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
-        d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], axis=-1)
-        if len(_DIRECTIONS) > 2:
-            _DIRECTIONS.clear()
-        _DIRECTIONS[key] = d.reshape(-1, 3).astype(np.float32)
-    return _DIRECTIONS[key]
-
-
-def camera_rays(K: np.ndarray, size: tuple[int, int], cam_R: np.ndarray, cam_t: np.ndarray) -> np.ndarray:
-    """(H·W, 6) float32 rays (origin, direction) in the scene frame through every pixel centre;
-    directions have unit z in the camera frame. ``cam_R``, ``cam_t``: camera-to-scene transform."""
-    d = camera_directions(K, size)
-    rays = np.empty((len(d), 6), dtype=np.float32)
-    rays[:, :3] = np.asarray(cam_t, dtype=np.float32)
-    # einsum, not @: numpy's matmul is very slow for (N, 3) x (3, 3) on some BLAS builds.
-    rays[:, 3:] = np.einsum("nj,ij->ni", d, np.asarray(cam_R, dtype=np.float32))
-    return rays
-
-
 class FrameRenderer:
     """Ray-casting renderer of one :class:`FrameScene`; :meth:`render` draws one camera."""
 
     def __init__(self, frame: FrameScene) -> None:
         self.frame = frame
         room_v, room_f = room_mesh(frame.room)
-        self.scene = _scene([(frame.person_vertices, frame.person_faces),
+        self.scene = mesh_scene([(frame.person_vertices, frame.person_faces),
                              (frame.object_vertices, frame.object_faces), (room_v, room_f)])
-        self.object_scene = _scene([(frame.object_vertices, frame.object_faces)])
+        self.object_scene = mesh_scene([(frame.object_vertices, frame.object_faces)])
         # Shadows are cast by the person and the object only (the room would block a light from outside).
-        self.caster_scene = _scene([(frame.person_vertices, frame.person_faces),
+        self.caster_scene = mesh_scene([(frame.person_vertices, frame.person_faces),
                                     (frame.object_vertices, frame.object_faces)])
 
     def _object_full(self, rays: np.ndarray, K: np.ndarray, size: tuple[int, int], cam_R: np.ndarray,
@@ -165,7 +132,7 @@ class FrameRenderer:
                 return full
         sub = rays.reshape(h, w, 6)[v0:v1 + 1, u0:u1 + 1].reshape(-1, 6)
         ans = self.object_scene.cast_rays(o3d.core.Tensor(np.ascontiguousarray(sub)))
-        full[v0:v1 + 1, u0:u1 + 1] = (ans["geometry_ids"].numpy() != _MISS).reshape(v1 - v0 + 1, u1 - u0 + 1)
+        full[v0:v1 + 1, u0:u1 + 1] = (ans["geometry_ids"].numpy() != MISS).reshape(v1 - v0 + 1, u1 - u0 + 1)
         return full
 
     def render(self, K: np.ndarray, size: tuple[int, int], cam_R: np.ndarray, cam_t: np.ndarray,
@@ -177,7 +144,7 @@ class FrameRenderer:
         t_hit = ans["t_hit"].numpy()
         geom = ans["geometry_ids"].numpy()
         prim = ans["primitive_ids"].numpy()
-        hit = geom != _MISS
+        hit = geom != MISS
         depth = np.where(hit, t_hit, 0.0).astype(np.float32)
 
         # Inside the closed room every ray hits something; skip the gather copies then.
