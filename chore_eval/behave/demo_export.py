@@ -26,6 +26,7 @@ from chore_eval.behave.layout import BehaveRoot
 from chore_eval.behave.writer import encode_image, write_mesh
 from chore_eval.common.atomic import write_bytes_atomic, write_json_atomic
 from chore_eval.common.provenance import write_provenance
+from chore_eval.model.crop import mask_box
 
 __all__ = ["ExportResult", "export_demo_layout", "crop_and_scale", "view_box"]
 
@@ -45,11 +46,10 @@ class ExportResult:
 def view_box(view: DemoView, margin: float) -> tuple[int, int, int, int]:
     """(x0, y0, x1, y1) pixel box (x1, y1 exclusive) of the masks' union grown by ``margin`` × its size
     on each side, clipped to the image."""
-    union = view.person_mask | view.obj_mask
-    cols, rows = np.flatnonzero(union.any(axis=0)), np.flatnonzero(union.any(axis=1))
-    if cols.size == 0:
+    box = mask_box(view.person_mask | view.obj_mask)
+    if box is None:
         raise BehaveFormatError(view.image.file("person_mask"), "bad content", "both masks are empty")
-    x0, x1, y0, y1 = cols[0], cols[-1] + 1, rows[0], rows[-1] + 1
+    x0, y0, x1, y1 = box[0], box[1], box[2] + 1, box[3] + 1
     gx, gy = margin * (x1 - x0), margin * (y1 - y0)
     w, h = view.size
     return (max(0, int(x0 - gx)), max(0, int(y0 - gy)), min(w, int(np.ceil(x1 + gx))),

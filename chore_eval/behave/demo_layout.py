@@ -34,6 +34,7 @@ from chore_eval.geometry.camera import (
     chore_image_intrinsics,
     intrinsics_matrix,
 )
+from chore_eval.model.crop import mask_box
 
 __all__ = [
     "DEMO_KINECT", "DemoImage", "DemoView", "ImageCamera", "NotDemoLayoutError", "find_demo_images",
@@ -136,12 +137,11 @@ def read_demo_view(image: DemoImage) -> DemoView:
 def mask_union_center(person_mask: np.ndarray, obj_mask: np.ndarray) -> tuple[int, int] | None:
     """CHORE's crop centre ``(bmin + bmax) // 2`` of the union of two (H, W) masks' boxes (``bmax`` one
     past the last pixel), integer pixels; None when both masks are empty."""
-    union = np.asarray(person_mask, dtype=bool) | np.asarray(obj_mask, dtype=bool)
-    cols = np.flatnonzero(union.any(axis=0))
-    if cols.size == 0:
+    box = mask_box(np.asarray(person_mask, dtype=bool) | np.asarray(obj_mask, dtype=bool))
+    if box is None:
         return None
-    rows = np.flatnonzero(union.any(axis=1))
-    return (int(cols[0]) + int(cols[-1]) + 1) // 2, (int(rows[0]) + int(rows[-1]) + 1) // 2
+    x0, y0, x1, y1 = box  # inclusive
+    return (x0 + x1 + 1) // 2, (y0 + y1 + 1) // 2
 
 
 @dataclass(frozen=True)
