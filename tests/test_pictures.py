@@ -156,6 +156,8 @@ def test_one_colour_per_method():
     assert colors["mocap"] == TAB10[KNOWN_METHODS["mocap"]]
     assert len(set(colors.values())) == 4
     assert method_colors(["phosa"])["phosa"] == colors["phosa"]  # the same in every report
+    labels = method_colors(["CHORE (row g)", "PHOSA-style", "FrankMocap (simulated)", "naive"])
+    assert list(labels.values()) == [TAB10[KNOWN_METHODS[m]] for m in ("chore", "phosa", "mocap", "naive")]
 
 
 def test_cdf_draws_each_method_in_its_colour_in_both_panels(monkeypatch, tmp_path):

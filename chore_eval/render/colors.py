@@ -1,8 +1,9 @@
 """One colour per method, shared by every plot and picture of a report.
 
-Methods the toolkit registers keep the same colour in every report (matplotlib's tab10 hues); any other
-name (an ablation folder, a user's method) takes the next unused tab10 colour in the order the report
-lists its runs. A prediction is drawn with its method's colour on the object and a light tint of it on
+Methods the toolkit registers keep the same colour in every report (matplotlib's tab10 hues), also under
+the labels reports give them ("CHORE (row g)", "PHOSA-style", "FrankMocap (simulated)"); any other name
+(an ablation folder, a user's method) takes the next unused tab10 colour in the order the report lists
+its runs. A prediction is drawn with its method's colour on the object and a light tint of it on
 the human; the ground truth is drawn in greys.
 """
 
@@ -22,6 +23,17 @@ TAB10: tuple[RGB, ...] = (
 
 #: Fixed colours of the registered methods (indices into :data:`TAB10`).
 KNOWN_METHODS = {"chore": 0, "phosa": 1, "mocap": 2, "naive": 5}
+#: Other first words that name a registered method in a report's labels ("PHOSA-style", "FrankMocap").
+ALIASES = {"phosa-style": "phosa", "frankmocap": "mocap"}
+
+
+def known_method(name: str) -> str | None:
+    """The registered method a run label names by its first word, case-insensitively ("CHORE (row g)"
+    → chore, "FrankMocap (simulated)" → mocap), or None."""
+    words = name.strip().lower().replace("(", " ").split()
+    first = words[0] if words else ""
+    first = ALIASES.get(first, first)
+    return first if first in KNOWN_METHODS else None
 
 #: How far the human's tint goes from the method colour towards white.
 HUMAN_TINT = 0.55
@@ -31,13 +43,14 @@ def method_colors(names: Iterable[str]) -> dict[str, RGB]:
     """{name: RGB} for the methods of one report: registered methods keep their fixed colour, the others
     take the unused tab10 colours in order (cycling when there are more than ten)."""
     names = list(dict.fromkeys(names))
-    taken = {KNOWN_METHODS[n] for n in names if n in KNOWN_METHODS}
+    known = {n: known_method(n) for n in names}
+    taken = {KNOWN_METHODS[m] for m in known.values() if m is not None}
     free = [i for i in range(len(TAB10)) if i not in taken] or list(range(len(TAB10)))
     out: dict[str, RGB] = {}
     k = 0
     for name in names:
-        if name in KNOWN_METHODS:
-            out[name] = TAB10[KNOWN_METHODS[name]]
+        if known[name] is not None:
+            out[name] = TAB10[KNOWN_METHODS[known[name]]]
         else:
             out[name] = TAB10[free[k % len(free)]]
             k += 1
