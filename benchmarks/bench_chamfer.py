@@ -1,6 +1,9 @@
-"""Chamfer distance on two 10 000-point sets: ours (scipy cKDTree, all cores) against the RHOBIN challenge
-scripts' scikit-learn ``NearestNeighbors`` KD-tree (leaf_size=1, as they call it) and against the same
-scikit-learn call with its default leaf size. Checks the values agree to 1e-9 and prints the speed ratios.
+"""Chamfer distance on two 10 000-point sets: ours (scipy cKDTree, Z-ordered bounded queries, the two
+directions on two threads) against the RHOBIN challenge scripts' scikit-learn ``NearestNeighbors`` KD-tree
+(leaf_size=1, as they call it), against the same scikit-learn call with its default leaf size, and against
+our previous implementation (plain cKDTree queries, all cores). Checks the values agree to 1e-9 and prints
+the wall-time ratios, and the CPU-time ratios (this process, all threads), which a busy machine disturbs
+less. Each repeat runs every variant in turn, so a change of load hits them all alike.
 
 With ``--frames N`` it also times the per-frame scoring (Procrustes, 4 × 10 000 surface samples, two
 Chamfer distances, contacts) of N in-memory frames (free body model + a box object), in one process and
@@ -15,8 +18,10 @@ import argparse
 import time
 
 import numpy as np
+from scipy.spatial import cKDTree
 from sklearn.neighbors import NearestNeighbors
 
+from chore_eval.common.machine import machine_line, peak_rss_mib
 from chore_eval.common.parallel import default_workers, parallel_map
 from chore_eval.metrics import Reconstruction, chamfer_distance, get_protocol, score_reconstruction
 
@@ -28,17 +33,26 @@ def sklearn_chamfer(x: np.ndarray, y: np.ndarray, leaf_size: int = 1) -> float:
     return float(np.mean(x_nn.kneighbors(y)[0]) + np.mean(y_nn.kneighbors(x)[0]))
 
 
-def _best_seconds(fns: dict, repeats: int) -> tuple[dict[str, float], dict[str, float]]:
-    """Best-of-``repeats`` time and value of each function; the functions take turns within every repeat,
-    so a change in machine load hits all of them alike (the machine is shared)."""
+def previous_chamfer(x: np.ndarray, y: np.ndarray) -> float:
+    """The toolkit's Chamfer before the Z-ordered bounded queries: plain cKDTree queries on all cores."""
+    def one_way(a: np.ndarray, b: np.ndarray) -> float:
+        return cKDTree(b, leafsize=16, balanced_tree=False, compact_nodes=False).query(a, workers=-1)[0].mean()
+    return float(one_way(x, y) + one_way(y, x))
+
+
+def _best_seconds(fns: dict, repeats: int) -> tuple[dict[str, float], dict[str, float], dict[str, float]]:
+    """Best-of-``repeats`` wall and CPU time and the value of each function; the functions take turns
+    within every repeat, so a change in machine load hits all of them alike (the machine is shared)."""
     values = {name: fn() for name, fn in fns.items()}  # warm-up
-    best = dict.fromkeys(fns, float("inf"))
+    wall = dict.fromkeys(fns, float("inf"))
+    cpu = dict.fromkeys(fns, float("inf"))
     for _ in range(repeats):
         for name, fn in fns.items():
-            start = time.perf_counter()
+            start, start_cpu = time.perf_counter(), time.process_time()
             fn()
-            best[name] = min(best[name], time.perf_counter() - start)
-    return best, values
+            wall[name] = min(wall[name], time.perf_counter() - start)
+            cpu[name] = min(cpu[name], time.process_time() - start_cpu)
+    return wall, cpu, values
 
 
 def _frames(count: int, seed: int) -> list[tuple[Reconstruction, Reconstruction, str]]:
@@ -92,6 +106,8 @@ def bench_scoring(count: int, seed: int) -> None:
     print(f"one process                        {count / serial_s:8.2f} frames/s")
     print(f"process pool, {workers} workers            {count / pooled_s:8.2f} frames/s (pool start incl.)  "
           f"ratio {serial_s / pooled_s:5.2f}x")
+    print(f"peak resident memory: this process {peak_rss_mib():.0f} MiB, largest worker "
+          f"{peak_rss_mib(children=True):.0f} MiB")
 
 
 def main() -> None:
@@ -111,18 +127,34 @@ def main() -> None:
     y = rng.normal(size=(args.points, 3))
     y = 0.52 * y / np.linalg.norm(y, axis=1, keepdims=True) + [0.01, 0.0, 0.0]
 
-    times, values = _best_seconds({"ours": lambda: chamfer_distance(x, y),
-                                   "leaf1": lambda: sklearn_chamfer(x, y, leaf_size=1),
-                                   "leaf30": lambda: sklearn_chamfer(x, y, leaf_size=30)}, args.repeats)
-    ours_s, ref_s, ref30_s = times["ours"], times["leaf1"], times["leaf30"]
-    ours, ref, ref30 = values["ours"], values["leaf1"], values["leaf30"]
-    for name, value in (("challenge (leaf_size=1)", ref), ("sklearn default leaf_size=30", ref30)):
+    variants = {
+        "ours": lambda: chamfer_distance(x, y),
+        "ours1": lambda: chamfer_distance(x, y, workers=1),
+        "previous": lambda: previous_chamfer(x, y),
+        "leaf1": lambda: sklearn_chamfer(x, y, leaf_size=1),
+        "leaf30": lambda: sklearn_chamfer(x, y, leaf_size=30),
+    }
+    wall, cpu, values = _best_seconds(variants, args.repeats)
+    ours = values["ours"]
+    for name, value in values.items():
         if abs(value - ours) > 1e-9:
             raise SystemExit(f"value mismatch against {name}: {ours!r} vs {value!r}")
-    print(f"chamfer of two {args.points}-point sets = {ours:.12f} m (matches both references to 1e-9)")
-    print(f"ours (cKDTree, all cores)          {ours_s * 1e3:8.2f} ms")
-    print(f"sklearn NearestNeighbors leaf=1    {ref_s * 1e3:8.2f} ms   ratio {ref_s / ours_s:5.2f}x")
-    print(f"sklearn NearestNeighbors leaf=30   {ref30_s * 1e3:8.2f} ms   ratio {ref30_s / ours_s:5.2f}x")
+    print(machine_line())
+    print(f"chamfer of two {args.points}-point sets = {ours:.12f} m (all variants agree to 1e-9), "
+          f"best of {args.repeats}")
+    labels = {
+        "ours": f"ours ({default_workers()} threads)",
+        "ours1": "ours, 1 thread",
+        "previous": "previous (cKDTree, all cores)",
+        "leaf1": "sklearn NearestNeighbors leaf=1",
+        "leaf30": "sklearn NearestNeighbors leaf=30",
+    }
+    for name, label in labels.items():
+        line = f"{label:<34} wall {wall[name] * 1e3:7.2f} ms  cpu {cpu[name] * 1e3:7.2f} ms"
+        if name not in ("ours", "ours1"):
+            line += (f"   ratio to ours: wall {wall[name] / wall['ours']:5.2f}x  "
+                     f"cpu {cpu[name] / cpu['ours']:5.2f}x (1 thread: wall {wall[name] / wall['ours1']:5.2f}x)")
+        print(line)
     if args.frames > 0:
         bench_scoring(args.frames, args.seed)
 

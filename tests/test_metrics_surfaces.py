@@ -4,10 +4,18 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
 from chore_eval.geometry.rotations import random_rotations
-from chore_eval.metrics import chamfer_distance, fscore, fscore_details, similarity_transform, v2v_error
+from chore_eval.metrics import (
+    chamfer_distance,
+    fscore,
+    fscore_details,
+    nearest_distances,
+    similarity_transform,
+    v2v_error,
+)
 
 
 def _grid(n: int = 6) -> np.ndarray:
@@ -93,3 +101,33 @@ def test_procrustes_never_returns_a_reflection(seed):
     assert np.linalg.det(fit.rotation) == pytest.approx(1.0)
     np.testing.assert_allclose(fit.rotation @ fit.rotation.T, np.eye(3), atol=1e-9)
     assert fit.scale > 0
+
+
+def _clouds(kind: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    if kind == "surfaces":  # the benchmark's sets: two offset spheres
+        x, y = rng.normal(size=(10_000, 3)), rng.normal(size=(8_000, 3))
+        return 0.5 * x / np.linalg.norm(x, axis=1, keepdims=True), 0.52 * y / np.linalg.norm(
+            y, axis=1, keepdims=True) + [0.01, 0, 0]
+    if kind == "outliers":  # a few points far from the rest
+        x, y = rng.normal(size=(3_000, 3)) * 0.1, rng.normal(size=(2_000, 3)) * 0.1
+        x[::97] += 50.0
+        return x, y
+    if kind == "duplicates":  # ties and zero distances
+        x = np.round(rng.normal(size=(2_000, 3)), 1)
+        return x, np.concatenate([x[:500], np.round(rng.normal(size=(1_000, 3)), 1)])
+    return rng.normal(size=(1, 3)), rng.normal(size=(5, 3))  # "tiny"
+
+
+@pytest.mark.parametrize("kind", ["surfaces", "outliers", "duplicates", "tiny"])
+def test_nearest_distances_equal_a_plain_kdtree_query(kind):
+    """The Z-ordered, bounded queries return exactly what the previous plain ``cKDTree`` query did, in
+    the input order, so Chamfer values are bit-identical to before whatever the thread count."""
+    x, y = _clouds(kind, np.random.default_rng(3))
+    plain_xy = cKDTree(y).query(x, k=1)[0]
+    plain_yx = cKDTree(x).query(y, k=1)[0]
+    assert np.array_equal(nearest_distances(x, y), plain_xy)
+    assert np.array_equal(nearest_distances(x, y, workers=1), plain_xy)
+    previous = float(plain_xy.mean() + plain_yx.mean())
+    assert chamfer_distance(x, y) == previous
+    assert chamfer_distance(x, y, workers=1) == previous
+    assert chamfer_distance(x, y, workers=3) == previous

@@ -78,6 +78,29 @@ def skin_vertices(vertices: torch.Tensor, weights: torch.Tensor, transforms: tor
     return out.transpose(1, 2).contiguous()
 
 
+def _rotations_and_rest_joints(
+    pose: torch.Tensor, betas: torch.Tensor, joint_template: torch.Tensor, joint_shapedirs: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(B, J, 3, 3) local rotations of a (B, 3J) axis-angle pose and (B, J, 3) shaped rest joints."""
+    num_joints = joint_template.shape[-2]
+    rotations = roma.rotvec_to_rotmat(pose.reshape(pose.shape[0], num_joints, 3))
+    return rotations, shape_blend(joint_template, joint_shapedirs, betas)
+
+
+def posed_joints(
+    pose: torch.Tensor,
+    betas: torch.Tensor,
+    joint_template: torch.Tensor,
+    joint_shapedirs: torch.Tensor,
+    parents: torch.Tensor,
+    levels: list[torch.Tensor],
+) -> torch.Tensor:
+    """(B, J, 3) posed joints exactly as :func:`linear_blend_skinning` returns them, without skinning the
+    vertices (a few hundred times less work for the joint metrics). Arguments as there."""
+    rotations, joints = _rotations_and_rest_joints(pose, betas, joint_template, joint_shapedirs)
+    return rigid_transforms(rotations, joints, parents, levels)[0]
+
+
 def linear_blend_skinning(
     pose: torch.Tensor,
     betas: torch.Tensor,
@@ -105,11 +128,9 @@ def linear_blend_skinning(
     Returns:
         vertices (B, V, 3) and joints (B, J, 3), in the model frame (no translation applied).
     """
+    rotations, joints = _rotations_and_rest_joints(pose, betas, joint_template, joint_shapedirs)
     batch = pose.shape[0]
-    num_joints = joint_template.shape[-2]
-    rotations = roma.rotvec_to_rotmat(pose.reshape(batch, num_joints, 3))
     v_shaped = shape_blend(template, shapedirs, betas)
-    joints = shape_blend(joint_template, joint_shapedirs, betas)
     if posedirs is not None:
         eye = torch.eye(3, dtype=pose.dtype, device=pose.device)
         features = (rotations[:, 1:] - eye).reshape(batch, -1)

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from chore_eval.body.keypoints import body25_keypoints
-from chore_eval.body.lbs import linear_blend_skinning
+from chore_eval.body.lbs import linear_blend_skinning, posed_joints
 from chore_eval.body.parts import part_labels_from_weights
 from chore_eval.body.skeleton import NUM_SMPL_JOINTS, NUM_SMPLH_JOINTS, kinematic_levels
 
@@ -141,14 +141,10 @@ class BodyModel(torch.nn.Module):
         self._levels = [fn(level) for level in self._levels]  # index tensors follow the device
         return super()._apply(fn, recurse)
 
-    def forward(
-        self,
-        pose: torch.Tensor | None = None,
-        betas: torch.Tensor | None = None,
-        trans: torch.Tensor | None = None,
-    ) -> BodyOutput:
-        """Posed body. ``pose`` (B, 3J) or (B, 72) axis-angle, ``betas`` (B, l), ``trans`` (B, 3);
-        any may be None (zeros). Output dtype and device follow the first tensor given."""
+    def _inputs(
+        self, pose: torch.Tensor | None, betas: torch.Tensor | None, trans: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None, dict[str, torch.Tensor]]:
+        """Checked (pose, betas, trans) in one dtype and device, and the model's tensors in it."""
         given = next((t for t in (pose, betas, trans) if t is not None), None)
         dtype = given.dtype if given is not None else torch.float32
         device = given.device if given is not None else self.template_t.device
@@ -177,10 +173,24 @@ class BodyModel(torch.nn.Module):
         for name, tensor in (("betas", betas), ("trans", trans)):
             if tensor is not None and tensor.shape[0] != pose.shape[0]:
                 raise ValueError(f"{name} has batch {tensor.shape[0]} but pose has batch {pose.shape[0]}")
-        t = self._tensors(dtype, device)
+        if trans is not None:
+            if trans.shape[-1] != 3:
+                raise ValueError(f"trans must be (B, 3), got shape {tuple(trans.shape)}")
+            trans = trans.to(dtype)
+        return pose.to(dtype), betas.to(dtype), trans, self._tensors(dtype, device)
+
+    def forward(
+        self,
+        pose: torch.Tensor | None = None,
+        betas: torch.Tensor | None = None,
+        trans: torch.Tensor | None = None,
+    ) -> BodyOutput:
+        """Posed body. ``pose`` (B, 3J) or (B, 72) axis-angle, ``betas`` (B, l), ``trans`` (B, 3);
+        any may be None (zeros). Output dtype and device follow the first tensor given."""
+        pose, betas, trans, t = self._inputs(pose, betas, trans)
         vertices, joints = linear_blend_skinning(
-            pose.to(dtype),
-            betas.to(dtype),
+            pose,
+            betas,
             t["template_t"],
             t["shapedirs_t"],
             t["joint_template_t"],
@@ -191,12 +201,23 @@ class BodyModel(torch.nn.Module):
             t["posedirs_t"],
         )
         if trans is not None:
-            if trans.shape[-1] != 3:
-                raise ValueError(f"trans must be (B, 3), got shape {tuple(trans.shape)}")
-            offset = trans.to(dtype)[:, None, :]
+            offset = trans[:, None, :]
             vertices = vertices + offset
             joints = joints + offset
         return BodyOutput(vertices=vertices, joints=joints)
+
+    def joints(
+        self,
+        pose: torch.Tensor | None = None,
+        betas: torch.Tensor | None = None,
+        trans: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """(B, J, 3) posed joints, equal to ``forward(...).joints`` without skinning the vertices."""
+        pose, betas, trans, t = self._inputs(pose, betas, trans)
+        joints = posed_joints(
+            pose, betas, t["joint_template_t"], t["joint_shapedirs_t"], self.parents_t, self._levels
+        )
+        return joints if trans is None else joints + trans[:, None, :]
 
     def body25(
         self, vertices: np.ndarray | torch.Tensor, joints: np.ndarray | torch.Tensor

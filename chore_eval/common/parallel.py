@@ -24,6 +24,15 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def thread_budget() -> int:
+    """Threads one computation of this process may use: ``OMP_NUM_THREADS`` when set (1 in the pool's
+    workers), else all cores."""
+    try:
+        return max(1, int(os.environ["OMP_NUM_THREADS"]))
+    except (KeyError, ValueError):
+        return default_workers()
+
+
 def _single_thread_initializer() -> None:
     # Each worker gets one core; nested BLAS/torch threads would oversubscribe.
     os.environ["OMP_NUM_THREADS"] = "1"

@@ -1,13 +1,21 @@
 """Point-set and surface metrics: Chamfer distance, F-score, per-vertex error (metres in, metres out).
 
-Nearest neighbours come from scipy's ``cKDTree`` queried on all cores; distances are Euclidean, never
-squared (pytorch3d's chamfer returns squared distances: not comparable).
+Nearest neighbours come from scipy's ``cKDTree``; distances are Euclidean, never squared (pytorch3d's
+chamfer returns squared distances: not comparable). Queries run in Z-order (see :func:`_nearest`), and
+:func:`chamfer_distance` runs its two directions on two threads.
 """
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 from scipy.spatial import cKDTree
+
+from chore_eval.common.parallel import thread_budget
+from chore_eval.geometry.ordering import spatial_order
+
+_SECOND_THREAD: ThreadPoolExecutor | None = None
 
 
 def _points(x: np.ndarray, name: str) -> np.ndarray:
@@ -20,23 +28,52 @@ def _points(x: np.ndarray, name: str) -> np.ndarray:
 
 
 def _tree(points: np.ndarray) -> cKDTree:
-    # Unbalanced, non-compact trees build about twice as fast and query as fast on surface samples.
-    return cKDTree(points, leafsize=16, balanced_tree=False, compact_nodes=False)
+    # Unbalanced trees build about twice as fast and query as fast on surface samples; leaves of 32
+    # Z-ordered points were the fastest of 4-32 on 10 000 surface samples near (body to body) and far
+    # (an object 0.5 m off its GT) from each other. Compact nodes cost up to 3x on the far sets.
+    return cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
+
+
+def _nearest(x: np.ndarray, y: np.ndarray, workers: int) -> np.ndarray:
+    """(N,) exact nearest distances from checked (N, 3) ``x`` to checked (M, 3) ``y``, in x's order.
+
+    The tree is built on ``y`` in Z-order and queried with ``x`` in Z-order (consecutive queries visit
+    the same nodes, which stay in cache): the distances a plain query returns, 1.2-1.6x cheaper.
+    """
+    tree = _tree(y[spatial_order(y)])
+    order = spatial_order(x)
+    distances = tree.query(x[order], k=1, workers=workers)[0]
+    out = np.empty_like(distances)
+    out[order] = distances
+    return out
 
 
 def nearest_distances(x: np.ndarray, y: np.ndarray, workers: int = -1) -> np.ndarray:
-    """(N,) Euclidean distance from each point of (N, 3) ``x`` to its nearest point of (M, 3) ``y``."""
+    """(N,) Euclidean distance from each point of (N, 3) ``x`` to its nearest point of (M, 3) ``y``.
+
+    ``workers``: query threads (-1: :func:`chore_eval.common.parallel.thread_budget`)."""
     x, y = _points(x, "x"), _points(y, "y")
-    return _tree(y).query(x, k=1, workers=workers)[0]
+    return _nearest(x, y, thread_budget() if workers == -1 else workers)
 
 
 def chamfer_distance(x: np.ndarray, y: np.ndarray, workers: int = -1) -> float:
     """Symmetric Chamfer distance between (N, 3) ``x`` and (M, 3) ``y``, in the units of the points.
 
     mean over x of the distance to the nearest y **plus** mean over y of the distance to the nearest x
-    (a sum of the two means, not their average; distances not squared).
+    (a sum of the two means, not their average; distances not squared). With two threads or more
+    (``workers``, -1: the thread budget) the two directions run at once, trees built in parallel too
+    (cKDTree releases the GIL); the value does not depend on the thread count.
     """
-    return float(nearest_distances(x, y, workers).mean() + nearest_distances(y, x, workers).mean())
+    global _SECOND_THREAD
+    x, y = _points(x, "x"), _points(y, "y")
+    threads = thread_budget() if workers == -1 else max(1, workers)
+    if threads < 2:
+        return float(_nearest(x, y, 1).mean() + _nearest(y, x, 1).mean())
+    if _SECOND_THREAD is None:
+        _SECOND_THREAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="chamfer")
+    other = _SECOND_THREAD.submit(_nearest, y, x, threads // 2)
+    forward = _nearest(x, y, threads - threads // 2)
+    return float(forward.mean() + other.result().mean())
 
 
 def fscore(pred: np.ndarray, gt: np.ndarray, threshold: float, workers: int = -1) -> float:

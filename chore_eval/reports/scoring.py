@@ -111,19 +111,39 @@ def _body_model(num_vertices: int, gender: str, model_dir: str | None):
     return body_model_for_mesh(num_vertices, gender, model_dir=model_dir)
 
 
+def _body_inputs(person: dict[str, Any]) -> dict[str, Any]:
+    """pose/betas/trans of a fit or prediction as (1, n) float64 tensors, the body model's inputs."""
+    import torch
+
+    return {
+        "pose": torch.as_tensor(np.asarray(person["pose"], dtype=np.float64).reshape(1, -1)),
+        "betas": torch.as_tensor(np.asarray(person["betas"], dtype=np.float64).reshape(1, -1)),
+        "trans": torch.as_tensor(np.asarray(person["trans"], dtype=np.float64).reshape(1, 3)),
+    }
+
+
 def _pose_body(model, person: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
     """(V, 3) vertices and (24, 3) evaluation joints of ``model`` posed by pose/betas/trans (float64)."""
     import torch
 
     from chore_eval.body import evaluation_joints
 
-    pose = torch.as_tensor(np.asarray(person["pose"], dtype=np.float64).reshape(1, -1))
-    betas = torch.as_tensor(np.asarray(person["betas"], dtype=np.float64).reshape(1, -1))
-    trans = torch.as_tensor(np.asarray(person["trans"], dtype=np.float64).reshape(1, 3))
     with torch.no_grad():
-        out = model(pose=pose, betas=betas, trans=trans)
+        out = model(**_body_inputs(person))
     joints = evaluation_joints(out.joints)
     return out.vertices[0].numpy().astype(np.float64), np.asarray(joints[0], dtype=np.float64)
+
+
+def _body_joints(model, person: dict[str, Any]) -> np.ndarray:
+    """(24, 3) evaluation joints of ``model`` posed by pose/betas/trans, without skinning the vertices
+    (the same values as :func:`_pose_body`'s, for a fraction of the time)."""
+    import torch
+
+    from chore_eval.body import evaluation_joints
+
+    with torch.no_grad():
+        joints = model.joints(**_body_inputs(person))
+    return np.asarray(evaluation_joints(joints)[0], dtype=np.float64)
 
 
 # ---- ground truth ----------------------------------------------------------------------------------
@@ -152,8 +172,7 @@ def load_ground_truth(root: BehaveRoot, task: FrameTask, config: ScoreConfig) ->
         except (ValueError, OSError) as exc:  # no body model for this mesh: joint metrics are skipped
             joints_note = f"joint metrics skipped: {exc}"
         else:
-            _, joints_world = _pose_body(model, fit)
-            joints = calib.world_to_camera(joints_world)
+            joints = calib.world_to_camera(_body_joints(model, fit))
     recon = Reconstruction(body_vertices=calib.world_to_camera(body_v), body_faces=body_f, joints=joints)
 
     template_points = None
@@ -191,9 +210,10 @@ def prediction_reconstruction(pred: Prediction, gt: GroundTruth, root: BehaveRoo
         raise ValueError("the person prediction has neither vertices nor pose parameters")
     if vertices is None or (gt.recon.joints is not None and "pose" in person):
         model = _body_model(len(gt.recon.body_vertices), task.gender, config.body_model_dir)
-        posed, joints = _pose_body(model, person)
         if vertices is None:
-            vertices = posed
+            vertices, joints = _pose_body(model, person)
+        else:
+            joints = _body_joints(model, person)
         if faces is None:
             faces = np.asarray(model.faces, dtype=np.int64)
     if faces is None:  # vertices without faces (results.pkl): the GT body's topology
