@@ -34,9 +34,10 @@ def sklearn_chamfer(x: np.ndarray, y: np.ndarray, leaf_size: int = 1) -> float:
 
 
 def previous_chamfer(x: np.ndarray, y: np.ndarray) -> float:
-    """The toolkit's Chamfer before the Z-ordered bounded queries: plain cKDTree queries on all cores."""
+    """The toolkit's Chamfer before the Z-ordered queries: plain cKDTree queries on all cores."""
     def one_way(a: np.ndarray, b: np.ndarray) -> float:
-        return cKDTree(b, leafsize=16, balanced_tree=False, compact_nodes=False).query(a, workers=-1)[0].mean()
+        tree = cKDTree(b, leafsize=16, balanced_tree=False, compact_nodes=False)
+        return tree.query(a, workers=-1)[0].mean()
     return float(one_way(x, y) + one_way(y, x))
 
 
@@ -153,7 +154,8 @@ def main() -> None:
         line = f"{label:<34} wall {wall[name] * 1e3:7.2f} ms  cpu {cpu[name] * 1e3:7.2f} ms"
         if name not in ("ours", "ours1"):
             line += (f"   ratio to ours: wall {wall[name] / wall['ours']:5.2f}x  "
-                     f"cpu {cpu[name] / cpu['ours']:5.2f}x (1 thread: wall {wall[name] / wall['ours1']:5.2f}x)")
+                     f"cpu {cpu[name] / cpu['ours']:5.2f}x "
+                     f"(1 thread: wall {wall[name] / wall['ours1']:5.2f}x)")
         print(line)
     if args.frames > 0:
         bench_scoring(args.frames, args.seed)

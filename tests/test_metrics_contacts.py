@@ -60,3 +60,33 @@ def test_contact_mask_equals_the_plain_signed_distance_rule():
     plain = MeshQuery(v, f).signed_distance(points, nsamples=5) < 0.02
     np.testing.assert_array_equal(contact_mask(v, f, points), plain)
     assert 0 < plain.sum() < len(points)
+
+
+def test_contact_mask_on_a_posed_body_equals_the_plain_rule_in_every_branch():
+    """The vertex-distance bounds decide most points; the answer must stay the plain rule's (the
+    previous implementation), including points in the band the exact query settles, points just
+    around 2 cm, and points inside the body."""
+    import torch
+
+    from chore_eval.body import load_body_model
+
+    model = load_body_model("free", "female")
+    rng = np.random.default_rng(4)
+    with torch.no_grad():
+        v = model(pose=torch.as_tensor(rng.normal(0, 0.2, (1, 156)))).vertices[0].numpy()
+    f = model.faces
+    near_surface = v[rng.integers(0, len(v), 6000)] + rng.normal(0, 0.04, (6000, 3))
+    shell = v[rng.integers(0, len(v), 2000)]
+    shell += rng.normal(0, 1e-6, (2000, 3))  # within micrometres of the surface
+    normals = trimesh.Trimesh(v, f, process=False).vertex_normals[rng.integers(0, len(v), 2000)]
+    at_threshold = v[rng.integers(0, len(v), 2000)] + normals * rng.uniform(0.0199, 0.0201, (2000, 1))
+    box = rng.uniform(v.min(0) - 0.1, v.max(0) + 0.1, (6000, 3))  # inside the body too
+    points = np.concatenate([near_surface, shell, at_threshold, box])
+    query = MeshQuery(v, f)
+    plain = query.signed_distance(points, nsamples=5) < 0.02
+    np.testing.assert_array_equal(contact_mask(v, f, points), plain)
+    inside = query.inside(points, nsamples=5)
+    assert inside.any() and (plain & ~inside).any() and (~plain).any()
+    off_surface = query.unsigned_distance(points) > 1e-4  # on the surface the signed distance is 0
+    signed = query.signed_distance(points, nsamples=5)
+    np.testing.assert_array_equal(inside[off_surface], signed[off_surface] < 0)

@@ -15,6 +15,7 @@ not). The same rule runs on the predicted and the GT side.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import cKDTree
 from trimesh.triangles import points_to_barycentric
 
 from chore_eval.geometry.distances import MeshQuery
@@ -23,6 +24,9 @@ from chore_eval.geometry.sampling import sample_surface
 CONTACT_THRESHOLD = 0.02  # metres
 CONTACT_SAMPLES = 10_000
 INSIDE_RAYS = 5
+#: Metres kept around the vertex-distance bounds of :func:`contact_mask` (float32 distances at metre
+#: coordinates are off by about 1e-7 m).
+BOUND_MARGIN = 1e-5
 
 
 def contact_mask(body_vertices: np.ndarray, body_faces: np.ndarray, points: np.ndarray,
@@ -30,8 +34,13 @@ def contact_mask(body_vertices: np.ndarray, body_faces: np.ndarray, points: np.n
     """(N,) bool: which of the (N, 3) points have signed distance to the body mesh below ``threshold``.
 
     Same answer as ``signed_distance < threshold``, cheaper: points outside the body's bounding box grown
-    by ``threshold`` are not in contact, points closer than ``threshold`` are, and only the rest need the
-    ray-cast inside test.
+    by ``threshold`` are not in contact; of the rest, the distance to the nearest body *vertex* d_v
+    (a KD-tree query, float64) decides most: d_v < threshold means the surface is closer still, and the
+    surface is no closer than d_v − (longest edge), so d_v ≥ threshold + longest edge means it is not
+    within the threshold. Only the points in between need the exact point-to-triangle distance, and the
+    points not within the threshold only the ray-cast inside test (the sign, not the distance). A margin
+    of ``BOUND_MARGIN`` around both bounds leaves the cases where float32 rounding of the exact distance
+    could matter to the exact query.
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     body_vertices = np.asarray(body_vertices, dtype=np.float64)
@@ -39,12 +48,19 @@ def contact_mask(body_vertices: np.ndarray, body_faces: np.ndarray, points: np.n
     near = np.all((points >= low) & (points <= high), axis=1)
     mask = np.zeros(len(points), dtype=bool)
     if near.any():
-        query = MeshQuery(body_vertices, body_faces)
+        faces = np.asarray(body_faces, dtype=np.int64)
+        corners = body_vertices[faces]
+        longest_edge = float(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max())
         candidates = points[near]
-        contact = query.unsigned_distance(candidates) < threshold
+        vertex_distance = cKDTree(body_vertices).query(candidates, k=1)[0]
+        contact = vertex_distance < threshold - BOUND_MARGIN
+        band = ~contact & (vertex_distance - longest_edge < threshold + BOUND_MARGIN)
+        query = MeshQuery(body_vertices, faces)
+        if band.any():
+            contact[band] = query.unsigned_distance(candidates[band]) < threshold
         undecided = ~contact
         if undecided.any():
-            contact[undecided] = query.signed_distance(candidates[undecided], nsamples=rays) < 0
+            contact[undecided] = query.inside(candidates[undecided], nsamples=rays)
         mask[near] = contact
     return mask
 
