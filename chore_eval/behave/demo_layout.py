@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from chore_eval.behave.errors import BehaveFormatError
-from chore_eval.behave.layout import VIEW_KINDS, pick_view_file
+from chore_eval.behave.layout import VIEW_KINDS, FrameRef, SequenceInfo, pick_view_file
 from chore_eval.behave.readers import read_color, read_mask, read_mesh, read_mocap, read_openpose
 from chore_eval.geometry.camera import (
     BEHAVE_MEAN_CROP_CENTER,
@@ -63,6 +63,16 @@ class DemoImage:
     def file(self, kind: str) -> Path:
         """The ``kind`` file of this image (a key of ``VIEW_KINDS``); it may not exist."""
         return self.path / pick_view_file(kind, self.kinect, lambda name: (self.path / name).is_file())
+
+    def frame(self, category: str, gender: str = "neutral") -> FrameRef:
+        """This image as a frame of view :data:`DEMO_KINECT` that a method reads like a BEHAVE frame
+        (``frame.view_file(kind, 1)`` are the demo files; the sequence carries the object ``category`` and
+        the person's ``gender``). The photo set is a sequence with an empty name, so a prediction written
+        for the frame goes to ``PRED_ROOT/<image>/``."""
+        sequence = SequenceInfo(name="", path=self.path.parent, date="", subject="", object=category,
+                                gender=gender, kinects=[DEMO_KINECT], split=None, config_dir=self.path,
+                                intrinsic_dir=self.path)
+        return FrameRef(sequence, self.name, self.path)
 
 
 def _is_image_folder(path: Path) -> bool:

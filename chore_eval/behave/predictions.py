@@ -32,8 +32,7 @@ from chore_eval.behave.writer import write_mesh
 from chore_eval.common.atomic import write_bytes_atomic
 
 __all__ = [
-    "Prediction", "PredictionMissingError", "prediction_paths", "prediction_folder", "view_prediction_paths",
-    "write_prediction", "write_view_prediction", "read_prediction", "read_view_prediction",
+    "Prediction", "PredictionMissingError", "prediction_paths", "write_prediction", "read_prediction",
     "read_rhobin_results", "rhobin_image_id",
 ]
 
@@ -62,22 +61,11 @@ def _name(value: Any) -> str:
     return str(getattr(value, "name", value))
 
 
-def view_prediction_paths(folder: str | Path, kinect: int) -> dict[str, Path]:
-    """Paths of the four files of view ``kinect`` in ``folder``: keys person_pkl, person_ply, object_pkl,
-    object_ply."""
-    folder = Path(folder)
-    return {f"{part}_{ext}": folder / f"k{int(kinect)}.{'object' if part == 'object' else 'person'}.{ext}"
-            for part in ("person", "object") for ext in ("pkl", "ply")}
-
-
-def prediction_folder(pred_root: str | Path, sequence: Any, frame: Any) -> Path:
-    """The folder of one frame's predictions: ``PRED_ROOT/<sequence>/<frame>``."""
-    return Path(pred_root) / _name(sequence) / _name(frame)
-
-
 def prediction_paths(pred_root: str | Path, sequence: Any, frame: Any, kinect: int) -> dict[str, Path]:
     """Paths of the four files of one view: keys person_pkl, person_ply, object_pkl, object_ply."""
-    return view_prediction_paths(prediction_folder(pred_root, sequence, frame), kinect)
+    folder = Path(pred_root) / _name(sequence) / _name(frame)
+    return {f"{part}_{ext}": folder / f"k{int(kinect)}.{'object' if part == 'object' else 'person'}.{ext}"
+            for part in ("person", "object") for ext in ("pkl", "ply")}
 
 
 def _array(value: Any, shape: tuple[int, ...], what: str) -> np.ndarray:
@@ -104,13 +92,7 @@ def write_prediction(pred_root: str | Path, sequence: Any, frame: Any, kinect: i
     ``obj``: rotation (3, 3), translation (3,), scale (default 1), optionally vertices + faces.
     ``sequence`` and ``frame`` are names or objects with a ``name``. Every file is written atomically.
     """
-    return write_view_prediction(prediction_folder(pred_root, sequence, frame), kinect, person, obj)
-
-
-def write_view_prediction(folder: str | Path, kinect: int, person: Mapping[str, Any] | None = None,
-                          obj: Mapping[str, Any] | None = None) -> list[Path]:
-    """:func:`write_prediction` into ``folder`` (e.g. ``OUT/<image>`` of a run on photos)."""
-    paths = view_prediction_paths(folder, kinect)
+    paths = prediction_paths(pred_root, sequence, frame, kinect)
     written: list[Path] = []
     if person is None and obj is None:
         raise ValueError("write_prediction needs a person, an object or both")
@@ -185,12 +167,7 @@ def read_prediction(pred_root: str | Path, sequence: Any, frame: Any, kinect: in
     Raises :class:`PredictionMissingError` when the view has no person file, and
     :class:`~chore_eval.behave.errors.BehaveFormatError` (naming the file) when a file is unreadable.
     """
-    return read_view_prediction(prediction_folder(pred_root, sequence, frame), kinect)
-
-
-def read_view_prediction(folder: str | Path, kinect: int) -> Prediction:
-    """:func:`read_prediction` of view ``kinect`` in ``folder``."""
-    paths = view_prediction_paths(folder, kinect)
+    paths = prediction_paths(pred_root, sequence, frame, kinect)
     person = _read_person(paths["person_pkl"], paths["person_ply"])
     if person is None:
         raise PredictionMissingError(f"no prediction {paths['person_pkl'].with_suffix('.{pkl,ply}')}")

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from chore_eval.behave import BehaveFormatError, BehaveRoot, read_color
-from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_view_prediction
+from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction
 from chore_eval.behave.templates import ObjectTemplate, TemplateLibrary
 from chore_eval.behave.writer import encode_image
 from chore_eval.common.atomic import write_bytes_atomic, write_json_atomic
@@ -263,7 +263,10 @@ def _templates(folder: str | None) -> TemplateLibrary:
 def load_view(task: RenderTask) -> tuple[ViewPictures, np.random.Generator]:
     """The view's inputs, prediction (and GT) ready to draw, and its contact-sampling generator."""
     image, K, template, gt = (_image_view if task.images_root else _behave_view)(task)
-    pred = read_view_prediction(Path(task.pred_root) / task.rel, task.kinect)
+    # A run on photos writes PRED_ROOT/<image>/ (its sequence has an empty name), a BEHAVE run
+    # PRED_ROOT/<sequence>/<frame>/.
+    sequence, frame = task.rel.split("/") if "/" in task.rel else ("", task.rel)
+    pred = read_prediction(task.pred_root, sequence, frame, task.kinect)
     recon = prediction_meshes(pred, template)
     rng = np.random.default_rng([task.seed, zlib.crc32(task.key.encode())])
     color = method_color(task.method) if task.color is None else task.color
