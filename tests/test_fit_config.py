@@ -22,6 +22,8 @@ def test_profiles_keep_the_release_weights_and_cut_steps() -> None:
     assert release.quirks.drop_lower_betas and release.quirks.svd_noise == 1e-4
     assert fast.human.total_steps == 250 and fast.human.body_points == 1500 and fast.init == "rays"
     assert not fast.quirks.uniform_decay_human and fast.quirks.uniform_decay_object
+    assert not fast.quirks.accumulate_grad_human and not fast.quirks.accumulate_grad_object
+    assert release.quirks.accumulate_grad_human and release.quirks.accumulate_grad_object
     assert fast.obj.silhouette_resolution(5000, closed=False) == 96
     assert fast.obj.silhouette_resolution(5000, closed=True) == 128
     assert paper.human.kpt_steps == 180 and paper.obj.contact_steps == 100

@@ -27,7 +27,7 @@ INIT_MODES = ("rays", "neural")
 #: Early-stop rules (``HumanSchedule.early_stop``, ``ObjectSchedule.early_stop``).
 EARLY_STOP_RULES = ("release", "plateau", "none")
 ROTATION_INITS = ("field", "identity", "field-best4")
-TRANSLATION_INITS = ("field", "body", "mask-box")
+TRANSLATION_INITS = ("field", "body")
 ROTATION_PARAMS = ("matrix", "delta")
 #: The release's inner steps per outer iteration (one ``zero_grad`` per block when accumulating).
 STEPS_PER_ITERATION = 10
@@ -169,10 +169,12 @@ class FitQuirks:
     :meth:`release` gives the release's values (``--chore-release-quirks``).
 
     - ``accumulate_grad_human`` / ``accumulate_grad_object``: one ``zero_grad`` per 10 steps, so
-      gradients accumulate (release: on). ``fast`` turns it off in the human stage: the accumulated sum
-      acts as a 10-step lagged momentum that keeps Adam circling the optimum. Measured on oracle fields
-      (4 views, 250 steps): body v2v 1.7 cm without, 2.0–2.6 cm with it (with or without the decay),
-      and 6 cm drift when started *at* the GT body.
+      gradients accumulate (release: on). ``fast`` turns both off: the accumulated sum acts as a 10-step
+      lagged momentum that keeps Adam circling the optimum. Measured on oracle fields (exact fields from
+      the GT, synthetic test views): body v2v 1.7 cm without against 2.0–2.6 cm with it over 4 views
+      (250 human steps, with or without the decay), a 6 cm drift when started *at* the GT body; object
+      Chamfer 1.5–1.9 cm without against 2.3–3.6 cm with it over 3 views (and rotation errors of
+      0.7–3.8° against 5–20° from an exact start).
     - ``uniform_decay_human`` / ``uniform_decay_object``: every term multiplied by 1/(1+d) per phase
       (§1.9); under Adam an implicit learning-rate decay. ``fast`` turns it off in the human stage: with
       250 instead of 1 530 steps it would cut the distance Adam travels to a third (FITTER.md §4 risk 2).
@@ -190,7 +192,7 @@ class FitQuirks:
     """
 
     accumulate_grad_human: bool = False
-    accumulate_grad_object: bool = True
+    accumulate_grad_object: bool = False
     uniform_decay_human: bool = False
     uniform_decay_object: bool = True
     drop_lower_betas: bool = False
@@ -217,8 +219,8 @@ class FitQuirks:
 class FitAblation:
     """The paper's ablation switches (FITTER.md §2): row d = ``rotation_init="identity"``, row e =
     ``translation_init="body", ocent=False``, row f = ``contact=False``. ``field-best4`` (try the four
-    180° turns about the template's PCA axes, keep the lowest object + mask loss) and ``mask-box``
-    (translation from the projected template box) are options of this toolkit, not CHORE's."""
+    180° turns about the template's PCA axes, keep the lowest object + mask loss) is an option of this
+    toolkit, not CHORE's."""
 
     rotation_init: str = "field"
     translation_init: str = "field"

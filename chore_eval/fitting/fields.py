@@ -16,6 +16,7 @@ asked for), differentiable in the points. Two implementations:
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Protocol
@@ -44,12 +45,17 @@ class _PredictorFields:
     all_heads: bool = False
 
     def __call__(self, points: torch.Tensor, heads: Collection[str] = ALL_HEADS) -> PointFields:
-        return self.predictor.query(self.view, points, heads=None if self.all_heads else heads)
+        out = self.predictor.query(self.view, points, heads=None if self.all_heads else heads)
+        if out.inside.device == points.device:
+            return out
+        return PointFields(**{f.name: None if getattr(out, f.name) is None else getattr(out, f.name).to(
+            points.device) for f in dataclasses.fields(out)})
 
 
 def predictor_fields(predictor: ChorePredictor, view: EncodedView, all_heads: bool = False) -> FieldQuery:
-    """The network's fields on an encoded view. ``all_heads`` evaluates all four decoders on every
-    query (the release's cost; ``FitQuirks.all_heads``) and returns them all."""
+    """The network's fields on an encoded view, returned on the device of the query points (the fit
+    runs on the CPU, the network wherever the predictor is; gradients cross). ``all_heads`` evaluates
+    all four decoders on every query (the release's cost; ``FitQuirks.all_heads``) and returns them."""
     return _PredictorFields(predictor, view, all_heads)
 
 

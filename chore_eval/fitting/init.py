@@ -307,10 +307,8 @@ def object_init(estimates: FieldEstimates, human_center: np.ndarray, fitted_body
     candidates = rotation_candidates(R0, template.axes) if best4 else R0[None]
     if ablation.translation_init == "field":
         centre = np.asarray(human_center, dtype=np.float64) + estimates.object_offset
-    elif ablation.translation_init == "body":
+    else:  # "body": ablation row e
         centre = np.asarray(fitted_body_center, dtype=np.float64).copy()
-    else:
-        raise FitInputError(f"translation initialisation {ablation.translation_init!r} is not available yet")
     t0 = centre if quirks.scale_multiplies_init_t else centre / scale0
     samples = sample_surface(template.vertices, template.faces, config.obj.object_points, rng)[0]
     return ObjectInit(R=R0, t=t0, s=float(scale0), candidates=candidates, samples=samples,

@@ -13,6 +13,7 @@ FrankMocap mesh, as a real run does (its error then shows in the depth term).
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -29,7 +30,7 @@ from chore_eval.behave import (
     read_person_fit,
 )
 from chore_eval.body import body_center, load_body_model
-from chore_eval.fitting.camera import FitCamera, fit_camera, map_to_fit
+from chore_eval.fitting.camera import FitCamera, fit_camera, map_back, map_to_fit
 from chore_eval.fitting.fields import OracleFields
 from chore_eval.fitting.init import FitTemplate, fit_template
 from chore_eval.geometry.camera import scale_intrinsics
@@ -136,3 +137,48 @@ def score_against_gt(view: OracleView, prediction: dict[str, Any], seed: int = 0
                                   template_points=view.template.vertices if obj is not None else None,
                                   contacts=False)
     return {k: float(v) for k, v in scores.items() if isinstance(v, float) and np.isfinite(v)}
+
+
+@dataclass
+class OracleFit:
+    """An oracle view's fit and its scores against the GT (``score_against_gt``): ``fit`` the
+    :class:`~chore_eval.fitting.chore.ViewFit`, ``scores`` of the fit, ``init_scores`` of the start
+    (FrankMocap's body at the predicted centre, the object's initial pose), ``seconds`` wall time."""
+
+    fit: Any
+    scores: dict[str, float]
+    init_scores: dict[str, float]
+    seconds: float
+
+
+def start_prediction(fit, model, template: FitTemplate) -> dict[str, Any]:
+    """The fit's starting point as a prediction (real camera frame): the initial body moved by the map
+    back of its own centre, the object at its initial pose (first candidate) moved the same way."""
+    h = fit.human_init
+    with torch.no_grad():
+        posed = model(pose=torch.as_tensor(h.pose[None]), betas=torch.as_tensor(h.betas[None]),
+                      trans=torch.as_tensor(h.trans[None]))
+    vertices, joints = posed.vertices[0].double().numpy(), posed.joints[0].double().numpy()
+    t_fix = map_back(fit.camera, body_center(joints))
+    person = {"vertices": vertices + t_fix, "faces": np.asarray(model.faces)}
+    obj = None
+    if fit.object_init is not None:
+        o = fit.object_init
+        translation = o.s * o.t + t_fix
+        obj = {"vertices": o.s * template.vertices @ o.R.T + translation, "faces": template.faces,
+               "rotation": o.R, "translation": translation}
+    return {"person": person, "obj": obj}
+
+
+def oracle_fit(view: OracleView, config, rng: np.random.Generator, seed: int = 0) -> OracleFit:
+    """Fit an :class:`OracleView` with ``config`` (a :class:`~chore_eval.fitting.config.FitConfig`)
+    and score the fit and its start against the GT."""
+    from chore_eval.fitting.chore import fit_view, to_prediction
+
+    start = time.perf_counter()
+    fit = fit_view(view.fields, view.camera, view.model, view.template, view.person_mask, view.obj_mask,
+                   view.openpose, view.mocap_pose, view.mocap_betas, config, rng)
+    seconds = time.perf_counter() - start
+    scores = score_against_gt(view, to_prediction(fit, view.model.faces, view.template), seed)
+    init_scores = score_against_gt(view, start_prediction(fit, view.model, view.template), seed)
+    return OracleFit(fit, scores, init_scores, seconds)
