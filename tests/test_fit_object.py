@@ -131,7 +131,7 @@ def test_oracle_object_fit_recovers_a_perturbed_pose(scene: Scene) -> None:
     assert np.allclose(fit.vertices, fit.s * (scene.template.vertices @ fit.R.T + fit.t))
     # The UDF and centre terms alone (no accumulation) converge onto the exact pose.
     exact = _fit(scene, init, _config(early_stop="none").replace(
-        quirks={"accumulate_grad": False}, ablation={"silhouette": False, "contact": False}))
+        quirks={"accumulate_grad_object": False}, ablation={"silhouette": False, "contact": False}))
     rot, centre, v2v = _errors(scene, exact)
     assert rot < 1.5 and centre < 0.01 and v2v < 0.01
 
@@ -166,8 +166,8 @@ def test_each_switch_changes_only_its_own_term(scene: Scene) -> None:
     assert no_sil.phases["O3"].first_losses != base.phases["O3"].first_losses  # O3 starts after O1 now
 
     # Quirks: the same start (identical first terms of O1), different trajectories.
-    for quirks in ({"rotation_param": "delta"}, {"accumulate_grad": False}, {"uniform_decay_object": False},
-                   {"svd_noise": 1e-4}):
+    for quirks in ({"rotation_param": "delta"}, {"accumulate_grad_object": False},
+                   {"uniform_decay_object": False}, {"svd_noise": 1e-4}):
         other = _fit(scene, init, config.replace(quirks=quirks))
         o1 = other.phases["O1"].first_losses
         # The same values up to float32 rounding (and noise of 1e-4 on R: well under a millimetre).
@@ -197,7 +197,7 @@ def test_quirks_reach_the_phase_runner(scene: Scene, monkeypatch) -> None:
     assert calls[2][5].rule == "release" and calls[2][5].tol == 1e-4
     calls.clear()
     _fit(scene, init, _config(udf_steps=2, sil_steps=2, contact_steps=2, early_stop="none").replace(
-        quirks={"accumulate_grad": False, "uniform_decay_object": False}))
+        quirks={"accumulate_grad_object": False, "uniform_decay_object": False}))
     assert not any(c[3] for c in calls) and all(c[4] is None for c in calls)
     assert calls[2][5].rule == "none"
 

@@ -155,15 +155,16 @@ def contact_term(body_points: torch.Tensor, body_labels: np.ndarray | torch.Tens
 def collision_loss(obj_vertices: torch.Tensor, body_query: MeshQuery,
                    person_scale: torch.Tensor | float = 1.0) -> torch.Tensor:
     """Mean squared depth of the object points inside the body (body = person_scale × the mesh in
-    ``body_query``, scaled about the camera centre). The nearest surface point comes from the exact
-    signed distance (Open3D) and is held fixed, so the gradient pushes each inside point out; ().
+    ``body_query``, scaled about the camera centre). Inside is the ray-parity test
+    (:meth:`MeshQuery.inside`, the sign of the signed distance at a fifth of its cost); the nearest
+    surface point of each inside point is exact (Open3D) and held fixed, so the gradient pushes it out; ().
 
     Used by the PHOSA-style baseline (weight 100 on its vertices) and by CHORE's contact phase, where it
     stands in for the release's BVH triangle-penetration term (weight 9; FITTER.md §4 risk 8)."""
     scale = torch.as_tensor(person_scale, dtype=obj_vertices.dtype)
     with torch.no_grad():
         pts = (obj_vertices / scale).numpy()
-        inside = body_query.signed_distance(pts) < 0
+        inside = body_query.inside(pts)
     if not inside.any():
         return obj_vertices.new_zeros(())
     idx = np.flatnonzero(inside)

@@ -312,7 +312,7 @@ def fit_object(fields: FieldQuery, camera: FitCamera, human: HumanFit, body_face
     def decay(phase: str):
         return release_decay(phase) if quirks.uniform_decay_object else None
 
-    acc = quirks.accumulate_grad
+    acc = quirks.accumulate_grad_object
     phases = {"O1": run_phase("O1", torch.optim.Adam([pose.t, pose.rot, pose.s], lr=sched.lr),
                               sched.udf_steps, o1_terms, accumulate=acc, decay=decay("O1"))}
     if target is not None:
