@@ -84,7 +84,8 @@ def in_front(recon: Reconstruction) -> bool:
 def view_pictures(view: ViewPictures, rng: np.random.Generator, max_side: int | None = DEFAULT_MAX_SIDE
                   ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], list[str]]:
     """(pictures by name, contact points by reconstruction, notes) of one view; pictures are uint8 RGB:
-    ``overlay``, ``side`` (and ``gt_overlay``, ``gt_side`` with a GT) and the labelled ``panel``."""
+    ``overlay`` (not for a body behind the camera plane), ``side`` (and ``gt_overlay``, ``gt_side`` with
+    a GT) and the labelled ``panel``."""
     image, K = resize_view(view.image, view.K, max_side)
     size = (image.shape[1], image.shape[0])
     recons = {"prediction": view.prediction} | ({"gt": view.gt} if view.gt is not None else {})
@@ -99,13 +100,13 @@ def view_pictures(view: ViewPictures, rng: np.random.Generator, max_side: int | 
         label = view.title if name == "prediction" else "ground truth"
         if in_front(recon):
             pictures[prefix + "overlay"] = overlay_picture(image, K, recon, palettes[name], contacts[name])
+            tiles.append(label_tile(pictures[prefix + "overlay"], label))
         else:
             notes.append(f"{name}: the body is not in front of the camera (median depth "
                          f"{np.median(recon.body_vertices[:, 2]):.2f} m), no overlay")
-            pictures[prefix + "overlay"] = image.copy()
+            tiles.append(label_tile(image, f"{label}: not placed in the camera"))
         pictures[prefix + "side"] = side_picture(recon, camera, size, palettes[name], contacts[name])
-        tiles += [label_tile(pictures[prefix + "overlay"], label), label_tile(pictures[prefix + "side"],
-                                                                                f"{label}, side view")]
+        tiles.append(label_tile(pictures[prefix + "side"], f"{label}, side view"))
     order = [0, 1] if view.gt is None else [0, 2, 1, 3]  # with a GT: predictions left, GT right
     pictures["panel"] = grid([tiles[i] for i in order], 2)
     return pictures, contacts, notes
