@@ -166,10 +166,11 @@ def test_table_output(behave_tree_writer: Path, capsys: pytest.CaptureFixture) -
 
 
 def test_bad_input_exits_2_with_one_line(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    assert main([str(tmp_path), "--dry-run"]) == 2
-    err = capsys.readouterr().err
-    assert err.strip().count("\n") == 0 and "not a BEHAVE root" in err and str(tmp_path) in err
-    for argv in ([str(tmp_path), "--json"], [str(tmp_path)], [str(tmp_path), "--dry-run", "--kinects", "a,b"],
+    for argv in ([str(tmp_path), "--dry-run"], [str(tmp_path)]):  # without -o: the default folder, same check
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert err.strip().count("\n") == 0 and "not a BEHAVE root" in err and str(tmp_path) in err
+    for argv in ([str(tmp_path), "--json"], [str(tmp_path), "--dry-run", "--kinects", "a,b"],
                  [str(tmp_path), "--dry-run", "--split", "val"], [str(tmp_path), "-o", "x", "--z0", "-1"]):
         with pytest.raises(SystemExit) as info:
             main(argv)
