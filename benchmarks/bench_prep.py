@@ -4,19 +4,26 @@ pipeline of the kind CHORE used, and throughput with 1 and 2 workers.
 The reference stage is libigl ``signed_distance`` to the human mesh and to the object mesh plus
 trimesh's nearest-vertex query (``mesh.nearest.vertex``) for the part labels, on the same points; the
 benchmark checks both give the same values (|S| vs our UDF to 1e-5 m, identical labels) and prints the
-ratio. The reference item time is our item time with our stage swapped for the reference stage.
+ratio. The reference item time is our item time with our stage swapped for the reference stage. The
+previous stage of this toolkit (Open3D's BVH for the UDFs) is timed too. Then throughput with 1 and 2
+workers, the peak resident memory of the largest worker, and the peak of one process preparing N and
+4N items (bounded: no growth with the item count).
 
 The data: a BEHAVE-format tree at full resolution (2048×1536 images) with the shipped free body model
 (13 718 vertices, 27 420 triangles) posed per frame and a 1 280-triangle object.
 
 Run: .venv/bin/python benchmarks/bench_prep.py [--points 10000,49000,50000] [--frames 4] [--repeats 3]
+Wall times include waiting for a core on a busy machine; CPU times (this process, all threads) do not.
 Needs libigl for the reference (``pip install libigl``; benchmark only, not a toolkit dependency).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -29,6 +36,7 @@ import trimesh
 from chore_eval.behave import BehaveRoot, pose_object
 from chore_eval.behave import writer as bw
 from chore_eval.body import load_body_model
+from chore_eval.common.machine import machine_line, peak_rss_mib
 from chore_eval.geometry.camera import (
     KINECT_COLOR_SIZE,
     invert_rigid,
@@ -127,6 +135,29 @@ def our_stage(points, human_v, human_f, part_labels, obj_v, obj_f):
     return targets["udf_human"], targets["udf_object"], targets["parts"]
 
 
+def previous_stage(points, human_v, human_f, part_labels, obj_v, obj_f):
+    """This toolkit's stage before FCPW: the same, with Open3D's BVH for the UDFs."""
+    import preprocessing.labels as labels
+
+    saved, labels.FASTEST_ENGINE = labels.FASTEST_ENGINE, "open3d"
+    try:
+        return our_stage(points, human_v, human_f, part_labels, obj_v, obj_f)
+    finally:
+        labels.FASTEST_ENGINE = saved
+
+
+def memory_run(root: Path, out: Path, items: int) -> None:
+    """Prepare ``items`` items (cycling through the tree's views) in this process; print its peak RSS."""
+    config = PrepConfig(variants=(DEPTH_AWARE,))
+    views = [(f, k) for f in sorted(p.name for p in (root / "sequences" / SEQUENCE).iterdir() if p.is_dir())
+             for k in (0, 1)]
+    for i in range(items):
+        frame, kinect = views[i % len(views)]
+        rows = prepare_item(ItemTask(str(root), str(out), SEQUENCE, frame, kinect, config, overwrite=True))
+        assert rows[0]["status"] == "done", rows
+    print(json.dumps({"items": items, "peak_rss_mib": peak_rss_mib()}))
+
+
 def _best(fn, repeats: int) -> tuple[float, float, object]:
     """(best wall seconds, best CPU seconds of this process, all threads, value) over ``repeats`` runs."""
     value = fn()
@@ -155,7 +186,11 @@ def main() -> None:
     )
     parser.add_argument("--frames", type=int, default=4, help="frames in the tree (2 views each; default 4)")
     parser.add_argument("--repeats", type=int, default=3, help="timed repetitions, best reported (default 3)")
+    parser.add_argument("--memory-run", nargs=3, metavar=("ROOT", "OUT", "ITEMS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.memory_run:
+        memory_run(Path(args.memory_run[0]), Path(args.memory_run[1]), int(args.memory_run[2]))
+        return
     try:
         import igl  # noqa: F401
     except ImportError:
@@ -185,6 +220,10 @@ def main() -> None:
         stage_args = (points, human, g.human_faces, np.asarray(g.part_labels), obj, g.object_faces)
 
         ours_w, ours_c, ours = _best(lambda: our_stage(*stage_args), args.repeats)
+        prev_w, prev_c, prev = _best(lambda: previous_stage(*stage_args), args.repeats)
+        gap = max(float(np.abs(prev[k] - ours[k]).max()) for k in (0, 1))
+        if not np.array_equal(prev[2], ours[2]) or gap > 1e-6:
+            raise SystemExit("the previous (Open3D) stage disagrees with ours beyond float32 rounding")
         ref_w, ref_c, ref = _best(lambda: reference_stage(*stage_args), args.repeats)
         fast_w, fast_c, _ = _best(lambda: reference_stage(*stage_args, sign_type="unsigned"), args.repeats)
         same_labels = float(np.mean(ours[2] == ref[2]))
@@ -208,12 +247,10 @@ def main() -> None:
             f"values: part labels identical; UDFs equal to 1e-5 m except {disputed} of {2 * n} values where "
             f"libigl is off by up to {udf_gap * 1e3:.2f} mm and a brute-force check agrees with ours"
         )
-        print(
-            f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores: wall times include waiting "
-            "for the CPU; CPU times (all threads of this process) do not"
-        )
+        print(f"{machine_line()}: wall times include waiting for the CPU; CPU times do not")
         ours_t = (ours_w, ours_c)
-        print(_line("distance+label stage, ours (Open3D, Z-order)", ours_t))
+        print(_line("distance+label stage, ours (FCPW + KD-tree, Z-order)", ours_t))
+        print(_line("  previous, Open3D BVH (same points, values to 1e-6)", (prev_w, prev_c), ours_t))
         print(_line("  reference, libigl default (winding number)", (ref_w, ref_c), ours_t))
         print(_line("  reference, libigl unsigned (fastest libigl)", (fast_w, fast_c), ours_t))
 
@@ -254,6 +291,15 @@ def main() -> None:
                 f"throughput scaling, {name:<9} / 1 worker, 1 thread        "
                 f"{rates[name] / rates['1 worker, 1 thread']:8.2f}x"
             )
+        print(f"peak resident memory: this process {peak_rss_mib():.0f} MiB, largest worker "
+              f"{peak_rss_mib(children=True):.0f} MiB")
+        peaks = []
+        for count in (items, 4 * items):
+            text = subprocess.run([sys.executable, __file__, "--memory-run", str(root), str(out), str(count)],
+                                  check=True, capture_output=True, text=True).stdout
+            peaks.append(json.loads(text.strip().splitlines()[-1]))
+        print("peak resident memory of one process preparing items one after another: " + ", ".join(
+            f"{p['peak_rss_mib']:.0f} MiB after {p['items']} items" for p in peaks))
 
 
 if __name__ == "__main__":

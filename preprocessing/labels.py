@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from chore_eval.geometry.distances import MeshQuery
+from chore_eval.geometry.distances import FASTEST_ENGINE, MeshQuery
 from chore_eval.geometry.nearest import nearest_vertex
 from chore_eval.geometry.ordering import spatial_order
 
@@ -15,9 +15,10 @@ from chore_eval.geometry.ordering import spatial_order
 def unsigned_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(N,) float32 exact point-to-triangle distances (metres) from (N, 3) points to a (V, 3)/(F, 3) mesh.
 
-    Exact BVH query (Open3D ``RaycastingScene``), no clamping, no sampling of the surface.
+    Exact BVH query (FCPW where installed, else Open3D's ``RaycastingScene``; the same values to float32
+    rounding), no clamping, no sampling of the surface.
     """
-    return MeshQuery(vertices, faces).unsigned_distance(points)
+    return MeshQuery(vertices, faces, engine=FASTEST_ENGINE).unsigned_distance(points)
 
 
 def nearest_vertex_labels(points: np.ndarray, vertices: np.ndarray, vertex_labels: np.ndarray) -> np.ndarray:

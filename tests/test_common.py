@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from chore_eval.common.atomic import atomic_path, save_npz_atomic, write_json_atomic
-from chore_eval.common.parallel import parallel_map
+from chore_eval.common.parallel import default_workers, parallel_map, thread_budget
 from chore_eval.common.provenance import write_provenance
 
 
@@ -69,3 +69,14 @@ def test_atomic_outputs_get_the_umask_mode(tmp_path):
     finally:
         os.umask(mask)
     assert (tmp_path / "m.json").stat().st_mode & 0o777 == 0o644
+
+
+def test_thread_budget_follows_omp_num_threads(monkeypatch):
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert thread_budget() == 1
+    monkeypatch.setenv("OMP_NUM_THREADS", "3")
+    assert thread_budget() == 3
+    monkeypatch.setenv("OMP_NUM_THREADS", "lots")
+    assert thread_budget() == default_workers()
+    monkeypatch.delenv("OMP_NUM_THREADS")
+    assert thread_budget() == default_workers()

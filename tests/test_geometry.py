@@ -13,7 +13,7 @@ from chore_eval.geometry.camera import (
     scale_intrinsics,
     transform_points,
 )
-from chore_eval.geometry.distances import MeshQuery, nearest_vertex_on_face
+from chore_eval.geometry.distances import HAVE_FCPW, MeshQuery, nearest_vertex_on_face
 from chore_eval.geometry.rotations import (
     axis_angle_to_matrix,
     matrix_to_axis_angle,
@@ -127,3 +127,26 @@ def test_mesh_query_threads_follow_omp_num_threads(monkeypatch):
     assert np.array_equal(query.unsigned_distance(points), everywhere)
     monkeypatch.setenv("OMP_NUM_THREADS", "many")
     assert distances._threads() == 0
+
+
+@pytest.mark.skipif(not HAVE_FCPW, reason="no fcpw wheel on this platform")
+def test_fcpw_distances_equal_open3d_to_float32_rounding():
+    """chore-prep's engine against the previous one (Open3D), near and far from a body-like mesh and a
+    small object, including points on the surface and on vertices."""
+    from chore_eval.body import load_body_model
+
+    body = load_body_model("free", "male")
+    rng = np.random.default_rng(5)
+    box = trimesh.creation.icosphere(subdivisions=3)
+    meshes = [(body.template + [0, 0, 2.2], body.faces),
+              (np.asarray(box.vertices) * 0.2 + [0.4, 0, 2.2], box.faces)]
+    for vertices, faces in meshes:
+        on = vertices[rng.integers(0, len(vertices), 500)]
+        far = rng.uniform(-3, 3, (3000, 3)) + [0, 0, 2]
+        points = np.concatenate([on, on + rng.normal(0, 0.003, on.shape), far])
+        fast = MeshQuery(vertices, faces, engine="fcpw").unsigned_distance(points)
+        plain = MeshQuery(vertices, faces, engine="open3d").unsigned_distance(points)
+        assert fast.dtype == np.float32
+        np.testing.assert_allclose(fast, plain, rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="unknown engine"):
+        MeshQuery(box.vertices, box.faces, engine="embree")

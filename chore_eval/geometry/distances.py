@@ -1,18 +1,34 @@
-"""Exact point-to-mesh queries on the CPU through Open3D's ``RaycastingScene`` (a BVH).
+"""Exact point-to-mesh queries on the CPU: FCPW's BVH for distances, Open3D's ``RaycastingScene`` for
+the rest.
 
-One :class:`MeshQuery` per mesh; build it once, query many point batches. Queries use as many threads
+One :class:`MeshQuery` per mesh; build it once, query many point batches. Unsigned distances come from
+FCPW (``fcpw``, MIT licence; a vectorised wide BVH, single-threaded): measured 1.5x (near the surface) to
+2.6x (0.2-1 m away) cheaper per point than Open3D's ``compute_distance`` on chore-prep's points, same
+values to float32 rounding (2.4e-7 m apart at most). Where no fcpw wheel exists (Linux aarch64) Open3D
+answers. Open3D's queries (signed distance, inside test, closest points, ray casts) use as many threads
 as ``OMP_NUM_THREADS`` says (all cores when it is unset): the process pool sets it to 1 in its workers,
 where Open3D's default of every core per worker would oversubscribe the machine. Distances are exact
-point-to-triangle distances in the mesh's units (metres here), computed in float32 (errors up to about 1e-5 m
-at metre-scale coordinates).
+point-to-triangle distances in the mesh's units (metres here), computed in float32 (errors up to about
+1e-5 m at metre-scale coordinates).
 """
 
 from __future__ import annotations
 
+import importlib.util
+import operator
 import os
+from functools import cached_property
 
 import numpy as np
 import open3d as o3d
+
+#: Whether FCPW is installed (it is a dependency wherever a wheel exists).
+HAVE_FCPW = importlib.util.find_spec("fcpw") is not None
+#: The cheapest engine for unsigned distances here (chore-prep's UDF targets use it). Everything else
+#: keeps Open3D by default, so decisions at a threshold (contacts, chore-synth placement) keep their
+#: exact float32 values.
+FASTEST_ENGINE = "fcpw" if HAVE_FCPW else "open3d"
+_DISTANCE = operator.attrgetter("d")  # FCPW returns a list of hit objects; this reads them at C speed
 
 
 def _threads() -> int:
@@ -24,13 +40,37 @@ def _threads() -> int:
 
 
 class MeshQuery:
-    """BVH over one triangle mesh: unsigned/signed distance, closest points, ray casts."""
+    """BVH over one triangle mesh: unsigned/signed distance, inside test, closest points, ray casts.
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray) -> None:
+    ``engine`` answers :meth:`unsigned_distance`: ``"open3d"`` (default) or ``"fcpw"`` (see
+    :data:`FASTEST_ENGINE`); the other queries are Open3D's. Each engine's BVH is built on first use.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, engine: str = "open3d") -> None:
         self.vertices = np.ascontiguousarray(vertices, dtype=np.float32)
         self.faces = np.ascontiguousarray(faces, dtype=np.uint32)
-        self.scene = o3d.t.geometry.RaycastingScene()
-        self.scene.add_triangles(o3d.core.Tensor(self.vertices), o3d.core.Tensor(self.faces))
+        if engine not in ("fcpw", "open3d"):
+            raise ValueError(f"unknown engine {engine!r}; choose fcpw or open3d")
+        if engine == "fcpw" and not HAVE_FCPW:
+            raise ValueError("engine 'fcpw' asked for but the fcpw package is not installed")
+        self.engine = engine
+
+    @cached_property
+    def scene(self) -> o3d.t.geometry.RaycastingScene:
+        scene = o3d.t.geometry.RaycastingScene()
+        scene.add_triangles(o3d.core.Tensor(self.vertices), o3d.core.Tensor(self.faces))
+        return scene
+
+    @cached_property
+    def _fcpw_scene(self):  # noqa: ANN202 - fcpw.scene_3D, imported lazily (about 0.1 s)
+        import fcpw
+
+        scene = fcpw.scene_3D()
+        scene.set_object_count(1)
+        scene.set_object_vertices(np.asfortranarray(self.vertices), 0)
+        scene.set_object_triangles(np.asfortranarray(self.faces.astype(np.int32)), 0)
+        scene.build(fcpw.aggregate_type.bvh_surface_area, True)
+        return scene
 
     @staticmethod
     def _tensor(points: np.ndarray) -> o3d.core.Tensor:
@@ -38,7 +78,17 @@ class MeshQuery:
 
     def unsigned_distance(self, points: np.ndarray) -> np.ndarray:
         """(N,) float32 exact distances from (N, 3) points to the surface."""
-        return self.scene.compute_distance(self._tensor(points), nthreads=_threads()).numpy()
+        if self.engine == "open3d":
+            return self.scene.compute_distance(self._tensor(points), nthreads=_threads()).numpy()
+        import fcpw
+
+        query = np.asfortranarray(np.asarray(points, dtype=np.float32).reshape(-1, 3))
+        hits = fcpw.interaction_3D_list()
+        self._fcpw_scene.find_closest_points(query, np.full(len(query), np.inf, np.float32), hits)
+        distances = np.fromiter(map(_DISTANCE, hits), dtype=np.float32, count=len(query))
+        if not np.isfinite(distances).all():  # e.g. a mesh without a single triangle
+            raise ValueError("fcpw returned non-finite distances (empty or broken mesh?)")
+        return distances
 
     def signed_distance(self, points: np.ndarray, nsamples: int = 1) -> np.ndarray:
         """(N,) float32 distances, negative inside (needs a closed mesh; parity of ray crossings, majority
