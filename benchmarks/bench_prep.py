@@ -86,13 +86,7 @@ def write_tree(root: Path, frames: int, kinects: int = 2, seed: int = 0) -> None
         frame_dir = root / "sequences" / SEQUENCE / bw.frame_name(float(index + 1))
         pose = np.concatenate([[np.pi, 0, 0], rng.normal(0, 0.15, 153)])
         betas, trans = rng.normal(0, 0.5, 10), CENTER + rng.uniform(-0.2, 0.2, 3)
-        with torch.no_grad():
-            out = model(
-                pose=torch.as_tensor(pose)[None],
-                betas=torch.as_tensor(betas)[None],
-                trans=torch.as_tensor(trans)[None],
-            )
-        person = out.vertices[0].numpy()
+        person = model.pose_arrays(pose, betas, trans).vertices
         bw.write_person_fit(frame_dir, pose, betas, trans, person, model.faces)
         angle, obj_trans = rng.normal(0, 0.5, 3), trans + [0.4, 0.3, -0.3]
         obj = pose_object(template, angle, obj_trans)

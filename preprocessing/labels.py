@@ -60,19 +60,6 @@ def point_targets(
     return results
 
 
-def object_rotation_in_view(
-    object_rotation_world: np.ndarray, world_to_view_rotation: np.ndarray
-) -> np.ndarray:
-    """(3, 3) rotation of the object template in the view frame: R_view = R_world→view · R_object.
-
-    BEHAVE poses the template as v_world = R_object·(v − c) + t; moving to the view frame left-multiplies
-    by the world→view rotation. Scaling and translation variants leave this rotation unchanged.
-    """
-    return np.asarray(world_to_view_rotation, dtype=np.float64) @ np.asarray(
-        object_rotation_world, dtype=np.float64
-    )
-
-
 def object_offset(object_vertices: np.ndarray, body_center: np.ndarray) -> np.ndarray:
     """(3,) object-centre offset: mean of the posed object vertices − body centre (metres)."""
     return np.asarray(object_vertices, dtype=np.float64).mean(axis=0) - np.asarray(

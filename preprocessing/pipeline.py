@@ -24,7 +24,6 @@ from chore_eval.common.parallel import default_workers, parallel_map
 from chore_eval.common.provenance import write_provenance
 from chore_eval.model.items import read_splits
 from chore_eval.model.variants import DEFAULT_Z0, parse_variants
-from preprocessing import prepare
 from preprocessing.manifest import read_manifest, row_key, write_manifest
 from preprocessing.prepare import KEPT_REASON, RECOMPUTED_PREFIX, ItemTask, PrepConfig, prepare_item
 from preprocessing.queries import DEFAULT_SIGMAS
@@ -98,13 +97,13 @@ def _preflight_body_model(root: BehaveRoot, item: tuple[str, str, int], part_lab
     """Stop the run early, with one clear error, when the user's SMPL-H files are missing or the part
     file does not fit the body model: every item would fail the same way. Other problems of that item
     are left to the item itself."""
-    from chore_eval.body import BodyModelNotFoundError, PartLabelsError
+    from chore_eval.body import BodyModelNotFoundError, PartLabelsError, shared_body_model_for_mesh
 
     seq = root.sequence(item[0])
     _, ply = seq.frame(item[1]).person_fit_paths()
     try:
         vertices, _ = read_mesh(ply)
-        prepare.body_model(len(vertices), seq.gender, part_labels)
+        shared_body_model_for_mesh(len(vertices), seq.gender, None, part_labels)
     except BodyModelNotFoundError as exc:
         raise PrepInputError(
             f"no body model for {ply} ({len(vertices)} vertices, {seq.gender}): {exc}"

@@ -16,17 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from chore_eval.behave import (
-    BehaveFormatError,
-    BehaveRoot,
-    read_color,
-    read_mask,
-    read_mesh,
-    read_object_fit,
-    read_person_fit,
-)
+from chore_eval.behave import BehaveFormatError, BehaveRoot, read_color
+from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.geometry.camera import scale_intrinsics
-from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.model.crop import CROP_SIDE_AT_2048, network_input, training_crop
 from chore_eval.model.items import (
     ITEM_FORMAT_VERSION,
@@ -43,7 +35,6 @@ from chore_eval.model.variants import (
     depth_aware_scale,
     scale_skip_reason,
 )
-from preprocessing.labels import object_rotation_in_view
 from preprocessing.queries import item_rng
 from preprocessing.targets import QuerySettings, ViewGeometry, variant_targets
 
@@ -120,9 +111,8 @@ class ViewInputs:
     K: np.ndarray
 
 
-# Per-process caches: a worker prepares many items of the same roots, genders and mesh sizes.
+# Per-process cache: a worker prepares many items of the same roots.
 _ROOTS: dict[str, BehaveRoot] = {}
-_BODY_MODELS: dict[tuple[int, str], Any] = {}
 
 
 def _root(path: str) -> BehaveRoot:
@@ -131,98 +121,43 @@ def _root(path: str) -> BehaveRoot:
     return _ROOTS[path]
 
 
-def body_model(num_vertices: int, gender: str, part_labels: str | None = None) -> Any:
-    """The body model that matches a GT mesh of ``num_vertices`` (cached per process); ``part_labels``:
-    CHORE's part file to label its vertices with (``chore_eval.body.read_part_labels``)."""
-    key = (num_vertices, gender, part_labels)
-    if key not in _BODY_MODELS:
-        from chore_eval.body import body_model_for_mesh
-
-        _BODY_MODELS[key] = body_model_for_mesh(num_vertices, gender, part_labels=part_labels)
-    return _BODY_MODELS[key]
-
-
-def posed_body(model: Any, fit: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    """(V, 3) vertices and (J, 3) joints (float64, the fit's frame) of ``model`` posed by a GT fit."""
-    import torch
-
-    with torch.no_grad():
-        out = model(
-            pose=torch.as_tensor(fit["pose"], dtype=torch.float64)[None],
-            betas=torch.as_tensor(fit["betas"], dtype=torch.float64)[None],
-            trans=torch.as_tensor(fit["trans"], dtype=torch.float64)[None],
-        )
-    return out.vertices[0].double().numpy(), out.joints[0].double().numpy()
-
-
-def body_center_of(joints: np.ndarray) -> np.ndarray:
-    """(3,) body centre (mid-hip point) of (J, 3) posed joints, via the body-model package."""
-    from chore_eval.body import body_center
-
-    return np.asarray(body_center(joints), dtype=np.float64)
-
-
 def load_view_inputs(
     root: BehaveRoot, sequence: str, frame: str, kinect: int, part_labels: str | None = None
 ) -> ViewInputs:
-    """Read one item's GT fits, meshes, calibration and images, and move the meshes to the view frame.
-    Body parts come from the body model's skinning weights, or from the ``part_labels`` file.
+    """Read one item's GT (:func:`chore_eval.behave.groundtruth.load_view_ground_truth`: fits, meshes and
+    masks in the view frame), its colour image and intrinsics, and check that they agree. Body parts
+    come from the body model's skinning weights, or from the ``part_labels`` file.
 
     Raises :class:`BehaveFormatError` or ValueError with a message naming the file and the problem.
     """
-    seq = root.sequence(sequence)
-    ref = seq.frame(frame)
-    calib = root.calibration(seq, kinect)
-
+    gt = load_view_ground_truth(root, sequence, frame, kinect, body="required", check_mesh=True,
+                                require_object=True, masks=True, part_labels=part_labels)
+    ref = root.sequence(sequence).frame(frame)
     person_pkl, person_ply = ref.person_fit_paths()
-    person_fit = read_person_fit(person_pkl)
-    human_world, human_faces = read_mesh(person_ply)
-    try:
-        model = body_model(len(human_world), seq.gender, part_labels)
-    except (ValueError, FileNotFoundError) as exc:  # no model of that size/gender, or no user files
-        raise ValueError(f"{person_ply}: {exc}") from exc
-    model_vertices, joints = posed_body(model, person_fit)
-    if model_vertices.shape != human_world.shape:
-        raise ValueError(
-            f"{person_ply}: {len(human_world)} vertices but the body model has {len(model_vertices)}"
-        )
-    gap = float(np.abs(model_vertices - human_world).max())
-    if gap > FIT_TOLERANCE:
+    if gt.body_fit_gap > FIT_TOLERANCE:
         raise ValueError(
             f"{person_ply}: differs from {person_pkl.name} posed by the body model by up to "
-            f"{gap * 100:.1f} cm"
+            f"{gt.body_fit_gap * 100:.1f} cm"
         )
-
-    object_pkl, object_ply = ref.object_fit_paths()
-    object_fit = read_object_fit(object_pkl)
-    object_world, object_faces = read_mesh(object_ply)
-    R_object = axis_angle_to_matrix(object_fit["angle"])
-    try:
-        template = root.template(seq.object)
-    except BehaveFormatError:
-        template = None  # the fit's mesh is the geometry; the template only cross-checks it
-    if template is not None and len(template.vertices) == len(object_world):
-        gap = float(np.abs(template.posed(object_fit["angle"], object_fit["trans"]) - object_world).max())
-        if gap > FIT_TOLERANCE:
-            raise ValueError(
-                f"{object_ply}: differs from the template posed by {object_pkl.name} by up to "
-                f"{gap * 100:.1f} cm"
-            )
-
-    R_view, _ = calib.world_to_local
+    obj = gt.obj
+    if obj.fit_gap is not None and obj.fit_gap > FIT_TOLERANCE:
+        object_pkl, object_ply = ref.object_fit_paths()
+        raise ValueError(
+            f"{object_ply}: differs from the template posed by {object_pkl.name} by up to "
+            f"{obj.fit_gap * 100:.1f} cm"
+        )
     geometry = ViewGeometry(
-        human_vertices=calib.world_to_camera(human_world),
-        human_faces=human_faces,
-        part_labels=np.asarray(model.part_labels),
-        object_vertices=calib.world_to_camera(object_world),
-        object_faces=object_faces,
-        body_center=calib.world_to_camera(body_center_of(joints)),
-        object_rotation=object_rotation_in_view(R_object, R_view),
+        human_vertices=gt.body_vertices,
+        human_faces=gt.body_faces,
+        part_labels=np.asarray(gt.body_model.part_labels),
+        object_vertices=obj.vertices,
+        object_faces=obj.faces,
+        body_center=gt.body_center,
+        object_rotation=obj.rotation,
     )
 
     rgb = read_color(ref.view_file("color", kinect))
-    person_mask = read_mask(ref.view_file("person_mask", kinect))
-    object_mask = read_mask(ref.view_file("obj_mask", kinect))
+    person_mask, object_mask = gt.person_mask, gt.obj_mask
     for name, mask in (("person_mask", person_mask), ("obj_mask", object_mask)):
         if mask.shape != rgb.shape[:2]:
             raise ValueError(
@@ -235,6 +170,7 @@ def load_view_inputs(
             "empty"
         )
     width = rgb.shape[1]
+    calib = gt.calibration
     K = calib.color_K
     if width != calib.color_size[0]:  # an image stored at another resolution than calibrated
         K = scale_intrinsics(K, width / calib.color_size[0])

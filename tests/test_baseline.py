@@ -177,11 +177,11 @@ def test_chore_eval_run_phosa_and_naive_write_resumable_predictions(synth_root, 
     frame = seq.frames()[0]
     preds = {m: read_prediction(out, seq.name, frame.name, 1) for m, out in outputs.items()}
     for pred in preds.values():
-        R = pred.obj["rotation"]
+        R = pred.obj.rotation
         assert np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.linalg.det(R) > 0
-        assert pred.obj["vertices"].shape == root.template(seq.object).vertices.shape
-        assert 0.5 < pred.person["vertices"][:, 2].mean() < 6.0  # placed in front of the camera
-    assert np.allclose(preds["naive"].obj["rotation"], np.eye(3))
+        assert pred.obj.vertices.shape == root.template(seq.object).vertices.shape
+        assert 0.5 < pred.person.vertices[:, 2].mean() < 6.0  # placed in front of the camera
+    assert np.allclose(preds["naive"].obj.rotation, np.eye(3))
     # Resume: a second run reads the written views back instead of fitting them again.
     import baselines.methods
 

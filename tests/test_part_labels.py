@@ -9,7 +9,7 @@ from argparse import Namespace
 import numpy as np
 import pytest
 
-from chore_eval.body import PartLabelsError, load_body_model, read_part_labels
+from chore_eval.body import PartLabelsError, load_body_model, read_part_labels, shared_body_model_for_mesh
 from chore_eval.body.skeleton import PART_NAMES
 from chore_eval.cli.eval import main as eval_main
 from preprocessing import prepare
@@ -75,8 +75,9 @@ def test_chore_prep_option_reaches_the_body_model_and_the_resume_check(tmp_path,
     monkeypatch.setenv("CHORE_BODY_MODELS", str(tmp_path))
     labels = np.arange(6890) % 14
     path = _part_file(tmp_path / "smpl_parts_dense.pkl", labels)
-    np.testing.assert_array_equal(prepare.body_model(6890, "male", str(path)).part_labels, labels)
-    assert not np.array_equal(prepare.body_model(6890, "male").part_labels, labels)
+    labelled = shared_body_model_for_mesh(6890, "male", None, str(path))
+    np.testing.assert_array_equal(labelled.part_labels, labels)
+    assert not np.array_equal(shared_body_model_for_mesh(6890, "male").part_labels, labels)
     config = config_from_args(Namespace(part_labels=str(path)))
     assert config.part_labels == str(path.resolve())
     assert config.content_settings()["part_labels"].startswith("sha256:")

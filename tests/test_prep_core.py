@@ -31,7 +31,7 @@ from chore_eval.model.variants import (
     scale_skip_reason,
     variant_transform,
 )
-from preprocessing.labels import nearest_vertex_labels, object_rotation_in_view, unsigned_distances
+from preprocessing.labels import nearest_vertex_labels, unsigned_distances
 from preprocessing.queries import item_rng, sample_query_points, uniform_count
 from preprocessing.targets import QuerySettings, ViewGeometry, parse_counts, variant_targets
 
@@ -184,18 +184,6 @@ def test_pca_axes_are_orthonormal_and_transform_invariant():
     ours = pca_axes(g.object_vertices)
     np.testing.assert_allclose(ours @ ours.T, np.eye(3), atol=1e-12)
     np.testing.assert_allclose(pca_axes(0.7 * g.object_vertices + [0, 0, 1.2]), ours, atol=1e-10)
-
-
-def test_object_rotation_in_view_frame():
-    rng = np.random.default_rng(2)
-    template = rng.normal(size=(50, 3))
-    centre = template.mean(axis=0)
-    R_obj, t_obj = axis_angle_to_matrix(rng.normal(size=3)), rng.normal(size=3)
-    R_wv, t_wv = axis_angle_to_matrix(rng.normal(size=3)), rng.normal(size=3)
-    world = (template - centre) @ R_obj.T + t_obj
-    view = world @ R_wv.T + t_wv
-    R_view = object_rotation_in_view(R_obj, R_wv)
-    np.testing.assert_allclose(view - view.mean(0), (template - centre) @ R_view.T, atol=1e-12)
 
 
 def test_variant_targets_shapes_and_consistency():

@@ -12,23 +12,21 @@ import os
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
-import torch
 import trimesh
 from trimesh.triangles import closest_point
 
 from chore_eval.behave import pose_object
 from chore_eval.behave import writer as bw
+from chore_eval.body import PosedBody
 from chore_eval.geometry.camera import invert_rigid, kinect_color_intrinsics, project, transform_points
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.model.items import ITEM_KEYS, item_path, iter_items, list_items, load_item
 from chore_eval.model.variants import DEPTH_AWARE, DIRECT_PERSPECTIVE, VARIANTS, WEAK_PERSPECTIVE
-from preprocessing import prepare
 from preprocessing.manifest import MANIFEST_COLUMNS, read_manifest
 from preprocessing.pipeline import PrepInputError, prepare_dataset
 from preprocessing.prepare import PrepConfig
@@ -47,12 +45,6 @@ def _capsule() -> trimesh.Trimesh:
     return trimesh.Trimesh(vertices, capsule.faces, process=False)
 
 
-@dataclass
-class _Output:
-    vertices: torch.Tensor
-    joints: torch.Tensor
-
-
 class StandInBody:
     """A rigid capsule 'body model': pose[:3] rotates it about its centre, trans moves it."""
 
@@ -64,24 +56,20 @@ class StandInBody:
         self.joints = np.zeros((52, 3))
         self.joints[1], self.joints[2] = [0.1, 0.15, 0.02], [-0.1, 0.15, 0.02]
 
-    def __call__(self, pose: torch.Tensor, betas: torch.Tensor, trans: torch.Tensor) -> _Output:
-        R = torch.as_tensor(axis_angle_to_matrix(pose[0, :3].numpy()))
-        v = torch.as_tensor(self.template) @ R.T + trans[:, None]
-        j = torch.as_tensor(self.joints) @ R.T + trans[:, None]
-        return _Output(v, j)
+    def pose_arrays(self, pose: np.ndarray, betas: np.ndarray, trans: np.ndarray) -> PosedBody:
+        R = axis_angle_to_matrix(np.asarray(pose)[:3])
+        return PosedBody(self.template @ R.T + trans, self.joints @ R.T + trans)
 
 
 BODY = StandInBody()
 
 
-def _mid_hip(joints: np.ndarray) -> np.ndarray:
-    return (np.asarray(joints)[..., 1, :] + np.asarray(joints)[..., 2, :]) / 2
-
-
 @pytest.fixture
 def stand_in_body(monkeypatch):
-    monkeypatch.setattr(prepare, "body_model", lambda num_vertices, gender, part_labels=None: BODY)
-    monkeypatch.setattr(prepare, "body_center_of", _mid_hip)
+    import chore_eval.body
+
+    monkeypatch.setattr(chore_eval.body, "shared_body_model_for_mesh",
+                        lambda num_vertices, gender, model_dir=None, part_labels=None: BODY)
     return BODY
 
 
@@ -117,8 +105,7 @@ def write_prep_tree(root: Path, seed: int = 0) -> Path:
             if seconds == 4.0:
                 trans = np.array([0.0, 0.0, 4.3])  # depth-aware scale ≈ 0.51 → skipped by the scale rule
             pose = np.concatenate([rng.normal(0, 0.2, 3), rng.normal(0, 0.1, 153)])
-            out = BODY(torch.as_tensor(pose)[None], torch.zeros(1, 10), torch.as_tensor(trans)[None])
-            person_v = out.vertices[0].numpy()
+            person_v = BODY.pose_arrays(pose, np.zeros(10), trans).vertices
             faces = BODY.faces
             if seconds == 5.0:  # a valid mesh that is not the body model's: the item fails
                 person_v, faces = person_v[:-10], faces[(faces < len(person_v) - 10).all(axis=1)]
@@ -379,13 +366,7 @@ def write_free_model_tree(root: Path, frames: int = 1, seed: int = 5) -> list[tu
         frame_dir = root / "sequences" / SEQ_TRAIN / bw.frame_name(index + 1.0)
         pose = np.concatenate([[np.pi, 0, 0], rng.normal(0, 0.1, 153)])  # upright in BEHAVE's y-down world
         betas, trans = rng.normal(0, 0.5, 10), np.array([0.05, 0.1, 2.9])
-        with torch.no_grad():
-            posed = model(
-                pose=torch.as_tensor(pose)[None],
-                betas=torch.as_tensor(betas)[None],
-                trans=torch.as_tensor(trans)[None],
-            )
-        person_v, joints = posed.vertices[0].numpy(), posed.joints[0].numpy()
+        person_v, joints = model.pose_arrays(pose, betas, trans)
         posed_frames.append((person_v, joints))
         bw.write_person_fit(frame_dir, pose, betas, trans, person_v, model.faces)
         angle, obj_trans = np.array([0.1, 0.5, 0.0]), trans + [0.45, 0.2, -0.2]

@@ -13,7 +13,12 @@ import pandas as pd
 import pytest
 
 from chore_eval.behave import BehaveRoot, read_mesh, read_object_fit
-from chore_eval.behave.predictions import prediction_paths, write_prediction
+from chore_eval.behave.predictions import (
+    ObjectPrediction,
+    PersonPrediction,
+    prediction_paths,
+    write_prediction,
+)
 from chore_eval.cli.eval import main
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from tests.fixtures.behave_tree import write_small_behave_tree
@@ -52,8 +57,8 @@ def predictions(tree, tmp_path_factory):
     # 1. perfect copy; the object as parameters only (the scorer poses the template)
     gt = _gt_in_view(tree, BOX, box_frames[0])
     write_prediction(pred, BOX, box_frames[0], 1,
-                     person={**params, "vertices": gt["body"][0], "faces": gt["body"][1]},
-                     obj={"rotation": gt["R"], "translation": gt["t"]})
+                     person=PersonPrediction(**params, vertices=gt["body"][0], faces=gt["body"][1]),
+                     obj=ObjectPrediction(rotation=gt["R"], translation=gt["t"]))
     # 2. a similarity copy (scale 1.25, rotated, shifted) of body and object, object 5 cm off in the camera
     gt = _gt_in_view(tree, BOX, box_frames[1])
     S = axis_angle_to_matrix(np.array([0.0, 0.4, 0.1]))
@@ -61,21 +66,21 @@ def predictions(tree, tmp_path_factory):
     def sim(x):
         return 1.25 * x @ S.T + [0.3, -0.1, 0.5]
 
-    write_prediction(pred, BOX, box_frames[1], 1, person={**params, "vertices": sim(gt["body"][0]),
-                                                          "faces": gt["body"][1]},
-                     obj={"rotation": gt["R"], "translation": gt["t"] + [0.0, 0.05, 0.0],
-                          "vertices": sim(gt["obj"][0]), "faces": gt["obj"][1]})
+    write_prediction(pred, BOX, box_frames[1], 1,
+                     person=PersonPrediction(**params, vertices=sim(gt["body"][0]), faces=gt["body"][1]),
+                     obj=ObjectPrediction(rotation=gt["R"], translation=gt["t"] + [0.0, 0.05, 0.0],
+                                          vertices=sim(gt["obj"][0]), faces=gt["obj"][1]))
     # 3. unreadable
     path = prediction_paths(pred, BOX, box_frames[2], 1)["person_pkl"]
     path.parent.mkdir(parents=True)
     path.write_bytes(b"\x80\x04garbage")
     # 4. human only
     gt = _gt_in_view(tree, MONITOR, mon_frames[0])
-    body = {"vertices": gt["body"][0], "faces": gt["body"][1]}
+    body = PersonPrediction(vertices=gt["body"][0], faces=gt["body"][1])
     write_prediction(pred, MONITOR, mon_frames[0], 1, person=body)
     # 5. an object mesh with the wrong topology
     write_prediction(pred, MONITOR, mon_frames[1], 1, person=body,
-                     obj={"vertices": gt["obj"][0][:4], "faces": np.array([[0, 1, 2], [1, 2, 3]])})
+                     obj=ObjectPrediction(vertices=gt["obj"][0][:4], faces=np.array([[0, 1, 2], [1, 2, 3]])))
     # 6. (MONITOR, third frame) missing
     return pred
 

@@ -7,7 +7,7 @@ import torch
 
 from chore_eval.behave import BehaveRoot, read_person_fit
 from chore_eval.behave import writer as bw
-from chore_eval.behave.predictions import write_prediction
+from chore_eval.behave.predictions import PersonPrediction, write_prediction
 from chore_eval.body import load_body_model, smplh_to_smpl_pose
 from chore_eval.cli.eval import main
 from tests.fixtures.behave_tree import write_small_behave_tree
@@ -33,12 +33,12 @@ def test_joint_metrics_and_mocap_json(tmp_path):
         frame.view_file("mocap_ply", 1).unlink()  # the mocap method must pose mocap.json instead
 
     pred = tmp_path / "pred"
-    write_prediction(pred, MONITOR, frames[0].name, 1, person=fits[0])  # exact parameters
+    write_prediction(pred, MONITOR, frames[0].name, 1, person=PersonPrediction(**fits[0]))  # exact
     turned = {**fits[1], "pose": fits[1]["pose"].copy()}
     turned["pose"][:3] = [0.0, 0.5, 0.0]  # the whole body turned 0.5 rad about the root
-    write_prediction(pred, MONITOR, frames[1].name, 1, person=turned)
-    write_prediction(pred, MONITOR, frames[2].name, 1,
-                     person={**fits[2], "pose": smplh_to_smpl_pose(fits[2]["pose"])})  # SMPL layout (72)
+    write_prediction(pred, MONITOR, frames[1].name, 1, person=PersonPrediction(**turned))
+    write_prediction(pred, MONITOR, frames[2].name, 1,  # SMPL layout (72)
+                     person=PersonPrediction(**{**fits[2], "pose": smplh_to_smpl_pose(fits[2]["pose"])}))
     out = tmp_path / "score"
     assert main(["score", str(pred), "--gt", str(root), "--min-visibility", "0", "--no-contacts",
                  "--workers", "1", "-o", str(out)]) == 0

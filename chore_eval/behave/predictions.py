@@ -13,13 +13,16 @@ v' = scale·R·(v − mean(v)) + translation. Either file of a pair may be missi
 mesh without parameters; a ``.pkl`` alone is posed by the scorer); a view without any person file has no
 prediction, and a view without object files is a human-only prediction. Every ``.pkl`` is read through the
 allow-list unpickler.
+
+In memory a view's prediction is a :class:`Prediction` of a :class:`PersonPrediction` and an optional
+:class:`ObjectPrediction`: what every method returns, what the writer takes and the readers give back.
+The records check their shapes when made (ValueError naming the field).
 """
 
 from __future__ import annotations
 
 import pickle
 import re
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,7 +35,8 @@ from chore_eval.behave.writer import write_mesh
 from chore_eval.common.atomic import write_bytes_atomic
 
 __all__ = [
-    "Prediction", "PredictionMissingError", "prediction_paths", "write_prediction", "read_prediction",
+    "PersonPrediction", "ObjectPrediction", "Prediction", "PredictionMissingError", "prediction_paths",
+    "write_prediction", "read_prediction",
     "read_rhobin_results", "rhobin_image_id",
 ]
 
@@ -41,20 +45,6 @@ ROTATION_TOLERANCE = 1e-3
 
 class PredictionMissingError(ValueError):
     """A view has no prediction files at all."""
-
-
-@dataclass
-class Prediction:
-    """One view's prediction. ``person``: any of pose, betas, trans, vertices, faces; ``obj``: any of
-    rotation, translation, scale, vertices, faces; None when absent (``obj`` None = human only)."""
-
-    person: dict[str, Any] | None
-    obj: dict[str, Any] | None
-    source: str = ""
-
-    @property
-    def human_only(self) -> bool:
-        return self.obj is None
 
 
 def _name(value: Any) -> str:
@@ -83,13 +73,119 @@ def _check_rotation(R: np.ndarray, where: str) -> None:
         raise ValueError(f"{where}: 'rotation' is not a rotation matrix (det {np.linalg.det(R):.4f})")
 
 
+def _mesh(vertices: Any, faces: Any, what: str) -> tuple[np.ndarray | None, np.ndarray | None]:
+    if vertices is None:
+        if faces is not None:
+            raise ValueError(f"{what}: faces without vertices")
+        return None, None
+    vertices = np.asarray(vertices, dtype=np.float64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3 or not np.isfinite(vertices).all():
+        raise ValueError(f"{what} vertices: expected finite (V, 3) values, got shape {vertices.shape}")
+    if faces is not None:
+        faces = np.asarray(faces)
+        if faces.ndim != 2 or faces.shape[1] != 3 or faces.dtype.kind not in "iu":
+            raise ValueError(f"{what} faces: expected (F, 3) integers, got {faces.shape} {faces.dtype}")
+        faces = faces.astype(np.int64, copy=False)
+    return vertices, faces
+
+
+@dataclass(frozen=True)
+class PersonPrediction:
+    """A predicted body in the view's colour camera frame (metres): body-model parameters, a mesh, or
+    both. ``pose`` (72,) SMPL or (156,) SMPL-H axis-angle (radians) with ``betas`` (10,) and ``trans``
+    (3,) (zeros when not given), posed by the scorer with the GT's body model; ``vertices`` (V, 3) with
+    ``faces`` (F, 3) int64 (None: a results.pkl mesh, scored with the GT body's faces). float64."""
+
+    pose: np.ndarray | None = None
+    betas: np.ndarray | None = None
+    trans: np.ndarray | None = None
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.pose is not None:
+            pose = np.asarray(self.pose, dtype=np.float64).reshape(-1)
+            if pose.size not in (72, 156):
+                raise ValueError(f"person pose: expected 72 or 156 values, got {pose.size}")
+            if self.betas is None:
+                raise ValueError("person pose: given without betas")
+            object.__setattr__(self, "pose", _array(pose, pose.shape, "person pose"))
+            object.__setattr__(self, "betas", _array(self.betas, (10,), "person betas"))
+            trans = np.zeros(3) if self.trans is None else self.trans
+            object.__setattr__(self, "trans", _array(trans, (3,), "person trans"))
+        elif self.betas is not None or self.trans is not None:
+            raise ValueError("person betas/trans: given without a pose")
+        vertices, faces = _mesh(self.vertices, self.faces, "person")
+        if vertices is None and self.pose is None:
+            raise ValueError("a person prediction needs a pose (with betas) or vertices")
+        object.__setattr__(self, "vertices", vertices)
+        object.__setattr__(self, "faces", faces)
+
+    @property
+    def has_parameters(self) -> bool:
+        """Whether pose, betas and trans are known (a scorer can pose the body and its joints)."""
+        return self.pose is not None
+
+
+@dataclass(frozen=True)
+class ObjectPrediction:
+    """A predicted object in the view's colour camera frame (metres): a pose of the category's template,
+    a mesh, or both. ``rotation`` (3, 3), ``translation`` (3,) and ``scale`` act on the template centred
+    on its vertex mean: v' = scale·R·(v − mean(v)) + translation; ``vertices`` (V, 3) with ``faces``
+    (F, 3) int64 (None: the template's faces). float64."""
+
+    rotation: np.ndarray | None = None
+    translation: np.ndarray | None = None
+    scale: float = 1.0
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.rotation is not None:
+            R = _array(self.rotation, (3, 3), "object rotation")
+            _check_rotation(R, "object prediction")
+            if self.translation is None:
+                raise ValueError("object rotation: given without a translation")
+            object.__setattr__(self, "rotation", R)
+            object.__setattr__(self, "translation", _array(self.translation, (3,), "object translation"))
+        elif self.translation is not None:
+            raise ValueError("object translation: given without a rotation")
+        scale = float(self.scale)
+        if not np.isfinite(scale) or scale <= 0:
+            raise ValueError(f"object scale: expected a positive number, got {self.scale}")
+        object.__setattr__(self, "scale", scale)
+        vertices, faces = _mesh(self.vertices, self.faces, "object")
+        if vertices is None and self.rotation is None:
+            raise ValueError("an object prediction needs a pose (rotation, translation) or vertices")
+        object.__setattr__(self, "vertices", vertices)
+        object.__setattr__(self, "faces", faces)
+
+    @property
+    def has_pose(self) -> bool:
+        """Whether rotation and translation are known (the object-pose metrics need them)."""
+        return self.rotation is not None
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """One view's prediction: the person and the object (None: a human-only prediction), both in that
+    view's colour camera frame; ``source`` says where it was read from (empty for a fresh one)."""
+
+    person: PersonPrediction
+    obj: ObjectPrediction | None = None
+    source: str = ""
+
+    @property
+    def human_only(self) -> bool:
+        return self.obj is None
+
+
 def write_prediction(pred_root: str | Path, sequence: Any, frame: Any, kinect: int,
-                     person: Mapping[str, Any] | None = None,
-                     obj: Mapping[str, Any] | None = None) -> list[Path]:
+                     person: PersonPrediction | None = None,
+                     obj: ObjectPrediction | None = None) -> list[Path]:
     """Write one view's prediction (camera frame of view ``kinect``, metres); returns the files written.
 
-    ``person``: pose (72 or 156), betas (10), trans (3), and optionally vertices (V, 3) + faces (F, 3).
-    ``obj``: rotation (3, 3), translation (3,), scale (default 1), optionally vertices + faces.
+    Parameters go to the ``.pkl`` files, meshes (vertices with faces) to the ``.ply`` files.
     ``sequence`` and ``frame`` are names or objects with a ``name``. Every file is written atomically.
     """
     paths = prediction_paths(pred_root, sequence, frame, kinect)
@@ -97,30 +193,30 @@ def write_prediction(pred_root: str | Path, sequence: Any, frame: Any, kinect: i
     if person is None and obj is None:
         raise ValueError("write_prediction needs a person, an object or both")
     if person is not None:
-        if "pose" in person:
-            pose = np.asarray(person["pose"], dtype=np.float64).reshape(-1)
-            if pose.size not in (72, 156):
-                raise ValueError(f"person pose: expected 72 or 156 values, got {pose.size}")
-            params = {"pose": pose, "betas": _array(person["betas"], (10,), "person betas"),
-                      "trans": _array(person.get("trans", np.zeros(3)), (3,), "person trans")}
+        if person.has_parameters:
+            params = {"pose": person.pose, "betas": person.betas, "trans": person.trans}
             write_bytes_atomic(paths["person_pkl"], pickle.dumps(params, protocol=4))
             written.append(paths["person_pkl"])
-        if person.get("vertices") is not None:
-            written.append(write_mesh(paths["person_ply"], person["vertices"], person["faces"]))
+        if person.vertices is not None:
+            written.append(_write_mesh(paths["person_ply"], person.vertices, person.faces))
     if obj is not None:
-        if "rotation" in obj:
-            R = _array(obj["rotation"], (3, 3), "object rotation")
-            _check_rotation(R, "object prediction")
-            params = {"rotation": R, "translation": _array(obj["translation"], (3,), "object translation"),
-                      "scale": np.float64(obj.get("scale", 1.0))}
+        if obj.has_pose:
+            params = {"rotation": obj.rotation, "translation": obj.translation,
+                      "scale": np.float64(obj.scale)}
             write_bytes_atomic(paths["object_pkl"], pickle.dumps(params, protocol=4))
             written.append(paths["object_pkl"])
-        if obj.get("vertices") is not None:
-            written.append(write_mesh(paths["object_ply"], obj["vertices"], obj["faces"]))
+        if obj.vertices is not None:
+            written.append(_write_mesh(paths["object_ply"], obj.vertices, obj.faces))
     return written
 
 
-def _read_person(pkl: Path, ply: Path) -> dict[str, Any] | None:
+def _write_mesh(path: Path, vertices: np.ndarray, faces: np.ndarray | None) -> Path:
+    if faces is None:
+        raise ValueError(f"{path.name}: a mesh needs its faces to be written")
+    return write_mesh(path, vertices, faces)
+
+
+def _read_person(pkl: Path, ply: Path) -> PersonPrediction | None:
     out: dict[str, Any] = {}
     if pkl.is_file():
         data = load_fit_pickle(pkl)
@@ -129,7 +225,7 @@ def _read_person(pkl: Path, ply: Path) -> dict[str, Any] | None:
         out["trans"] = fit_array(pkl, data, "trans", (3,))
     if ply.is_file():
         out["vertices"], out["faces"] = read_mesh(ply)
-    return out or None
+    return PersonPrediction(**out) if out else None
 
 
 def _pkl_array(path: Path, data: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
@@ -144,7 +240,7 @@ def _pkl_array(path: Path, data: Any, key: str, shape: tuple[int, ...]) -> np.nd
         raise BehaveFormatError(path, "bad content", str(exc)) from None
 
 
-def _read_object(pkl: Path, ply: Path) -> dict[str, Any] | None:
+def _read_object(pkl: Path, ply: Path) -> ObjectPrediction | None:
     out: dict[str, Any] = {}
     if pkl.is_file():
         data = load_fit_pickle(pkl)
@@ -158,7 +254,7 @@ def _read_object(pkl: Path, ply: Path) -> dict[str, Any] | None:
         out["scale"] = float(_pkl_array(pkl, data, "scale", ())) if "scale" in data else 1.0
     if ply.is_file():
         out["vertices"], out["faces"] = read_mesh(ply)
-    return out or None
+    return ObjectPrediction(**out) if out else None
 
 
 def read_prediction(pred_root: str | Path, sequence: Any, frame: Any, kinect: int) -> Prediction:
@@ -185,26 +281,20 @@ def rhobin_image_id(sequence: Any, frame: Any, kinect: int) -> str:
 
 def _rhobin_entry(where: str, person: dict[str, Any], obj: dict[str, Any] | None) -> Prediction:
     try:
-        out_person: dict[str, Any] = {}
+        params: dict[str, Any] = {}
         if person.get("pose") is not None:
-            pose = np.asarray(person["pose"], dtype=np.float64).reshape(-1)
-            if pose.size not in (72, 156):
-                raise ValueError(f"pose: expected 72 or 156 values, got {pose.size}")
-            out_person["pose"] = pose
-            out_person["betas"] = _array(person["betas"], (10,), "betas")
-            out_person["trans"] = _array(person.get("trans", np.zeros(3)), (3,), "trans")
-        if person.get("vertices") is not None:
-            out_person["vertices"] = np.asarray(person["vertices"], dtype=np.float64)
-        if not out_person:
+            params = {"pose": person["pose"], "betas": _array(person["betas"], (10,), "betas"),
+                      "trans": _array(person.get("trans", np.zeros(3)), (3,), "trans")}
+        if person.get("vertices") is None and not params:
             raise ValueError("no 'pose'/'betas' and no 'vertices'")
+        out_person = PersonPrediction(**params, vertices=person.get("vertices"))
         out_obj = None
         if obj is not None:
-            R = _array(obj["rotation"], (3, 3), "obj_rot")
-            _check_rotation(R, "obj_rot")
             scale = float(obj.get("scale", 1.0))
             # The challenge poses (R·v + t)·s; the layout's s·R·v + t' needs t' = s·t.
             translation = scale * _array(obj["translation"], (3,), "obj_trans")
-            out_obj = {"rotation": R, "translation": translation, "scale": scale}
+            out_obj = ObjectPrediction(rotation=_array(obj["rotation"], (3, 3), "obj_rot"),
+                                       translation=translation, scale=scale)
     except (KeyError, TypeError, ValueError) as exc:
         raise ValueError(f"{where}: {exc}") from None
     return Prediction(person=out_person, obj=out_obj, source=where)

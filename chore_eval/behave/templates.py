@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import trimesh
 
 from chore_eval.behave.errors import BehaveFormatError
 from chore_eval.behave.readers import read_mesh
@@ -92,6 +93,18 @@ class ObjectTemplate:
     def posed(self, angle: np.ndarray, trans: np.ndarray) -> np.ndarray:
         """Vertices (V, 3) posed by a fit: R(angle)·(v − center) + trans (same frame as ``trans``)."""
         return pose_object(self.vertices, angle, trans)
+
+    @property
+    def centred(self) -> np.ndarray:
+        """(V, 3) vertices minus their mean: what BEHAVE's (and a prediction's) object pose acts on."""
+        return self.vertices - self.center
+
+    @property
+    def closed(self) -> bool:
+        """Whether the mesh is watertight, consistently wound and outward facing (positive volume): a
+        renderer may then cull back faces."""
+        mesh = trimesh.Trimesh(self.vertices, self.faces, process=False)
+        return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
 
 
 def load_template(root: str | Path, name: str) -> ObjectTemplate:

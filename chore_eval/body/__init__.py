@@ -12,10 +12,13 @@ from chore_eval.body.files import (
     free_model_num_vertices,
     free_model_path,
     load_body_model,
+    model_name_for_mesh,
     read_model_file,
+    shared_body_model,
+    shared_body_model_for_mesh,
 )
 from chore_eval.body.keypoints import BODY25_NAMES, body25_keypoints
-from chore_eval.body.model import BodyModel, BodyModelData, BodyOutput
+from chore_eval.body.model import BodyModel, BodyModelData, BodyOutput, PosedBody
 from chore_eval.body.parts import PartLabelsError, part_labels_from_weights, read_part_labels
 from chore_eval.body.skeleton import (
     EVALUATION_JOINT_IDS,
@@ -42,6 +45,7 @@ __all__ = [
     "BodyModelError",
     "BodyModelNotFoundError",
     "BodyOutput",
+    "PosedBody",
     "BODY25_NAMES",
     "EVALUATION_JOINT_IDS",
     "NUM_PARTS",
@@ -60,10 +64,13 @@ __all__ = [
     "free_model_num_vertices",
     "free_model_path",
     "load_body_model",
+    "model_name_for_mesh",
     "part_labels_from_weights",
     "PartLabelsError",
     "read_part_labels",
     "read_model_file",
+    "shared_body_model",
+    "shared_body_model_for_mesh",
     "smpl_to_smplh_pose",
     "smplh_to_smpl_pose",
 ]

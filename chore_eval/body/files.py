@@ -36,6 +36,9 @@ __all__ = [
     "read_model_file",
     "load_body_model",
     "body_model_for_mesh",
+    "model_name_for_mesh",
+    "shared_body_model",
+    "shared_body_model_for_mesh",
     "free_model_path",
     "free_model_num_vertices",
 ]
@@ -311,21 +314,59 @@ def free_model_num_vertices() -> int:
     return _free_num_vertices()
 
 
+def model_name_for_mesh(num_vertices: int) -> str:
+    """The body model ("free" | "smplh") whose meshes have ``num_vertices``: the free model when it
+    matches, else SMPL-H (6890 vertices). Raises BodyModelError for any other count."""
+    if num_vertices == _free_num_vertices():
+        return "free"
+    if num_vertices == SMPL_NUM_VERTICES:
+        return "smplh"
+    raise BodyModelError(
+        f"no body model with {num_vertices} vertices: the free model has {_free_num_vertices()}, "
+        f"SMPL-H has {SMPL_NUM_VERTICES}"
+    )
+
+
 def body_model_for_mesh(
     num_vertices: int,
     gender: str,
     model_dir: str | Path | None = None,
     part_labels: str | Path | None = None,
 ) -> BodyModel:
-    """The model whose meshes have ``num_vertices``: the free model when it matches, else the user's
-    SMPL-H (6890 vertices). Used by readers of ground-truth fits. ``part_labels`` as in
-    :func:`load_body_model` (a 6890-vertex file cannot label the free model: PartLabelsError)."""
+    """The model whose meshes have ``num_vertices`` (:func:`model_name_for_mesh`), freshly loaded;
+    ``part_labels`` as in :func:`load_body_model` (a 6890-vertex file cannot label the free model:
+    PartLabelsError). Readers of ground-truth fits use :func:`shared_body_model_for_mesh`."""
     _check_gender(gender)
-    if num_vertices == _free_num_vertices():
-        return load_body_model("free", gender, part_labels=part_labels)
-    if num_vertices == SMPL_NUM_VERTICES:
-        return load_body_model("smplh", gender, model_dir, part_labels=part_labels)
-    raise BodyModelError(
-        f"no body model with {num_vertices} vertices: the free model has {_free_num_vertices()}, "
-        f"SMPL-H has {SMPL_NUM_VERTICES}"
-    )
+    return load_body_model(model_name_for_mesh(num_vertices), gender, model_dir, part_labels=part_labels)
+
+
+@functools.lru_cache(maxsize=16)
+def _shared_body_model(model: str, gender: str, model_dir: str | None, part_labels: str | None) -> BodyModel:
+    return load_body_model(model, gender, model_dir, part_labels=part_labels)
+
+
+def shared_body_model(
+    model: str = "free",
+    gender: str = "neutral",
+    model_dir: str | Path | None = None,
+    part_labels: str | Path | None = None,
+) -> BodyModel:
+    """:func:`load_body_model`, built once per process and shared by every caller: the process-wide
+    model cache (each worker of a pool builds its own). Keyed by the folder searched (``model_dir`` or
+    ``$CHORE_BODY_MODELS`` at the time of the call) and the part-label file. Treat the model as
+    read-only (no ``.to()``, no changed buffers); load a private one with :func:`load_body_model` to move
+    it to another device."""
+    folder = None if model == "free" else _resolve_dir(model_dir)
+    return _shared_body_model(model, gender, None if folder is None else str(folder),
+                              None if part_labels is None else str(part_labels))
+
+
+def shared_body_model_for_mesh(
+    num_vertices: int,
+    gender: str,
+    model_dir: str | Path | None = None,
+    part_labels: str | Path | None = None,
+) -> BodyModel:
+    """The shared model (:func:`shared_body_model`) whose meshes have ``num_vertices``."""
+    _check_gender(gender)
+    return shared_body_model(model_name_for_mesh(num_vertices), gender, model_dir, part_labels)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -12,7 +13,7 @@ from chore_eval.body.lbs import linear_blend_skinning, posed_joints
 from chore_eval.body.parts import part_labels_from_weights
 from chore_eval.body.skeleton import NUM_SMPL_JOINTS, NUM_SMPLH_JOINTS, kinematic_levels
 
-__all__ = ["BodyModel", "BodyOutput", "BodyModelData"]
+__all__ = ["BodyModel", "BodyOutput", "BodyModelData", "PosedBody"]
 
 
 @dataclass(frozen=True)
@@ -43,6 +44,14 @@ class BodyOutput:
 
     vertices: torch.Tensor
     joints: torch.Tensor
+
+
+class PosedBody(NamedTuple):
+    """One posed body as numpy: ``vertices`` (V, 3) (None when only the joints were posed) and
+    ``joints`` (J, 3), float64, metres."""
+
+    vertices: np.ndarray | None
+    joints: np.ndarray
 
 
 class BodyModel(torch.nn.Module):
@@ -218,6 +227,31 @@ class BodyModel(torch.nn.Module):
             pose, betas, t["joint_template_t"], t["joint_shapedirs_t"], self.parents_t, self._levels
         )
         return joints if trans is None else joints + trans[:, None, :]
+
+    def pose_arrays(
+        self,
+        pose: np.ndarray,
+        betas: np.ndarray | None = None,
+        trans: np.ndarray | None = None,
+        vertices: bool = True,
+    ) -> PosedBody:
+        """One body posed from numpy arrays, without gradients: the one way to turn fit or prediction
+        parameters into a mesh. ``pose`` (3J,) or a 72-value SMPL pose (axis-angle, radians),
+        ``betas`` (l ≤ L,), ``trans`` (3,) metres (None: zero shape, no translation). Computed in
+        float64; the result is in the frame ``trans`` places the body in (the fit's frame).
+        ``vertices=False`` poses the joints alone (:meth:`joints`, no skinning; ``vertices`` None)."""
+
+        def row(values: np.ndarray | None) -> torch.Tensor | None:
+            if values is None:
+                return None
+            return torch.as_tensor(np.asarray(values, dtype=np.float64).reshape(1, -1))
+
+        inputs = {"pose": row(pose), "betas": row(betas), "trans": row(trans)}
+        with torch.no_grad():
+            if not vertices:
+                return PosedBody(None, self.joints(**inputs)[0].numpy())
+            out = self(**inputs)
+        return PosedBody(out.vertices[0].numpy(), out.joints[0].numpy())
 
     def body25(
         self, vertices: np.ndarray | torch.Tensor, joints: np.ndarray | torch.Tensor

@@ -13,6 +13,7 @@ Bad input ends with a one-line error and exit status 2.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -29,8 +30,10 @@ from chore_eval.behave import (
     UnsafePickleError,
 )
 from chore_eval.common.atomic import write_json_atomic
+from chore_eval.common.parallel import add_execution_arguments, execution_from_args
 from chore_eval.common.provenance import write_provenance
 from chore_eval.metrics import PROTOCOLS, get_protocol
+from chore_eval.reports.methods import RunOptions, available_methods, run_method
 
 EXIT_BAD_INPUT = 2
 
@@ -178,34 +181,42 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 # ---- run -----------------------------------------------------------------------------------------------
 
-def _check_part_labels(args: argparse.Namespace) -> None:
-    """Fail once, before any view, when --part-labels does not fit --body-model (the file's error)."""
-    from chore_eval.body import load_body_model
-
-    args.part_labels = str(Path(args.part_labels).expanduser().resolve())
-    gender = "neutral" if args.body_model == "free" else "male"  # official SMPL-H files have no neutral
-    load_body_model(args.body_model, gender, args.model_dir, part_labels=args.part_labels)
+def run_options(args: argparse.Namespace) -> RunOptions:
+    """The typed options of ``chore-eval run`` from its parsed arguments (built once, here)."""
+    return RunOptions(method=args.method, gt_root=Path(args.gt_root), output=Path(args.output),
+                      split=args.split, kinect=args.kinect, seed=args.seed,
+                      execution=execution_from_args(args))
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from chore_eval.reports.methods import run_method
-
-    if getattr(args, "part_labels", None):
-        _check_part_labels(args)
-    options = {k: v for k, v in vars(args).items() if k not in ("func", "command")}
-    result = run_method(args.method, args.gt_root, args.output, split=args.split, kinect=args.kinect,
-                        options=options, seed=args.seed, workers=args.workers)
-    record = {"method": args.method, "gt_root": str(Path(args.gt_root).resolve()), "split": args.split,
-              "kinect": args.kinect, "written": result.written, "failures": result.failures}
-    write_json_atomic(Path(args.output) / "run.json", record)
-    write_provenance(args.output, {k: (str(v) if isinstance(v, Path) else v) for k, v in options.items()},
-                     {"method": args.seed})
-    print(f"{args.method}: {result.written} views predicted, {len(result.failures)} failed → {args.output}")
+    run = run_options(args)
+    spec = available_methods()[run.method]
+    method_options = spec.make_options(args) if spec.make_options is not None else None
+    result = run_method(run, method_options)
+    record = {"method": run.method, "gt_root": str(run.gt_root.resolve()), "split": run.split,
+              "kinect": run.kinect, "written": result.written, "failures": result.failures}
+    write_json_atomic(run.output / "run.json", record)
+    write_provenance(run.output, _json_ready({"run": run, "method_options": method_options}),
+                     {"method": run.seed})
+    print(f"{run.method}: {result.written} views predicted, {len(result.failures)} failed → {args.output}")
     if result.failures:
         first = result.failures[0]
         print(f"warning: first failure {first['sequence']}/{first['frame']}: {first['reason']}",
               file=sys.stderr)
     return 0
+
+
+def _json_ready(value: Any) -> Any:
+    """Dataclasses, paths and containers as JSON values (for provenance records)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _json_ready(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return {str(k): _json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_json_ready(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    return value
 
 
 # ---- ablation ------------------------------------------------------------------------------------------
@@ -326,8 +337,6 @@ def cmd_export_demo_layout(args: argparse.Namespace) -> int:
 # ---- parser --------------------------------------------------------------------------------------------
 
 def build_parser() -> argparse.ArgumentParser:
-    from chore_eval.reports.methods import available_methods
-
     parser = argparse.ArgumentParser(prog="chore-eval", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
@@ -404,11 +413,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="sequences to run on, from split.json (default test)")
     run.add_argument("--kinect", type=int, default=1, help="view to predict (default 1)")
     run.add_argument("--seed", type=int, default=0, help="seed handed to the method (default 0)")
-    run.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
-    seen: set[str] = set()
+    add_execution_arguments(run)
+    seen: set[Any] = set()
     for spec in methods.values():
         if spec.add_arguments is not None and spec.add_arguments not in seen:
-            owners = ", ".join(n for n, m in methods.items() if m is spec)
+            owners = ", ".join(n for n, m in methods.items() if m.add_arguments is spec.add_arguments)
             group = run.add_argument_group(f"options of {owners}")
             spec.add_arguments(group)
             seen.add(spec.add_arguments)

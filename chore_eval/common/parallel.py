@@ -7,10 +7,12 @@ and what tests use to stay deterministic and quick).
 
 from __future__ import annotations
 
+import argparse
 import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
 from typing import Any
 
 from tqdm import tqdm
@@ -84,3 +86,33 @@ def parallel_map(
                     yield index, (exc if exc is not None else future.result())
     finally:
         bar.close()
+
+
+@dataclass(frozen=True)
+class ExecutionOptions:
+    """How a command spreads its tasks: ``workers`` processes (None: all cores, 1: in this process).
+
+    The one place where the execution choice of every command lives: a console script builds it once
+    with :func:`execution_from_args` and hands it to the library, whose loops call :meth:`map`. A
+    further executor (e.g. a cluster) is a field here, an option in :func:`add_execution_arguments`
+    and a branch in :meth:`map`.
+    """
+
+    workers: int | None = None
+
+    def map(self, fn: Callable[[Any], Any], tasks: Sequence[Any], desc: str = "", unit: str = "item",
+            disable_progress: bool | None = None,
+            max_pending: int | None = None) -> Iterator[tuple[int, Any]]:
+        """:func:`parallel_map` of ``fn`` over ``tasks`` with these options."""
+        return parallel_map(fn, tasks, workers=self.workers, desc=desc, unit=unit,
+                            disable_progress=disable_progress, max_pending=max_pending)
+
+
+def add_execution_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
+    """The command-line options of :class:`ExecutionOptions` (``--workers``)."""
+    parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+
+
+def execution_from_args(args: argparse.Namespace) -> ExecutionOptions:
+    """:class:`ExecutionOptions` from options added by :func:`add_execution_arguments`."""
+    return ExecutionOptions(workers=args.workers)

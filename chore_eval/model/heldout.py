@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from chore_eval.behave import BehaveRoot, read_mesh
+from chore_eval.behave import BehaveRoot
+from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.fitting.init import rotation_init
 from chore_eval.geometry.pca import pca_axes
@@ -64,18 +65,11 @@ def icp_similarity(source: np.ndarray, target: np.ndarray, iterations: int = 30)
 
 def gt_surfaces(root: BehaveRoot, item_path: Path, item: dict, count: int, rng: np.random.Generator):
     """(human, object) GT surface samples (count, 3) each in the item's frame."""
-    sequence, frame_name, kinect = (
-        item_path.parent.parent.name,
-        item_path.parent.name,
-        int(item_path.stem[1:]),
-    )
-    info = root.sequence(sequence)
-    frame = next(f for f in info.frames() if f.name == frame_name)
-    calib = root.calibration(info, kinect)
+    sequence, frame, kinect = item_path.parent.parent.name, item_path.parent.name, int(item_path.stem[1:])
+    gt = load_view_ground_truth(root, sequence, frame, kinect, body="none", require_object=True)
     out = []
-    for ply in (frame.person_fit_paths()[1], frame.object_fit_paths()[1]):
-        vertices, faces = read_mesh(ply)
-        v = calib.world_to_camera(vertices) * float(item["scale"]) + np.asarray(item["shift"])
+    for vertices, faces in ((gt.body_vertices, gt.body_faces), (gt.obj.vertices, gt.obj.faces)):
+        v = vertices * float(item["scale"]) + np.asarray(item["shift"])
         out.append(sample_surface(v, faces, count, rng)[0])
     return out
 

@@ -1,17 +1,21 @@
 """Methods that ``chore-eval run --method NAME`` runs over a BEHAVE-format dataset, and their registry.
 
-A method is a function ``run(frame, kinect, context) -> {"person": {...}, "obj": {...} or None}`` that
-predicts one view of one frame in that view's colour camera frame (the dicts are those of
-:func:`chore_eval.behave.predictions.write_prediction`). A method is a :class:`MethodSpec` registered
-under its name in the entry-point group :data:`METHOD_GROUP` (``chore_eval.methods``), so any package
-adds one without editing this library; ``baselines`` declares its two in the toolkit's
-``pyproject.toml``::
+A method is a :class:`MethodSpec`: a function ``run(frame, kinect, context) -> Prediction`` that predicts
+one view of one frame in that view's colour camera frame (:class:`~chore_eval.behave.predictions.Prediction`,
+written by :func:`~chore_eval.behave.predictions.write_prediction`), a one-line help, and optionally its
+own command-line options (``add_arguments``) with the typed options record built from them once, in the
+console script (``make_options(args)``; the run hands it to every view as ``context.options``).
+
+Methods are registered under their name in the entry-point group :data:`METHOD_GROUP`
+(``chore_eval.methods``), so any package adds one without editing this library; ``baselines`` declares
+its two in the toolkit's ``pyproject.toml``::
 
     [project.entry-points."chore_eval.methods"]
     phosa = "baselines.methods:PHOSA"
 
-where ``baselines/methods.py`` has ``PHOSA = MethodSpec(run=run_phosa, help=..., add_arguments=...)``
-(see :mod:`chore_eval.common.plugins` for how a source checkout's own entries are found).
+where ``baselines/methods.py`` has ``PHOSA = MethodSpec(run=run_phosa, help=..., add_arguments=...,
+make_options=...)`` (see :mod:`chore_eval.common.plugins` for how a source checkout's own entries are
+found).
 
 Built in: ``mocap``, the simulated or real FrankMocap output of each view (``k<view>.mocap.ply`` when
 present, else ``k<view>.mocap.json`` posed with the body model): human only, the paper's Table 2 baseline.
@@ -20,6 +24,7 @@ present, else ``k<view>.mocap.json`` posed with the body model): human only, the
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 import sys
 import zlib
@@ -31,75 +36,119 @@ from typing import Any
 import numpy as np
 
 from chore_eval.behave import BehaveFormatError, BehaveRoot, FrameRef, ViewCalibration, read_mesh, read_mocap
-from chore_eval.behave.predictions import write_prediction
-from chore_eval.common.parallel import parallel_map
+from chore_eval.behave.predictions import (
+    PersonPrediction,
+    Prediction,
+    PredictionMissingError,
+    prediction_paths,
+    read_prediction,
+    write_prediction,
+)
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.plugins import group_entry_points
+
+__all__ = [
+    "METHOD_GROUP", "METHODS", "BodyModelOptions", "MethodSpec", "RunContext", "RunOptions", "RunResult",
+    "add_body_model_arguments", "available_methods", "existing_prediction", "run_method", "run_mocap",
+]
 
 #: The entry-point group methods are registered in.
 METHOD_GROUP = "chore_eval.methods"
+SPLITS = ("test", "train", "all")
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    """What ``chore-eval run`` was asked to do, besides the method's own options: method ``method`` on
+    the views ``kinect`` of the ``split`` sequences ("test", "train" or "all") of ``gt_root``, writing
+    under ``output``; ``seed`` seeds every view's generator; ``execution`` how views are spread."""
+
+    method: str
+    gt_root: Path
+    output: Path
+    split: str = "test"
+    kinect: int = 1
+    seed: int = 0
+    execution: ExecutionOptions = field(default_factory=ExecutionOptions)
+
+    def __post_init__(self) -> None:
+        if self.split not in SPLITS:
+            raise ValueError(f"unknown split {self.split!r}; expected one of {', '.join(SPLITS)}")
 
 
 @dataclass
 class RunContext:
-    """What a method may use besides the frame: the dataset, the view's calibration, the command-line
-    options (a dict of every ``chore-eval run`` option) and a generator seeded for this frame and view."""
+    """What a method may use besides the frame: the dataset, the view's calibration, the method's typed
+    options (``MethodSpec.make_options(args)``, None when it has none), the folder the predictions go to
+    (for :func:`existing_prediction`) and a generator seeded for this frame and view."""
 
     root: BehaveRoot
     calibration: ViewCalibration
-    options: dict[str, Any]
+    options: Any
     rng: np.random.Generator
+    output: Path | None = None
 
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """A registered method: its per-view function, a one-line help, optional extra CLI options."""
+    """A registered method: its per-view function, a one-line help, optional extra CLI options and the
+    function that turns the parsed options into the method's typed options record."""
 
-    run: Callable[[FrameRef, int, RunContext], dict[str, Any]]
+    run: Callable[[FrameRef, int, RunContext], Prediction]
     help: str = ""
     add_arguments: Callable[[argparse.ArgumentParser], None] | None = None
+    make_options: Callable[[argparse.Namespace], Any] | None = None
+
+
+def existing_prediction(output: Path | None, frame: FrameRef, kinect: int) -> Prediction | None:
+    """The prediction already written for this view under ``output`` (a resumed run), or None when
+    there is none, only part of its files, or an unreadable leftover (then it is recomputed)."""
+    if output is None:
+        return None
+    paths = prediction_paths(output, frame.sequence, frame, kinect)
+    if not all(path.is_file() for path in paths.values()):
+        return None
+    try:
+        return read_prediction(output, frame.sequence, frame, kinect)
+    except (PredictionMissingError, BehaveFormatError, ValueError):
+        return None
 
 
 # ---- the built-in FrankMocap method ------------------------------------------------------------------
 
-@functools.lru_cache(maxsize=4)
-def _body_model(name: str, gender: str, model_dir: str | None):
-    from chore_eval.body import load_body_model
+@dataclass(frozen=True)
+class BodyModelOptions:
+    """Which body model poses parameters: ``body_model`` "free" | "smplh" | "smpl", with the user's
+    model files in ``model_dir`` (None: ``$CHORE_BODY_MODELS``) and CHORE's per-vertex part file
+    ``part_labels`` (None: the skinning-based parts)."""
 
-    return load_body_model(model=name, gender=gender, model_dir=model_dir)
+    body_model: str = "free"
+    model_dir: str | None = None
+    part_labels: str | None = None
 
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> BodyModelOptions:
+        """The options of :func:`add_body_model_arguments`. A ``--part-labels`` file is resolved and
+        checked against the body model here, once, before any view (its error names the file)."""
+        options = cls(body_model=args.body_model, model_dir=args.model_dir)
+        if not args.part_labels:
+            return options
+        from chore_eval.body import load_body_model
 
-def run_mocap(frame: FrameRef, kinect: int, context: RunContext) -> dict[str, Any]:
-    """The view's FrankMocap estimate as a human-only prediction.
+        options = dataclasses.replace(options, part_labels=str(Path(args.part_labels).expanduser().resolve()))
+        gender = "neutral" if options.body_model == "free" else "male"  # official SMPL-H: no neutral
+        load_body_model(options.body_model, gender, options.model_dir, part_labels=options.part_labels)
+        return options
 
-    The mesh is ``k<view>.mocap.ply`` when present; otherwise the SMPL pose (72) and betas (10) of
-    ``k<view>.mocap.json`` are posed with the body model named by ``--body-model`` (translation zero: a
-    regressor gives no metric depth; Procrustes takes care of the placement).
-    """
-    json_path = frame.view_file("mocap_json", kinect)
-    ply_path = frame.view_file("mocap_ply", kinect)
-    person: dict[str, Any] = {}
-    if json_path.is_file():
-        mocap = read_mocap(json_path)
-        person.update(pose=mocap["pose"], betas=mocap["betas"], trans=np.zeros(3))
-    if ply_path.is_file():
-        person["vertices"], person["faces"] = read_mesh(ply_path)
-    elif person:
-        import torch
+    def load(self, gender: str):
+        """The shared body model (:func:`chore_eval.body.shared_body_model`) for ``gender``."""
+        from chore_eval.body import shared_body_model
 
-        model = _body_model(context.options.get("body_model", "free"), frame.sequence.gender,
-                            context.options.get("model_dir"))
-        with torch.no_grad():
-            out = model(pose=torch.as_tensor(person["pose"][None]),
-                        betas=torch.as_tensor(person["betas"][None]),
-                        trans=torch.zeros(1, 3, dtype=torch.float64))
-        person["vertices"] = out.vertices[0].numpy().astype(np.float64)
-        person["faces"] = np.asarray(model.faces, dtype=np.int64)
-    else:
-        raise BehaveFormatError(json_path, "missing", "no FrankMocap output (mocap.json or mocap.ply)")
-    return {"person": person, "obj": None}
+        return shared_body_model(self.body_model, gender, self.model_dir, self.part_labels)
 
 
-def _add_mocap_arguments(parser: argparse.ArgumentParser) -> None:
+def add_body_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--body-model`` and ``--model-dir`` (:class:`BodyModelOptions`), shared by the methods."""
     parser.add_argument("--body-model", choices=("free", "smplh", "smpl"), default="free",
                         help="body model that poses mocap.json when a view has no mocap.ply (default: free)")
     parser.add_argument("--model-dir", default=None,
@@ -110,9 +159,34 @@ def _add_mocap_arguments(parser: argparse.ArgumentParser) -> None:
                              "with a 6890-vertex --body-model smplh/smpl (default: the skinning-based parts)")
 
 
+def run_mocap(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
+    """The view's FrankMocap estimate as a human-only prediction.
+
+    The mesh is ``k<view>.mocap.ply`` when present; otherwise the SMPL pose (72) and betas (10) of
+    ``k<view>.mocap.json`` are posed with the body model of ``context.options``
+    (:class:`BodyModelOptions`; translation zero: a regressor gives no metric depth, and Procrustes
+    takes care of the placement).
+    """
+    json_path = frame.view_file("mocap_json", kinect)
+    ply_path = frame.view_file("mocap_ply", kinect)
+    params: dict[str, Any] = {}
+    if json_path.is_file():
+        mocap = read_mocap(json_path)
+        params = {"pose": mocap["pose"], "betas": mocap["betas"], "trans": np.zeros(3)}
+    if ply_path.is_file():
+        vertices, faces = read_mesh(ply_path)
+    elif params:
+        model = context.options.load(frame.sequence.gender)
+        vertices = model.pose_arrays(params["pose"], params["betas"], params["trans"]).vertices
+        faces = model.faces
+    else:
+        raise BehaveFormatError(json_path, "missing", "no FrankMocap output (mocap.json or mocap.ply)")
+    return Prediction(person=PersonPrediction(**params, vertices=vertices, faces=faces))
+
+
 METHODS: dict[str, MethodSpec] = {
     "mocap": MethodSpec(run=run_mocap, help="FrankMocap human only (the paper's Table 2 baseline)",
-                        add_arguments=_add_mocap_arguments),
+                        add_arguments=add_body_model_arguments, make_options=BodyModelOptions.from_args),
 }
 
 
@@ -156,41 +230,51 @@ def _root(path: str) -> BehaveRoot:
     return BehaveRoot(path)
 
 
-def _run_task(args: tuple[str, str, str, str, str, int, dict[str, Any], int]) -> int:
-    name, gt_root, pred_root, sequence, frame_name, kinect, options, seed = args
-    root = _root(gt_root)
-    seq = root.sequence(sequence)
-    frame = seq.frame(frame_name)
-    rng = np.random.default_rng([seed, zlib.crc32(f"{sequence}/{frame_name}/k{kinect}".encode())])
-    context = RunContext(root=root, calibration=root.calibration(seq, kinect), options=options, rng=rng)
-    prediction = available_methods()[name].run(frame, kinect, context)
-    write_prediction(pred_root, sequence, frame_name, kinect, person=prediction.get("person"),
-                     obj=prediction.get("obj"))
+@dataclass(frozen=True)
+class _ViewTask:
+    """One view to predict (picklable, sent to a worker)."""
+
+    run: RunOptions
+    method_options: Any
+    sequence: str
+    frame: str
+
+
+def _run_task(task: _ViewTask) -> int:
+    run = task.run
+    root = _root(str(run.gt_root))
+    seq = root.sequence(task.sequence)
+    frame = seq.frame(task.frame)
+    view_key = zlib.crc32(f"{task.sequence}/{task.frame}/k{run.kinect}".encode())
+    rng = np.random.default_rng([run.seed, view_key])
+    context = RunContext(root=root, calibration=root.calibration(seq, run.kinect),
+                         options=task.method_options, rng=rng, output=run.output)
+    prediction = available_methods()[run.method].run(frame, run.kinect, context)
+    write_prediction(run.output, task.sequence, task.frame, run.kinect, person=prediction.person,
+                     obj=prediction.obj)
     return 1
 
 
-def run_method(name: str, gt_root: str | Path, pred_root: str | Path, split: str = "test", kinect: int = 1,
-               options: dict[str, Any] | None = None, seed: int = 0,
-               workers: int | None = None) -> RunResult:
-    """Run method ``name`` on every frame of ``split`` ("test", "train" or "all") seen by ``kinect`` and
-    write the predictions under ``pred_root``. Failing views are recorded, the run goes on."""
+def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
+    """Run method ``run.method`` on every frame of ``run.split`` seen by ``run.kinect`` and write the
+    predictions under ``run.output``; ``method_options`` is the method's typed options record (its
+    ``make_options(args)``). Failing views are recorded, the run goes on."""
     methods = available_methods()
-    if name not in methods:
-        raise ValueError(f"unknown method {name!r}; available: {', '.join(sorted(methods))}")
-    root = BehaveRoot(gt_root)
-    if split != "all" and not root.split():
-        raise ValueError(f"{root.path}: no split.json, so no '{split}' split; use --split all")
-    tasks = [(name, str(root.path), str(pred_root), seq.name, frame.name, kinect, dict(options or {}), seed)
-             for seq in root.sequences() if (split == "all" or seq.split == split) and kinect in seq.kinects
-             for frame in seq.frames()]
+    if run.method not in methods:
+        raise ValueError(f"unknown method {run.method!r}; available: {', '.join(sorted(methods))}")
+    root = BehaveRoot(run.gt_root)
+    if run.split != "all" and not root.split():
+        raise ValueError(f"{root.path}: no split.json, so no '{run.split}' split; use --split all")
+    tasks = [_ViewTask(run, method_options, seq.name, frame.name)
+             for seq in root.sequences() if (run.split == "all" or seq.split == run.split)
+             and run.kinect in seq.kinects for frame in seq.frames()]
     result = RunResult()
-    for index, outcome in parallel_map(_run_task, tasks, workers=workers, desc=f"running {name}",
-                                       unit="view"):
+    for index, outcome in run.execution.map(_run_task, tasks, desc=f"running {run.method}", unit="view"):
         if isinstance(outcome, Exception):
             reason = outcome.reason(root.path) if isinstance(outcome, BehaveFormatError) else \
                 f"{type(outcome).__name__}: {outcome}"
             task = tasks[index]
-            result.failures.append({"sequence": task[3], "frame": task[4], "kinect": str(kinect),
+            result.failures.append({"sequence": task.sequence, "frame": task.frame, "kinect": str(run.kinect),
                                     "reason": reason})
         else:
             result.written += outcome

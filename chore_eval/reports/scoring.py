@@ -21,17 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from chore_eval.behave import (
-    BehaveFormatError,
-    BehaveRoot,
-    read_mask,
-    read_mesh,
-    read_object_fit,
-    read_person_fit,
-)
+from chore_eval.behave import BehaveFormatError, BehaveRoot, read_mask
+from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction
 from chore_eval.common.parallel import parallel_map
-from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.metrics import FRAME_METRICS, Reconstruction, get_protocol, score_reconstruction
 
 STATUSES = ("scored", "missing", "unreadable", "gt_error", "failed", "low_visibility", "no_full_mask",
@@ -104,46 +97,10 @@ def _root(path: str) -> BehaveRoot:
     return BehaveRoot(path)
 
 
-@functools.lru_cache(maxsize=8)
-def _body_model(num_vertices: int, gender: str, model_dir: str | None):
-    from chore_eval.body import body_model_for_mesh
+def _evaluation_joints(joints: np.ndarray) -> np.ndarray:
+    from chore_eval.body import evaluation_joints  # torch only where a body is posed
 
-    return body_model_for_mesh(num_vertices, gender, model_dir=model_dir)
-
-
-def _body_inputs(person: dict[str, Any]) -> dict[str, Any]:
-    """pose/betas/trans of a fit or prediction as (1, n) float64 tensors, the body model's inputs."""
-    import torch
-
-    return {
-        "pose": torch.as_tensor(np.asarray(person["pose"], dtype=np.float64).reshape(1, -1)),
-        "betas": torch.as_tensor(np.asarray(person["betas"], dtype=np.float64).reshape(1, -1)),
-        "trans": torch.as_tensor(np.asarray(person["trans"], dtype=np.float64).reshape(1, 3)),
-    }
-
-
-def _pose_body(model, person: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """(V, 3) vertices and (24, 3) evaluation joints of ``model`` posed by pose/betas/trans (float64)."""
-    import torch
-
-    from chore_eval.body import evaluation_joints
-
-    with torch.no_grad():
-        out = model(**_body_inputs(person))
-    joints = evaluation_joints(out.joints)
-    return out.vertices[0].numpy().astype(np.float64), np.asarray(joints[0], dtype=np.float64)
-
-
-def _body_joints(model, person: dict[str, Any]) -> np.ndarray:
-    """(24, 3) evaluation joints of ``model`` posed by pose/betas/trans, without skinning the vertices
-    (the same values as :func:`_pose_body`'s, for a fraction of the time)."""
-    import torch
-
-    from chore_eval.body import evaluation_joints
-
-    with torch.no_grad():
-        joints = model.joints(**_body_inputs(person))
-    return np.asarray(evaluation_joints(joints)[0], dtype=np.float64)
+    return evaluation_joints(joints)
 
 
 # ---- ground truth ----------------------------------------------------------------------------------
@@ -158,42 +115,24 @@ class GroundTruth:
 
 def load_ground_truth(root: BehaveRoot, task: FrameTask, config: ScoreConfig) -> GroundTruth:
     """GT meshes (and joints when asked) of one frame in view ``task.kinect``'s colour camera frame."""
-    seq = root.sequence(task.sequence)
-    frame = seq.frame(task.frame)
-    calib = root.calibration(seq, task.kinect)
-    person_pkl, person_ply = frame.person_fit_paths()
-    body_v, body_f = read_mesh(person_ply)
-    joints = None
-    joints_note = ""
-    if config.joints:
-        fit = read_person_fit(person_pkl)
-        try:
-            model = _body_model(len(body_v), seq.gender, config.body_model_dir)
-        except (ValueError, OSError) as exc:  # no body model for this mesh: joint metrics are skipped
-            joints_note = f"joint metrics skipped: {exc}"
-        else:
-            joints = calib.world_to_camera(_body_joints(model, fit))
-    recon = Reconstruction(body_vertices=calib.world_to_camera(body_v), body_faces=body_f, joints=joints)
-
+    gt = load_view_ground_truth(root, task.sequence, task.frame, task.kinect,
+                                body="optional" if config.joints else "none", model_dir=config.body_model_dir)
+    joints = None if gt.joints is None else _evaluation_joints(gt.joints)
+    recon = Reconstruction(body_vertices=gt.body_vertices, body_faces=gt.body_faces, joints=joints)
     template_points = None
-    obj_pkl, obj_ply = frame.object_fit_paths()
-    if obj_pkl.is_file() or obj_ply.is_file():
-        template = root.template(seq.object)
-        fit = read_object_fit(obj_pkl)
-        R_wl, t_wl = calib.world_to_local
-        if obj_ply.is_file():
-            obj_world, _ = read_mesh(obj_ply)
-            if len(obj_world) != len(template.vertices):
-                raise BehaveFormatError(obj_ply, "wrong shape", f"{len(obj_world)} vertices, the template "
-                                        f"has {len(template.vertices)}")
-        else:
-            obj_world = template.posed(fit["angle"], fit["trans"])
-        recon.object_vertices = calib.world_to_camera(obj_world)
+    if gt.obj is not None:
+        template = gt.obj.template if gt.obj.template is not None else root.template(task.category)
+        obj_ply = root.sequence(task.sequence).frame(task.frame).object_fit_paths()[1]
+        if obj_ply.is_file() and len(gt.obj.vertices) != len(template.vertices):
+            raise BehaveFormatError(obj_ply, "wrong shape", f"{len(gt.obj.vertices)} vertices, the template "
+                                    f"has {len(template.vertices)}")
+        recon.object_vertices = gt.obj.vertices
         recon.object_faces = template.faces
-        recon.object_rotation = R_wl @ axis_angle_to_matrix(fit["angle"])
-        recon.object_translation = R_wl @ fit["trans"] + t_wl
-        template_points = template.vertices - template.center
-    return GroundTruth(recon=recon, template_points=template_points, K=calib.color_K, note=joints_note)
+        recon.object_rotation = gt.obj.rotation
+        recon.object_translation = gt.obj.translation
+        template_points = template.centred
+    note = f"joint metrics skipped: {gt.body_note}" if gt.body_note else ""
+    return GroundTruth(recon=recon, template_points=template_points, K=gt.calibration.color_K, note=note)
 
 
 # ---- predictions -----------------------------------------------------------------------------------
@@ -202,37 +141,33 @@ def prediction_reconstruction(pred: Prediction, gt: GroundTruth, root: BehaveRoo
                               config: ScoreConfig) -> Reconstruction:
     """Turn a prediction into meshes: given vertices are used as they are; parameters are posed with the
     body model of the GT's family (by its vertex count) and the object template."""
-    person = pred.person or {}
-    vertices = person.get("vertices")
-    faces = person.get("faces")
+    person = pred.person
+    vertices, faces = person.vertices, person.faces
     joints = None
-    if vertices is None and "pose" not in person:
-        raise ValueError("the person prediction has neither vertices nor pose parameters")
-    if vertices is None or (gt.recon.joints is not None and "pose" in person):
-        model = _body_model(len(gt.recon.body_vertices), task.gender, config.body_model_dir)
+    if vertices is None or (gt.recon.joints is not None and person.has_parameters):
+        from chore_eval.body import shared_body_model_for_mesh
+
+        model = shared_body_model_for_mesh(len(gt.recon.body_vertices), task.gender, config.body_model_dir)
+        # Joints alone (no skinning) when the prediction brings its own mesh.
+        posed = model.pose_arrays(person.pose, person.betas, person.trans, vertices=vertices is None)
+        joints = _evaluation_joints(posed.joints)
         if vertices is None:
-            vertices, joints = _pose_body(model, person)
-        else:
-            joints = _body_joints(model, person)
+            vertices = posed.vertices
         if faces is None:
             faces = np.asarray(model.faces, dtype=np.int64)
     if faces is None:  # vertices without faces (results.pkl): the GT body's topology
         faces = gt.recon.body_faces
-    recon = Reconstruction(body_vertices=np.asarray(vertices, dtype=np.float64), body_faces=faces,
-                           joints=joints)
-    if pred.obj is not None:
+    recon = Reconstruction(body_vertices=vertices, body_faces=faces, joints=joints)
+    obj = pred.obj
+    if obj is not None:
         template = root.template(task.category)
-        obj = pred.obj
-        recon.object_faces = obj.get("faces", template.faces)
-        recon.object_rotation = obj.get("rotation")
-        recon.object_translation = obj.get("translation")
-        if obj.get("vertices") is not None:
-            recon.object_vertices = np.asarray(obj["vertices"], dtype=np.float64)
-        elif obj.get("rotation") is not None:
-            centred = template.vertices - template.center
-            recon.object_vertices = obj.get("scale", 1.0) * centred @ obj["rotation"].T + obj["translation"]
+        recon.object_faces = template.faces if obj.faces is None else obj.faces
+        recon.object_rotation = obj.rotation
+        recon.object_translation = obj.translation
+        if obj.vertices is not None:
+            recon.object_vertices = obj.vertices
         else:
-            raise ValueError("the object prediction has neither vertices nor a pose")
+            recon.object_vertices = obj.scale * template.centred @ obj.rotation.T + obj.translation
     return recon
 
 

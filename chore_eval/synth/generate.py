@@ -22,6 +22,7 @@ from scipy.spatial.transform import Rotation
 
 from chore_eval.behave import writer
 from chore_eval.behave.templates import pose_object
+from chore_eval.body import shared_body_model
 from chore_eval.common.atomic import write_text_atomic
 from chore_eval.common.parallel import parallel_map
 from chore_eval.common.provenance import write_provenance
@@ -181,26 +182,6 @@ class FrameTask:
         return writer.frame_name(FIRST_FRAME_S + FRAME_STEP_S * self.frame_index)
 
 
-_MODELS: dict[str, object] = {}
-
-
-def body_model(gender: str):
-    """The free body model of ``gender``, loaded once per process."""
-    if gender not in _MODELS:
-        from chore_eval.body import load_body_model
-
-        _MODELS[gender] = load_body_model("free", gender)
-    return _MODELS[gender]
-
-
-def _forward(model, pose: np.ndarray, betas: np.ndarray, trans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    with torch.no_grad():
-        out = model(pose=torch.as_tensor(pose[None], dtype=torch.float64),
-                    betas=torch.as_tensor(betas[None], dtype=torch.float64),
-                    trans=torch.as_tensor(trans[None], dtype=torch.float64))
-    return out.vertices[0].numpy(), out.joints[0].numpy()
-
-
 _REST: dict[bytes, tuple[np.ndarray, np.ndarray]] = {}
 
 
@@ -210,7 +191,7 @@ def _rest_body(model, gender: str, betas: np.ndarray) -> tuple[np.ndarray, np.nd
     if key not in _REST:
         if len(_REST) > 16:
             _REST.clear()
-        _REST[key] = _forward(model, np.zeros(156), betas, np.zeros(3))
+        _REST[key] = model.pose_arrays(np.zeros(156), betas, np.zeros(3))
     return _REST[key]
 
 
@@ -235,7 +216,7 @@ def make_frame(task: FrameTask) -> dict:
     openpose (25, 3), mocap MocapEstimate)}, ``placement`` and ``contact_parts``.
     """
     seq, rg = task.sequence, task.rig
-    model = body_model(seq.gender)
+    model = shared_body_model("free", seq.gender)
     template = build_template(seq.category)
     alpha = poses.smooth_alpha(task.frame_index, task.num_frames)
     rest_v, rest_j = _rest_body(model, seq.gender, seq.betas)
@@ -244,7 +225,7 @@ def make_frame(task: FrameTask) -> dict:
         key = poses.seated(key, scenes.SEAT_HEIGHT.get(seq.category, 0.46), rest_j)
     yaw = (1 - alpha) * seq.yaw_start + alpha * seq.yaw_end
     pose = poses.pose_vector(key, rest_j, yaw)
-    v0, _ = _forward(model, pose, seq.betas, np.zeros(3))
+    v0, _ = model.pose_arrays(pose, seq.betas, np.zeros(3))
     root = (1 - alpha) * seq.root_start + alpha * seq.root_end
     shift = np.array([root[0], 0.0, root[1]])
     labels = np.asarray(model.part_labels)
@@ -258,7 +239,7 @@ def make_frame(task: FrameTask) -> dict:
     pose_w = pose.copy()
     pose_w[:3] = (Rotation.from_matrix(R_sw) * Rotation.from_rotvec(pose[:3])).as_rotvec()
     trans_w = R_sw @ (c + trans_scene) + t_sw - c
-    verts_w, joints_w = _forward(model, pose_w, seq.betas, trans_w)
+    verts_w, joints_w = model.pose_arrays(pose_w, seq.betas, trans_w)
     angle_w = Rotation.from_matrix(R_sw @ placed.rotation).as_rotvec()
     obj_trans_w = R_sw @ placed.center + t_sw
     obj_w = pose_object(template.vertices, angle_w, obj_trans_w)
