@@ -19,6 +19,7 @@ import torch
 from chore_eval.ablation.rows import BaselineSpec, RowSpec
 from chore_eval.ablation.runner import AblationError, AblationOptions, AblationRun, run_console
 from chore_eval.behave import read_mesh, read_object_fit
+from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
 from chore_eval.cli.eval import main as eval_main
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.geometry.sampling import sample_surface
@@ -43,11 +44,11 @@ def run_oracle(frame, kinect, context):
     rng = context.rng
     human = sample_surface(body_v, body_f, 400, rng)[0] + rng.normal(0, 0.01, (400, 3))
     obj = sample_surface(obj_v, obj_f, 300, rng)[0] + rng.normal(0, 0.01, (300, 3))
-    folder = Path(context.options["output"]) / frame.sequence.name / frame.name
+    folder = context.output / frame.sequence.name / frame.name
     folder.mkdir(parents=True, exist_ok=True)
     np.savez(folder / f"k{kinect}.neural.npz", human_points=human, object_points=obj)
-    return {"person": {"vertices": body_v, "faces": body_f},
-            "obj": {"vertices": obj_v, "faces": obj_f, "rotation": R, "translation": t, "scale": 1.0}}
+    return Prediction(person=PersonPrediction(vertices=body_v, faces=body_f),
+                      obj=ObjectPrediction(rotation=R, translation=t, vertices=obj_v, faces=obj_f))
 
 
 def run_flaky(frame, kinect, context):
@@ -60,7 +61,9 @@ def run_flaky(frame, kinect, context):
 @pytest.fixture
 def oracle_method(monkeypatch):
     monkeypatch.setitem(methods.METHODS, "oracle", methods.MethodSpec(run=run_oracle, help="test oracle"))
-    monkeypatch.setitem(methods.METHODS, "flaky", methods.MethodSpec(run=run_flaky, help="test flaky"))
+    naive_options = methods.available_methods()["naive"].make_options
+    monkeypatch.setitem(methods.METHODS, "flaky", methods.MethodSpec(run=run_flaky, help="test flaky",
+                                                                      make_options=naive_options))
     methods.available_methods.cache_clear()
     yield
     methods.available_methods.cache_clear()
