@@ -56,9 +56,10 @@ class StandInBody:
         self.joints = np.zeros((52, 3))
         self.joints[1], self.joints[2] = [0.1, 0.15, 0.02], [-0.1, 0.15, 0.02]
 
-    def pose_arrays(self, pose: np.ndarray, betas: np.ndarray, trans: np.ndarray) -> PosedBody:
+    def pose_arrays(self, pose: np.ndarray, betas: np.ndarray, trans: np.ndarray,
+                    vertices: bool = True) -> PosedBody:
         R = axis_angle_to_matrix(np.asarray(pose)[:3])
-        return PosedBody(self.template @ R.T + trans, self.joints @ R.T + trans)
+        return PosedBody(self.template @ R.T + trans if vertices else None, self.joints @ R.T + trans)
 
 
 BODY = StandInBody()

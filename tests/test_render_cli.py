@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from chore_eval.behave import read_mesh
-from chore_eval.behave.predictions import write_prediction
+from chore_eval.behave.predictions import PersonPrediction, write_prediction
 from chore_eval.cli.eval import main
 from chore_eval.render.gltf import read_scene_glb
 
@@ -53,7 +53,7 @@ def test_render_without_gt_uses_the_runs_dataset_and_notes_unplaced_bodies(synth
     body, faces = read_mesh(folder / "k1.person.ply")
     unplaced = tmp_path / "unplaced"
     write_prediction(unplaced, rel.parts[0], rel.parts[1], 1,
-                     person={"vertices": body - body.mean(axis=0), "faces": faces})
+                     person=PersonPrediction(vertices=body - body.mean(axis=0), faces=faces))
     (unplaced / "run.json").write_text(json.dumps({"method": "mocap", "gt_root": str(synth_root)}))
     assert main(["render", str(unplaced), "-o", str(unplaced), "--workers", "1"]) == 0
     record = json.loads((unplaced / "render.json").read_text())

@@ -302,8 +302,8 @@ def test_object_scale_follows_each_format(tree, tmp_path):
         results[f"{MONITOR}/{frame}/k1"] = {"vertices": gt["body"][0], "obj_rot": gt["R"],
                                             "obj_trans": gt["t"] / s, "obj_scale": s}
         write_prediction(layout, MONITOR, frame, 1,
-                         person={"vertices": gt["body"][0], "faces": gt["body"][1]},
-                         obj={"rotation": gt["R"], "translation": gt["t"], "scale": s})
+                         person=PersonPrediction(vertices=gt["body"][0], faces=gt["body"][1]),
+                         obj=ObjectPrediction(rotation=gt["R"], translation=gt["t"], scale=s))
     (tmp_path / "results.pkl").write_bytes(pickle.dumps(results))
     common = ["--gt", str(tree), "--split", "all", "--categories", "monitor", "--no-joints", "--no-contacts",
               "--workers", "1"]

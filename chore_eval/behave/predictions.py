@@ -31,6 +31,7 @@ import numpy as np
 
 from chore_eval.behave.errors import BehaveFormatError
 from chore_eval.behave.readers import fit_array, load_fit_pickle, read_mesh
+from chore_eval.behave.templates import ObjectTemplate
 from chore_eval.behave.writer import write_mesh
 from chore_eval.common.atomic import write_bytes_atomic
 
@@ -164,6 +165,19 @@ class ObjectPrediction:
     def has_pose(self) -> bool:
         """Whether rotation and translation are known (the object-pose metrics need them)."""
         return self.rotation is not None
+
+    def mesh(self, template: ObjectTemplate | None) -> tuple[np.ndarray, np.ndarray]:
+        """(V, 3) vertices and (F, 3) faces of the predicted object: its own vertices (with its faces, or
+        the template's), else the category's ``template`` posed by the prediction. ValueError when it
+        has no vertices and no template is given."""
+        if self.vertices is not None:
+            faces = self.faces if self.faces is not None else None if template is None else template.faces
+            if faces is None:
+                raise ValueError("the object prediction has vertices but no faces, and no template")
+            return self.vertices, faces
+        if template is None:
+            raise ValueError("the object prediction has no mesh and no template to pose")
+        return self.scale * template.centred @ self.rotation.T + self.translation, template.faces
 
 
 @dataclass(frozen=True)

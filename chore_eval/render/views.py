@@ -135,22 +135,12 @@ def write_view_pictures(folder: str | Path, kinect: int, view: ViewPictures, rng
 def prediction_meshes(pred: Prediction, template: ObjectTemplate | None) -> Reconstruction:
     """The meshes of a prediction read from its folder: the ``.ply`` files, or the object posed from its
     ``.pkl`` with ``template`` (v' = scale·R·(v − mean) + t). ValueError when the body has no mesh."""
-    person = pred.person or {}
-    if person.get("vertices") is None:
+    person = pred.person
+    if person.vertices is None or person.faces is None:
         raise ValueError("the person prediction has no mesh (.ply); only .ply predictions are rendered")
-    recon = Reconstruction(body_vertices=np.asarray(person["vertices"], dtype=np.float64),
-                           body_faces=np.asarray(person["faces"], dtype=np.int64))
-    obj = pred.obj
-    if obj is not None:
-        if obj.get("vertices") is not None:
-            recon.object_vertices = np.asarray(obj["vertices"], dtype=np.float64)
-            recon.object_faces = np.asarray(obj["faces"], dtype=np.int64)
-        elif template is not None:
-            centred = template.vertices - template.center
-            recon.object_vertices = obj.get("scale", 1.0) * centred @ obj["rotation"].T + obj["translation"]
-            recon.object_faces = template.faces
-        else:
-            raise ValueError("the object prediction has no mesh (.ply) and no template to pose")
+    recon = Reconstruction(body_vertices=person.vertices, body_faces=person.faces)
+    if pred.obj is not None:
+        recon.object_vertices, recon.object_faces = pred.obj.mesh(template)
     return recon
 
 

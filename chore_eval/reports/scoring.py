@@ -160,14 +160,9 @@ def prediction_reconstruction(pred: Prediction, gt: GroundTruth, root: BehaveRoo
     recon = Reconstruction(body_vertices=vertices, body_faces=faces, joints=joints)
     obj = pred.obj
     if obj is not None:
-        template = root.template(task.category)
-        recon.object_faces = template.faces if obj.faces is None else obj.faces
+        recon.object_vertices, recon.object_faces = obj.mesh(root.template(task.category))
         recon.object_rotation = obj.rotation
         recon.object_translation = obj.translation
-        if obj.vertices is not None:
-            recon.object_vertices = obj.vertices
-        else:
-            recon.object_vertices = obj.scale * template.centred @ obj.rotation.T + obj.translation
     return recon
 
 
