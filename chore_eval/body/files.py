@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import json
 import os
 import zipfile
 from pathlib import Path
@@ -41,6 +42,8 @@ __all__ = [
     "shared_body_model_for_mesh",
     "free_model_path",
     "free_model_num_vertices",
+    "FREE_BUILD_LIBRARIES",
+    "free_model_build_versions",
 ]
 
 MODEL_DIR_ENV = "CHORE_BODY_MODELS"
@@ -64,10 +67,31 @@ class BodyModelNotFoundError(FileNotFoundError):
     """No model file for the requested model and gender in the searched folders."""
 
 
+#: Libraries whose versions a free-model file records (its ``build_versions`` key, a JSON object).
+FREE_BUILD_LIBRARIES = ("anny", "warp-lang", "trimesh", "numpy", "scipy", "torch")
+
+
 def free_model_path(gender: str = "neutral") -> Path:
     """Path of the shipped free model file for ``gender``."""
     _check_gender(gender)
     return _DATA_DIR / f"free_smplh_{gender}.npz"
+
+
+def free_model_build_versions(path: str | Path | None = None) -> dict[str, str]:
+    """``{library: version}`` recorded in a free-model file (default: the shipped neutral one); ``{}`` for
+    a file without the record."""
+    path = free_model_path("neutral") if path is None else Path(path)
+    with np.load(path, allow_pickle=False) as data:
+        if "build_versions" not in data.files:
+            return {}
+        text = str(data["build_versions"])
+    try:
+        versions = json.loads(text)
+    except json.JSONDecodeError:
+        raise BodyModelError(f"{path}: build_versions is not a JSON object: {text[:80]!r}") from None
+    if not isinstance(versions, dict):
+        raise BodyModelError(f"{path}: build_versions is not a JSON object: {text[:80]!r}")
+    return {str(k): str(v) for k, v in versions.items()}
 
 
 def _check_gender(gender: str) -> None:

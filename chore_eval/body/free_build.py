@@ -26,10 +26,14 @@ Recipe (every step deterministic for a seed):
    scaled by their standard deviation (so β ~ N(0, 1) spans the sampled population); the sign of
    each direction is fixed so that +β₀ is taller and every other direction's largest entry is positive.
 7. BODY_25 landmark vertices, picked geometrically on the neutral template (``pick_landmarks``).
+8. Faces: anny's quads split along their shorter diagonal (``triangulate_quads``), with the 56 quads whose
+   diagonals are equally long split as recorded in ``TIED_QUAD_DIAGONALS``.
 """
 
 from __future__ import annotations
 
+import importlib.metadata
+import json
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +42,7 @@ import scipy.optimize
 import torch
 from scipy.spatial.transform import Rotation
 
+from chore_eval.body.files import FREE_BUILD_LIBRARIES
 from chore_eval.body.lbs import linear_blend_skinning
 from chore_eval.body.skeleton import NUM_SMPLH_JOINTS, SMPLH_JOINT_NAMES, SMPLH_PARENTS, kinematic_levels
 
@@ -50,6 +55,12 @@ __all__ = [
     "build_free_model",
     "free_model_arrays",
     "write_free_model",
+    "anny_quads",
+    "triangulate_quads",
+    "TIED_QUAD_DIAGONALS",
+    "installed_build_versions",
+    "build_version_differences",
+    "free_model_faces",
 ]
 
 FREE_MODEL_VERSION = 1
@@ -60,6 +71,27 @@ COLLAR_SHARE = 0.3
 SPINE_DEPTH = 0.35
 AGE_RANGE = (20.0, 60.0)
 GENDER_RANGES = {"neutral": (0.0, 1.0), "male": (0.0, 0.15), "female": (0.85, 1.0)}
+#: Diagonals whose squared lengths agree to this relative tolerance are equally long. On anny 0.6.2's mesh
+#: the 56 ties agree to 1e-14 (float64 rounding) and the closest other pair differs by 3e-5.
+DIAGONAL_TIE_RTOL = 1e-9
+#: The diagonal (vertex pair, smaller id first) along which the shipped model splits each of anny's quads
+#: whose two diagonals are exactly as long: the eyeballs' symmetric grids (vertices 13 574-13 717), whose
+#: MakeHuman coordinates (4 decimals) make both diagonals equal. anny itself splits every quad along the
+#: shorter diagonal by comparing float64 lengths, so these ties fall to the last bit of its coordinate
+#: transform (a matrix product whose rounding depends on the CPU's MKL code path: with
+#: MKL_ENABLE_INSTRUCTIONS=SSE4_2 a fresh anny cache splits 6 of them the other way, 24 face entries).
+TIED_QUAD_DIAGONALS = frozenset({
+    (13574, 13592), (13575, 13583), (13576, 13584), (13576, 13586), (13577, 13587), (13577, 13639),
+    (13577, 13641), (13578, 13642), (13579, 13587), (13579, 13643), (13580, 13588), (13580, 13590),
+    (13581, 13591), (13591, 13609), (13595, 13603), (13597, 13607), (13601, 13637), (13603, 13613),
+    (13604, 13614), (13605, 13615), (13606, 13616), (13609, 13645), (13610, 13628), (13618, 13636),
+    (13629, 13639), (13631, 13641), (13633, 13641), (13635, 13643), (13646, 13664), (13647, 13655),
+    (13648, 13656), (13648, 13658), (13649, 13659), (13649, 13711), (13649, 13713), (13650, 13714),
+    (13651, 13659), (13651, 13715), (13652, 13660), (13652, 13662), (13653, 13663), (13663, 13681),
+    (13667, 13675), (13669, 13679), (13673, 13709), (13675, 13685), (13676, 13686), (13677, 13687),
+    (13678, 13688), (13681, 13717), (13682, 13700), (13690, 13708), (13701, 13711), (13703, 13713),
+    (13705, 13713), (13707, 13715),
+})
 
 _ANNY_TO_SMPLH_SIDED = {
     "pelvis": "pelvis",
@@ -386,6 +418,85 @@ def pick_landmarks(
     return ids
 
 
+def anny_quads(triangles: np.ndarray) -> np.ndarray:
+    """(Q, 4) quads [a, b, c, d] of anny's triangulated mesh (2Q, 3).
+
+    anny (0.6) writes each quad as two consecutive triangles, [a, b, c], [c, d, a] (split along a-c)
+    or [a, b, d], [d, b, c] (along b-d); raises ``ValueError`` if a pair is neither.
+    """
+    triangles = np.asarray(triangles, dtype=np.int64)
+    if triangles.ndim != 2 or triangles.shape[1] != 3 or len(triangles) % 2:
+        raise ValueError(f"anny's faces have shape {triangles.shape}; expected an even number of triangles")
+    t0, t1 = triangles[0::2], triangles[1::2]
+    along_ac = (t1[:, 0] == t0[:, 2]) & (t1[:, 2] == t0[:, 0])
+    along_bd = (t1[:, 0] == t0[:, 2]) & (t1[:, 1] == t0[:, 1])
+    quads = np.where(
+        along_ac[:, None],
+        np.stack([t0[:, 0], t0[:, 1], t0[:, 2], t1[:, 1]], axis=1),
+        np.stack([t0[:, 0], t0[:, 1], t1[:, 2], t0[:, 2]], axis=1),
+    )
+    bad = np.flatnonzero(along_ac == along_bd)
+    if bad.size:
+        raise ValueError(
+            f"anny's triangles {2 * bad[0]} and {2 * bad[0] + 1} are not the two halves of one quad: "
+            "this anny version lays out its faces differently from anny 0.6"
+        )
+    return quads
+
+
+def triangulate_quads(
+    quads: np.ndarray,
+    vertices: np.ndarray,
+    tied_diagonals: frozenset[tuple[int, int]] = TIED_QUAD_DIAGONALS,
+    rtol: float = DIAGONAL_TIE_RTOL,
+) -> np.ndarray:
+    """(2Q, 3) triangles: each quad [a, b, c, d] of (Q, 4) split along its shorter diagonal, as anny does
+    ([a, b, c], [c, d, a] along a-c, else [a, b, d], [d, b, c]), on rest ``vertices`` (V, 3).
+
+    Equally long diagonals (within ``rtol``) are split along the one listed in ``tied_diagonals``, so the
+    result does not depend on the last bits of ``vertices``; a tie listed for neither diagonal, or a listed
+    diagonal whose quad is not a tie, raises ``ValueError``.
+    """
+    quads = np.asarray(quads, dtype=np.int64)
+    v = np.asarray(vertices, dtype=np.float64)
+    a, b, c, d = quads.T
+    ac = np.sum((v[a] - v[c]) ** 2, axis=1)
+    bd = np.sum((v[b] - v[d]) ** 2, axis=1)
+    along_ac = ac < bd
+    tied = np.flatnonzero(np.abs(ac - bd) <= rtol * np.maximum(ac, bd))
+    used = set()
+    for q in tied:
+        pair_ac, pair_bd = tuple(sorted((int(a[q]), int(c[q])))), tuple(sorted((int(b[q]), int(d[q]))))
+        if (pair_ac in tied_diagonals) == (pair_bd in tied_diagonals):
+            raise ValueError(
+                f"quad {q} {quads[q].tolist()} has two equally long diagonals and no recorded split "
+                "(TIED_QUAD_DIAGONALS): the body mesh differs from the one the shipped model was built from"
+            )
+        along_ac[q] = pair_ac in tied_diagonals
+        used.add(pair_ac if along_ac[q] else pair_bd)
+    if used != set(tied_diagonals):
+        stale = sorted(set(tied_diagonals) - used)
+        raise ValueError(f"recorded tie splits {stale[:4]} match no quad with equally long diagonals")
+    first = np.where(along_ac[:, None], quads[:, [0, 1, 2]], quads[:, [0, 1, 3]])
+    second = np.where(along_ac[:, None], quads[:, [2, 3, 0]], quads[:, [3, 1, 2]])
+    return np.stack([first, second], axis=1).reshape(-1, 3)
+
+
+def free_model_faces(anny_model: Any) -> np.ndarray:
+    """(F, 3) int64 triangles of the free model: anny's quads re-split by ``triangulate_quads`` on anny's
+    rest template, the same on every machine (anny's own split of tied quads is not)."""
+    return triangulate_quads(anny_quads(anny_model.faces.numpy()), anny_model.template_vertices.numpy())
+
+
+def build_version_differences(recorded: dict[str, str], installed: dict[str, str]) -> list[str]:
+    """``"name recorded (installed other)"`` for each library installed at another version than recorded."""
+    return [
+        f"{name} {recorded.get(name, 'not recorded')} (installed {version})"
+        for name, version in installed.items()
+        if recorded.get(name) != version
+    ]
+
+
 def build_free_model(
     samples: int = 200, seed: int = 0, anny_model: Any = None, progress: Any = None
 ) -> dict[str, dict[str, np.ndarray]]:
@@ -413,7 +524,7 @@ def build_free_model(
     all_v = np.concatenate([tposed[g] for g in GENDERS])
     all_j = np.concatenate([posed_joints[g] for g in GENDERS])
     regressor = _fit_regressor(all_v, all_j, weights)
-    faces = anny_model.faces.numpy().astype(np.int64)
+    faces = free_model_faces(anny_model)
     anny_weights = np.zeros((weights.shape[0], len(labels)))
     np.put_along_axis(
         anny_weights, anny_model.vertex_bone_indices.numpy(), anny_model.vertex_bone_weights.numpy(), axis=1
@@ -429,6 +540,17 @@ def build_free_model(
             template, shapedirs, regressor, weights, faces, landmarks, gender, samples=samples, seed=seed
         )
     return result
+
+
+def installed_build_versions() -> dict[str, str]:
+    """``{library: version}`` of the installed ``FREE_BUILD_LIBRARIES`` (``"not installed"`` if absent)."""
+    versions = {}
+    for name in FREE_BUILD_LIBRARIES:
+        try:
+            versions[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
 
 
 def _shape_space(samples: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -465,8 +587,10 @@ def free_model_arrays(
     gender: str,
     samples: int,
     seed: int,
+    versions: dict[str, str] | None = None,
 ) -> dict[str, np.ndarray]:
-    """The SMPL-H ``.npz`` layout (the keys SMPL-H loaders read) plus the free model's own keys."""
+    """The SMPL-H ``.npz`` layout (the keys SMPL-H loaders read) plus the free model's own keys;
+    ``versions`` (default: the installed ones) is recorded as ``build_versions``."""
     num_v = template.shape[0]
     names = sorted(landmarks)
     parents = SMPLH_PARENTS.copy()
@@ -496,6 +620,7 @@ def free_model_arrays(
         "free_model_version": np.array(FREE_MODEL_VERSION),
         "build_samples": np.array(samples),
         "build_seed": np.array(seed),
+        "build_versions": np.array(json.dumps(installed_build_versions() if versions is None else versions)),
     }
 
 

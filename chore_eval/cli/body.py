@@ -69,7 +69,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _info(args: argparse.Namespace) -> int:
     from chore_eval.body import load_body_model
-    from chore_eval.body.files import BodyModelNotFoundError
+    from chore_eval.body.files import BodyModelNotFoundError, free_model_build_versions
     from chore_eval.body.quality import heights_for_beta0, run_checks
 
     genders = ("neutral", "male", "female") if args.gender == "all" else (args.gender,)
@@ -95,6 +95,8 @@ def _info(args: argparse.Namespace) -> int:
             "height_m_beta0_-2_to_+2": [round(float(heights[0]), 3), round(float(heights[2]), 3)],
             "body25_landmarks": bool(model.landmarks),
         }
+        if args.model == "free":
+            record["build_versions"] = free_model_build_versions(model.source)
         if args.check:
             record["checks"] = run_checks(model, np.random.default_rng(0))
         shown += 1
@@ -103,7 +105,10 @@ def _info(args: argparse.Namespace) -> int:
         else:
             print(f"{args.model} {gender}: {record['file']}")
             for key, value in record.items():
-                if key not in ("model", "gender", "file", "checks"):
+                if key == "build_versions":
+                    built = ", ".join(f"{k} {v}" for k, v in value.items()) or "not recorded"
+                    print(f"  built with: {built}")
+                elif key not in ("model", "gender", "file", "checks"):
                     print(f"  {key}: {value}")
             for key, value in record.get("checks", {}).items():
                 print(f"  check {key}: {value}")
@@ -123,7 +128,12 @@ def _build_free(args: argparse.Namespace) -> int:
         raise ValueError(
             "build-free needs the optional 'anny' package (and warp-lang): pip install 'chore-toolkit[anny]'"
         ) from None
-    from chore_eval.body.free_build import GENDERS, build_free_model, write_free_model
+    from chore_eval.body.free_build import (
+        GENDERS,
+        build_free_model,
+        installed_build_versions,
+        write_free_model,
+    )
     from chore_eval.common.provenance import write_provenance
 
     steps = 3 * len(GENDERS) + 1
@@ -135,19 +145,12 @@ def _build_free(args: argparse.Namespace) -> int:
 
         models = build_free_model(samples=args.samples, seed=args.seed, progress=progress)
     paths = write_free_model(args.out_dir, models)
-    write_provenance(args.out_dir, {"samples": args.samples, "anny": _anny_version()}, {"seed": args.seed})
+    write_provenance(
+        args.out_dir, {"samples": args.samples, "versions": installed_build_versions()}, {"seed": args.seed}
+    )
     for path in paths:
         print(path)
     return 0
-
-
-def _anny_version() -> str:
-    import importlib.metadata
-
-    try:
-        return importlib.metadata.version("anny")
-    except importlib.metadata.PackageNotFoundError:
-        return "unknown"
 
 
 def main(argv: list[str] | None = None) -> int:
