@@ -1,19 +1,26 @@
 # Two commands do all set-up on a fresh Debian machine (as root):
 #   make demo   run the main job on the embedded synthetic default
-#   make test   run the test suite
-# Both install the system packages and the Python environment first; re-running skips finished set-up.
+#   make test   run the whole test suite (make test-fast: without the slow end-to-end tests)
+# Both install the system packages and the locked Python environment (requirements/lock.txt) first;
+# re-running skips finished set-up. `make lock` regenerates the lock (see the README, "Locked environment").
 
 PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
+LOCK := requirements/lock.txt
+# The venv holds exactly the lock: it is made anew whenever the lock changes.
+LOCK_STAMP := $(VENV)/.locked
+# The project itself (editable, no dependencies: they all come from the lock).
 STAMP := $(VENV)/.installed
 SYSTEM_STAMP := .system-packages.stamp
-# Open3D's CPU wheel links libusb-1.0; OpenCV (headless) and torch need libgomp1 and libgl1-free libs.
+# Open3D's CPU wheel links libusb-1.0; OpenCV (headless) and torch need libgomp1.
 APT_PACKAGES := libusb-1.0-0 libgomp1
-# Where the machine keeps a local CPU torch wheel, let pip find it (a bare index install would pull CUDA).
-PIP_LOCAL_WHEELS := $(if $(wildcard /opt/wheels),--find-links /opt/wheels,)
+# The lock pins torch's CPU build (2.13.0+cpu), which PyPI does not have: pip takes it from the
+# machine's wheel folder where there is one, else from PyTorch's CPU index.
+TORCH_WHEELS := $(if $(wildcard /opt/wheels),--find-links /opt/wheels,--extra-index-url https://download.pytorch.org/whl/cpu)
+PIP_INSTALL := $(PY) -m pip install -q --disable-pip-version-check
 
-.PHONY: demo test lint setup clean-setup
+.PHONY: demo test test-fast lint setup lock clean-setup
 
 $(SYSTEM_STAMP):
 	@if command -v apt-get >/dev/null 2>&1 && ! dpkg -s $(APT_PACKAGES) >/dev/null 2>&1; then \
@@ -22,10 +29,15 @@ $(SYSTEM_STAMP):
 	fi
 	@touch $@
 
-$(STAMP): pyproject.toml $(SYSTEM_STAMP)
+$(LOCK_STAMP): $(LOCK) $(SYSTEM_STAMP)
+	rm -rf $(VENV)
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q $(PIP_LOCAL_WHEELS) -e '.[dev,anny]'
+	$(PIP_INSTALL) $(TORCH_WHEELS) --require-hashes --no-deps -r $(LOCK)
+	@touch $@
+
+$(STAMP): $(LOCK_STAMP) pyproject.toml
+	$(PIP_INSTALL) --no-deps --no-build-isolation -e .
+	$(PY) -m chore_eval.common.lock check
 	@touch $@
 
 setup: $(STAMP)
@@ -37,8 +49,17 @@ test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q -ra
 
+test-fast: $(STAMP)
+	$(PY) -m ruff check .
+	$(PY) -m pytest -q -ra -m "not slow"
+
 lint: $(STAMP)
 	$(PY) -m ruff check .
+
+# Regenerate requirements/lock.txt from pyproject.toml and requirements/lock.in, keeping the pins that
+# still fit (`make lock UPGRADE=1`: the newest allowed versions); the next make rebuilds the venv.
+lock: $(STAMP)
+	$(PY) -m chore_eval.common.lock update $(if $(UPGRADE),--upgrade,)
 
 clean-setup:
 	rm -rf $(VENV) $(SYSTEM_STAMP)

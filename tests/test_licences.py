@@ -3,6 +3,7 @@
 import pytest
 
 from chore_eval.common.licences import check_closure, classify_licence, dependency_closure
+from chore_eval.common.lock import read_lock
 
 
 @pytest.mark.parametrize(
@@ -30,15 +31,18 @@ def test_unrecognised_licence_is_not_accepted():
     assert classify_licence("Proprietary, all rights reserved") == "unknown"
 
 
-def test_closure_contains_the_core_dependencies():
+def test_closure_contains_the_core_dependencies_and_is_locked():
     closure = dependency_closure()
-    for name in ("numpy", "torch", "trimesh", "scipy", "pytest"):
+    for name in ("numpy", "torch", "trimesh", "scipy", "pytest", "anny", "ray"):
         assert name in closure
+    assert not set(closure) - set(read_lock()), "dependencies missing from the lock file"
 
 
-def test_every_installed_dependency_has_an_accepted_licence():
-    verdicts = check_closure()
-    assert len(verdicts) > 20
+def test_every_locked_dependency_has_an_accepted_licence():
+    """Over the lock's distributions: what `make test` installs (tests/test_lock.py checks that)."""
+    locked = read_lock()
+    verdicts = check_closure(names=locked)
+    assert {v.name for v in verdicts} == set(locked), "locked distributions not installed"
     bad = [f"{v.name}: {v.licence} ({v.verdict})" for v in verdicts if v.verdict != "ok"]
     assert not bad, "dependencies with unacceptable or unknown licences:\n" + "\n".join(bad)
     assert not {"smplx", "chumpy"} & {v.name for v in verdicts}

@@ -3,7 +3,9 @@
 The toolkit is Apache-2.0, so no dependency may carry a non-commercial or no-redistribution licence
 (the ``smplx`` code's Max Planck licence is the field's usual example). Each distribution is judged from
 its metadata (``License-Expression``, ``License``, classifiers) and, when those are empty, the first
-lines of the licence files it ships. Run ``python -m chore_eval.common.licences`` for the table.
+lines of the licence files it ships. Run ``python -m chore_eval.common.licences`` for the table; the
+test suite checks every distribution of the lock file (``chore_eval.common.lock``), which is what
+``make test`` installs.
 """
 
 from __future__ import annotations
@@ -11,9 +13,12 @@ from __future__ import annotations
 import importlib.metadata as md
 import re
 import sys
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 from packaging.requirements import Requirement
+
+from chore_eval.common.lock import LOCKED_EXTRAS, PROJECT
 
 #: Phrases that make a licence unacceptable for an Apache-2.0 toolkit.
 FORBIDDEN_PATTERNS = (
@@ -74,7 +79,7 @@ def _licence_text(dist: md.Distribution) -> str:
     return ""
 
 
-def dependency_closure(root: str = "chore-toolkit", extras: tuple[str, ...] = ("dev", "anny")) -> list[str]:
+def dependency_closure(root: str = PROJECT, extras: tuple[str, ...] = LOCKED_EXTRAS) -> list[str]:
     """Names of installed distributions reachable from ``root`` (with ``extras``), root excluded."""
     seen: dict[str, None] = {}
     stack = [(root, set(extras))]
@@ -96,10 +101,11 @@ def dependency_closure(root: str = "chore-toolkit", extras: tuple[str, ...] = ("
     return sorted(seen)
 
 
-def check_closure(root: str = "chore-toolkit") -> list[LicenceVerdict]:
-    """Verdicts for every installed distribution in ``root``'s closure (banned names are ``forbidden``)."""
+def check_closure(root: str = PROJECT, names: Iterable[str] | None = None) -> list[LicenceVerdict]:
+    """Verdicts for the installed distributions ``names`` (default: ``root``'s closure); banned names are
+    ``forbidden``, names not installed are left out."""
     verdicts = []
-    for name in dependency_closure(root):
+    for name in dependency_closure(root) if names is None else sorted(names):
         try:
             dist = md.distribution(name)
         except md.PackageNotFoundError:
