@@ -8,7 +8,8 @@ PYTHON ?= python3
 VENV := .venv
 PY := $(VENV)/bin/python
 LOCK := requirements/lock.txt
-# The venv holds exactly the lock: it is made anew whenever the lock changes.
+# The venv holds exactly the lock: after a change of the lock, changed pins are installed and
+# distributions the lock no longer lists are uninstalled.
 LOCK_STAMP := $(VENV)/.locked
 # The project itself (editable, no dependencies: they all come from the lock).
 STAMP := $(VENV)/.installed
@@ -30,9 +31,9 @@ $(SYSTEM_STAMP):
 	@touch $@
 
 $(LOCK_STAMP): $(LOCK) $(SYSTEM_STAMP)
-	rm -rf $(VENV)
-	$(PYTHON) -m venv $(VENV)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP_INSTALL) $(TORCH_WHEELS) --require-hashes --no-deps -r $(LOCK)
+	$(PY) -m chore_eval.common.lock prune
 	@touch $@
 
 $(STAMP): $(LOCK_STAMP) pyproject.toml

@@ -103,3 +103,13 @@ def test_lock_satisfies_pyproject():
     assert not unmet, "pyproject.toml asks for what the lock does not pin (run `make lock`):\n" + "\n".join(
         unmet
     )
+
+
+def test_prune_uninstalls_only_what_the_lock_does_not_list(monkeypatch):
+    import chore_eval.common.lock as lock
+
+    calls = []
+    monkeypatch.setattr(lock, "installed_distributions", lambda: {"numpy": "2.4.6", "py-spy": "0.4.4"})
+    monkeypatch.setattr(lock.subprocess, "call", lambda command: calls.append(command) or 0)
+    assert main(["prune"]) == 0
+    assert len(calls) == 1 and calls[0][-1] == "py-spy" and "uninstall" in calls[0] and "numpy" not in calls[0]

@@ -6,6 +6,7 @@ of each of its files. ``uv pip compile`` writes it for CPython ``PYTHON_VERSION`
 (glibc 2.35 or newer) whatever machine runs it, so every machine resolves the same set.
 
     python -m chore_eval.common.lock check              # the running environment against the lock
+    python -m chore_eval.common.lock prune              # uninstall what the lock does not list
     python -m chore_eval.common.lock update [--upgrade] # regenerate the lock (what `make lock` runs)
 
 Only the standard library and ``packaging`` are imported, so this runs in a half-built environment.
@@ -138,6 +139,8 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     check = sub.add_parser("check", help="compare the running environment with the lock (1 if they differ)")
     check.add_argument("--lock", type=Path, default=LOCK_FILE, help="lock file (requirements/lock.txt)")
+    prune = sub.add_parser("prune", help="uninstall what the lock does not list (the project stays)")
+    prune.add_argument("--lock", type=Path, default=LOCK_FILE, help="lock file (requirements/lock.txt)")
     update = sub.add_parser("update", help="regenerate the lock with uv (needs the dev extra's uv)")
     update.add_argument("--upgrade", action="store_true", help="newest allowed versions instead of kept pins")
     update.add_argument(
@@ -145,6 +148,12 @@ def main(argv: list[str] | None = None) -> int:
         help="folder with the CPU torch wheel named in requirements/lock.in (default /opt/wheels)",
     )
     args = parser.parse_args(argv)
+    if args.command == "prune":
+        extra = sorted(set(installed_distributions()) - set(read_lock(args.lock)))
+        if not extra:
+            return 0
+        print(f"lock: uninstalling what {args.lock.name} does not list: {' '.join(extra)}")
+        return subprocess.call([sys.executable, "-m", "pip", "uninstall", "-y", "-q", *extra])
     if args.command == "check":
         try:
             problems = lock_mismatches(read_lock(args.lock), installed_distributions())
