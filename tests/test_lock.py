@@ -112,4 +112,5 @@ def test_prune_uninstalls_only_what_the_lock_does_not_list(monkeypatch):
     monkeypatch.setattr(lock, "installed_distributions", lambda: {"numpy": "2.4.6", "py-spy": "0.4.4"})
     monkeypatch.setattr(lock.subprocess, "call", lambda command: calls.append(command) or 0)
     assert main(["prune"]) == 0
-    assert len(calls) == 1 and calls[0][-1] == "py-spy" and "uninstall" in calls[0] and "numpy" not in calls[0]
+    assert len(calls) == 1 and calls[0][-1] == "py-spy" and "uninstall" in calls[0]
+    assert "numpy" not in calls[0]
