@@ -150,3 +150,13 @@ def test_fcpw_distances_equal_open3d_to_float32_rounding():
         np.testing.assert_allclose(fast, plain, rtol=0, atol=1e-6)
     with pytest.raises(ValueError, match="unknown engine"):
         MeshQuery(box.vertices, box.faces, engine="embree")
+
+
+def test_sampling_with_given_areas_draws_the_same_points():
+    from chore_eval.geometry.sampling import face_areas
+
+    mesh = trimesh.creation.icosphere(subdivisions=2)
+    v, f = np.asarray(mesh.vertices) * [1.0, 2.0, 0.5], np.asarray(mesh.faces)
+    a = sample_surface(v, f, 500, np.random.default_rng(3))
+    b = sample_surface(v, f, 500, np.random.default_rng(3), areas=face_areas(v, f))
+    assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])

@@ -12,16 +12,21 @@ def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
 
 
 def sample_surface(
-    vertices: np.ndarray, faces: np.ndarray, count: int, rng: np.random.Generator
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    count: int,
+    rng: np.random.Generator,
+    areas: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Draw ``count`` points uniformly by area on a mesh.
 
     Returns (count, 3) points (same dtype as ``vertices``, float64 at least) and (count,) face ids.
-    Same ``rng`` state, same points.
+    Same ``rng`` state, same points. ``areas``: the mesh's :func:`face_areas`, when the caller samples
+    the same mesh several times (computing them is a third of the cost).
     """
     vertices = np.asarray(vertices, dtype=np.float64)
     faces = np.asarray(faces, dtype=np.int64)
-    areas = face_areas(vertices, faces)
+    areas = face_areas(vertices, faces) if areas is None else areas
     total = areas.sum()
     if not np.isfinite(total) or total <= 0:
         raise ValueError("cannot sample a mesh with zero or non-finite surface area")
