@@ -30,7 +30,8 @@ from baselines.phosa.placement import place_human
 from chore_eval.behave import BehaveRoot, FrameRef
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
 from chore_eval.behave.views import ViewInputs, read_view_inputs
-from chore_eval.fitting.silhouette import RenderBox, mask_bbox
+from chore_eval.fitting.silhouette import RenderBox
+from chore_eval.geometry.masks import mask_bbox
 from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
 
 

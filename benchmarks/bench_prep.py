@@ -37,6 +37,8 @@ from chore_eval.behave import BehaveRoot, pose_object
 from chore_eval.behave import writer as bw
 from chore_eval.body import load_body_model
 from chore_eval.common.machine import machine_line, peak_rss_mib
+from chore_eval.common.parallel import ExecutionOptions
+from chore_eval.common.rng import keyed_rng
 from chore_eval.geometry.camera import (
     KINECT_COLOR_SIZE,
     invert_rigid,
@@ -49,7 +51,7 @@ from chore_eval.model.variants import DEPTH_AWARE, apply_transform, variant_tran
 from preprocessing.labels import point_targets
 from preprocessing.pipeline import prepare_dataset
 from preprocessing.prepare import ItemTask, PrepConfig, load_view_inputs, prepare_item
-from preprocessing.queries import concatenate_meshes, item_rng, sample_query_points
+from preprocessing.queries import concatenate_meshes, sample_query_points
 from preprocessing.targets import QuerySettings
 
 SEQUENCE = "Date01_Sub01_boxsmall"
@@ -208,7 +210,7 @@ def main() -> None:
             [(g.human_vertices, g.human_faces), (g.object_vertices, g.object_faces)]
         )
         points, _ = sample_query_points(
-            verts, faces, item_rng(0, SEQUENCE, frame, 1), counts=counts, scale=scale, shift=shift
+            verts, faces, keyed_rng(0, SEQUENCE, frame, 1), counts=counts, scale=scale, shift=shift
         )
         points = points.astype(np.float32).astype(np.float64)
         stage_args = (points, human, g.human_faces, np.asarray(g.part_labels), obj, g.object_faces)
@@ -271,7 +273,8 @@ def main() -> None:
                 os.environ["OMP_NUM_THREADS"] = threads
             start = time.perf_counter()
             try:
-                summary = prepare_dataset(root, out, config, workers=workers, overwrite=True, progress=False)
+                summary = prepare_dataset(root, out, config, execution=ExecutionOptions(workers=workers),
+                                          overwrite=True, progress=False)
             finally:
                 os.environ.pop("OMP_NUM_THREADS", None)
                 if saved is not None:

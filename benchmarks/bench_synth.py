@@ -17,13 +17,15 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.render import raycast
 from chore_eval.synth import render
 from chore_eval.synth.generate import FrameTask, SynthConfig, make_frame, plan_dataset, render_frame
 
 
 def _tasks(out: Path, scale: float, count: int) -> list[FrameTask]:
-    config = SynthConfig(out_root=out, sequences=count + 1, frames=1, image_scale=scale, seed=0, workers=1)
+    config = SynthConfig(out_root=out, sequences=count + 1, frames=1, image_scale=scale, seed=0,
+                         execution=ExecutionOptions(workers=1))
     plan = plan_dataset(config)
     return [FrameTask(out, 0, s, plan.rigs[s.date], plan.rooms[s.date], 0, 1) for s in plan.sequences]
 

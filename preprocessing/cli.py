@@ -20,7 +20,7 @@ from typing import NoReturn
 
 from chore_eval.behave import BehaveFormatError, NotBehaveRootError
 from chore_eval.common import paths
-from chore_eval.common.parallel import default_workers
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE, VARIANTS
 
 VARIANT_CHOICES = (*VARIANTS, "all")
@@ -126,12 +126,44 @@ def _fail(message: str) -> int:
     return 2
 
 
+def prep_config(args: argparse.Namespace):
+    """The :class:`~preprocessing.prepare.PrepConfig` (what decides an item's content) of the parsed
+    options, built once here; ValueError for values the parser cannot check."""
+    from pathlib import Path
+
+    from chore_eval.model.variants import parse_variants
+    from preprocessing.prepare import PrepConfig
+    from preprocessing.targets import QuerySettings
+
+    if args.resolution < 8:
+        raise ValueError(f"--resolution must be at least 8, got {args.resolution}")
+    part_labels = None
+    if args.part_labels:  # an absolute path: workers may run elsewhere
+        part_labels = str(Path(args.part_labels).expanduser().resolve())
+        if not Path(part_labels).is_file():
+            raise ValueError(f"--part-labels {args.part_labels}: no such file")
+    return PrepConfig(variants=tuple(parse_variants(args.variant)), z0=args.z0,
+                      queries=QuerySettings(counts=tuple(args.points)), resolution=args.resolution,
+                      seed=args.seed, part_labels=part_labels)
+
+
+def run_items(args: argparse.Namespace) -> int:
+    """chore-prep without --dry-run: prepare, print the summary; exit status 0, or 1 when some items
+    failed (bad input raises, and :func:`main` prints it as one line)."""
+    from preprocessing.pipeline import prepare_dataset  # heavy imports only for the real run
+
+    summary = prepare_dataset(args.root, args.out, prep_config(args), split=args.split, kinects=args.kinects,
+                              execution=ExecutionOptions(workers=args.workers), overwrite=args.overwrite)
+    print(summary.describe())
+    return 1 if summary.failed else 0
+
+
 def run_dry_run(args: argparse.Namespace) -> int:
     """Validate ``args.root`` and print the inventory (table, or JSON with ``--json``)."""
     from preprocessing.inventory import build_inventory, format_table
 
     inventory = build_inventory(args.root, split=args.split, kinects=args.kinects,
-                                workers=args.workers or default_workers())
+                                workers=ExecutionOptions(workers=args.workers).worker_count)
     if args.json:
         sys.stdout.write(json.dumps(inventory, indent=2) + "\n")
     else:
@@ -154,9 +186,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             BehaveRoot(args.root)  # a path that is no BEHAVE root is refused before a folder is chosen
             args.out = str(paths.default_output(args.root, DEFAULT_OUT_SUFFIX))
             print(f"chore-prep: no -o given: writing the items to {args.out}", file=sys.stderr)
-        from preprocessing.pipeline import run_prep  # heavy imports only for the real run
-
-        return int(run_prep(args) or 0)
+        return run_items(args)
     except (NotBehaveRootError, BehaveFormatError, ValueError) as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:

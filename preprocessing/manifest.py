@@ -13,6 +13,24 @@ MANIFEST_COLUMNS = ("item", "sequence", "frame", "kinect", "variant", "status", 
 STATUSES = ("done", "skipped", "failed")
 
 
+def manifest_row(sequence: str, frame: str, kinect: int | None, variant: str, status: str, reason: str = "",
+                 scale: float | None = None, seconds: float | None = None) -> dict:
+    """One manifest row: the item ``<sequence>/<frame>[/k<kinect>]`` (no view: a whole frame), its
+    variant and status, the reason, the depth-aware scale (6 decimals) and the seconds spent (3)."""
+    item = f"{sequence}/{frame}" + ("" if kinect is None else f"/k{kinect}")
+    return {
+        "item": item,
+        "sequence": sequence,
+        "frame": frame,
+        "kinect": "" if kinect is None else kinect,
+        "variant": variant,
+        "status": status,
+        "reason": reason,
+        "scale": "" if scale is None else round(float(scale), 6),
+        "seconds": "" if seconds is None else round(seconds, 3),
+    }
+
+
 def row_key(row: dict) -> tuple[str, str]:
     """(item, variant): a row's identity in the manifest."""
     return str(row["item"]), str(row["variant"])

@@ -12,22 +12,17 @@ variants are exactly the manifest's ``done`` rows: files of items now skipped or
 from __future__ import annotations
 
 import json
-import sys
 import time
-from argparse import Namespace
 from dataclasses import dataclass
 from pathlib import Path
 
-from chore_eval.behave import BehaveFormatError, BehaveRoot, NotBehaveRootError, read_mesh
+from chore_eval.behave import BehaveFormatError, BehaveRoot, read_mesh
 from chore_eval.common.atomic import write_json_atomic
-from chore_eval.common.parallel import default_workers, parallel_map
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.provenance import write_provenance
 from chore_eval.model.items import read_splits
-from chore_eval.model.variants import DEFAULT_Z0, parse_variants
-from preprocessing.manifest import read_manifest, row_key, write_manifest
+from preprocessing.manifest import manifest_row, read_manifest, row_key, write_manifest
 from preprocessing.prepare import KEPT_REASON, RECOMPUTED_PREFIX, ItemTask, PrepConfig, prepare_item
-from preprocessing.queries import DEFAULT_SIGMAS
-from preprocessing.targets import QuerySettings, parse_counts
 
 MANIFEST_EVERY_S = 10.0
 
@@ -47,6 +42,12 @@ class PrepSummary:
     kept: int = 0
     recomputed: int = 0
     manifest: Path | None = None
+
+    def describe(self) -> str:
+        """The one-line summary ``chore-prep`` prints."""
+        recomputed = f", {self.recomputed} recomputed from an older item format" if self.recomputed else ""
+        return (f"chore-prep: {self.done} done ({self.kept} kept from an earlier run{recomputed}), "
+                f"{self.skipped} skipped, {self.failed} failed; manifest {self.manifest}")
 
 
 @dataclass(frozen=True)
@@ -125,21 +126,8 @@ def _remove_skipped_outputs(out: Path, skip: PlannedSkip, variants: tuple[str, .
 
 
 def _skip_rows(skip: PlannedSkip, variants: tuple[str, ...]) -> list[dict]:
-    item = f"{skip.sequence}/{skip.frame}" + ("" if skip.kinect is None else f"/k{skip.kinect}")
-    return [
-        {
-            "item": item,
-            "sequence": skip.sequence,
-            "frame": skip.frame,
-            "kinect": "" if skip.kinect is None else skip.kinect,
-            "variant": variant,
-            "status": "skipped",
-            "reason": skip.reason,
-            "scale": "",
-            "seconds": 0.0,
-        }
-        for variant in variants
-    ]
+    return [manifest_row(skip.sequence, skip.frame, skip.kinect, variant, "skipped", skip.reason, seconds=0.0)
+            for variant in variants]
 
 
 def _write_splits(out: Path, root: BehaveRoot, sequences: set[str]) -> None:
@@ -165,7 +153,7 @@ def prepare_dataset(
     config: PrepConfig = PrepConfig(),  # noqa: B008 (frozen dataclass)
     split: str = "all",
     kinects: list[int] | None = None,
-    workers: int | None = None,
+    execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008 (frozen dataclass)
     overwrite: bool = False,
     progress: bool = True,
 ) -> PrepSummary:
@@ -177,7 +165,7 @@ def prepare_dataset(
     behave = BehaveRoot(root)
     out = Path(out).expanduser().resolve()
     _check_resumable(out, config, overwrite)
-    workers = default_workers() if workers is None else max(1, int(workers))
+    workers = execution.worker_count
     items, skips = plan_items(behave, split, kinects, workers)
     if items:
         _preflight_body_model(behave, items[0], config.part_labels)
@@ -213,26 +201,14 @@ def prepare_dataset(
     write_manifest(manifest_path, carried + current)
 
     last_write, write_cost = time.monotonic(), 0.0
-    for index, result in parallel_map(
-        prepare_item, tasks, workers=workers, desc="chore-prep", unit="item", disable_progress=not progress
+    for index, result in execution.map(
+        prepare_item, tasks, desc="chore-prep", unit="item", disable_progress=not progress
     ):
         if isinstance(result, BaseException):  # a worker died or could not run the task
             task = tasks[index]
             reason = f"{type(result).__name__}: {result}"
-            result = [
-                {
-                    "item": task.item,
-                    "sequence": task.sequence,
-                    "frame": task.frame,
-                    "kinect": task.kinect,
-                    "variant": v,
-                    "status": "failed",
-                    "reason": reason,
-                    "scale": "",
-                    "seconds": "",
-                }
-                for v in config.variants
-            ]
+            result = [manifest_row(task.sequence, task.frame, task.kinect, v, "failed", reason)
+                      for v in config.variants]
         current.extend(result)
         # Rewrite at most every MANIFEST_EVERY_S, and never spend more than ~5 % of the run on it.
         if time.monotonic() - last_write > max(MANIFEST_EVERY_S, 20 * write_cost):
@@ -248,75 +224,3 @@ def prepare_dataset(
         summary.kept += row["status"] == "done" and row["reason"] == KEPT_REASON
         summary.recomputed += row["status"] == "done" and row["reason"].startswith(RECOMPUTED_PREFIX)
     return summary
-
-
-def config_from_args(args: Namespace) -> PrepConfig:
-    """Build the :class:`PrepConfig` of chore-prep's options; ValueError for bad values."""
-    counts = parse_counts(getattr(args, "points", None) or "10000,49000,50000")
-    if len(counts) != len(DEFAULT_SIGMAS):
-        raise ValueError(f"--points needs {len(DEFAULT_SIGMAS)} counts (one per sigma), got {len(counts)}")
-    resolution = int(getattr(args, "resolution", 512) or 512)
-    if resolution < 8:
-        raise ValueError(f"--resolution must be at least 8, got {resolution}")
-    z0 = float(getattr(args, "z0", DEFAULT_Z0) or DEFAULT_Z0)
-    if z0 <= 0:
-        raise ValueError(f"--z0 must be positive, got {z0}")
-    return PrepConfig(
-        variants=tuple(parse_variants(getattr(args, "variant", None) or "all")),
-        z0=z0,
-        queries=QuerySettings(counts=counts),
-        resolution=resolution,
-        seed=int(getattr(args, "seed", 0) or 0),
-        part_labels=_part_labels_file(getattr(args, "part_labels", None)),
-    )
-
-
-def _part_labels_file(value: object) -> str | None:
-    """--part-labels as an absolute path (workers may run elsewhere); ValueError when it is no file."""
-    if value is None or value == "":
-        return None
-    path = Path(str(value)).expanduser().resolve()
-    if not path.is_file():
-        raise ValueError(f"--part-labels {value}: no such file")
-    return str(path)
-
-
-def _kinects(value: object) -> list[int] | None:
-    if value is None or value == "":
-        return None
-    if isinstance(value, str):
-        try:
-            return sorted({int(v) for v in value.split(",") if v.strip()})
-        except ValueError:
-            raise ValueError(f"--kinects must be comma-separated ids, got {value!r}") from None
-    return sorted({int(v) for v in value})  # type: ignore[union-attr]
-
-
-def run_prep(args: Namespace) -> int:
-    """chore-prep without --dry-run: prepare, print a summary; exit status 0, 1 (some items failed),
-    or 2 (bad input, printed as one line)."""
-    try:
-        config = config_from_args(args)
-        summary = prepare_dataset(
-            args.root,
-            args.out,
-            config,
-            split=getattr(args, "split", None) or "all",
-            kinects=_kinects(getattr(args, "kinects", None)),
-            workers=getattr(args, "workers", None),
-            overwrite=bool(getattr(args, "overwrite", False)),
-        )
-    except (NotBehaveRootError, BehaveFormatError, PrepInputError, ValueError) as exc:
-        print(f"chore-prep: error: {exc}", file=sys.stderr)
-        return 2
-    print(
-        f"chore-prep: {summary.done} done ({summary.kept} kept from an earlier run"
-        + (
-            f", {summary.recomputed} recomputed from an older item format"
-            if summary.recomputed
-            else ""
-        )
-        + "), "
-        f"{summary.skipped} skipped, {summary.failed} failed; manifest {summary.manifest}"
-    )
-    return 1 if summary.failed else 0

@@ -18,6 +18,8 @@ import numpy as np
 
 from chore_eval.behave import BehaveFormatError, BehaveRoot, read_color
 from chore_eval.behave.groundtruth import load_view_ground_truth
+from chore_eval.behave.layout import shared_root
+from chore_eval.common.rng import keyed_rng
 from chore_eval.geometry.camera import scale_intrinsics
 from chore_eval.model.crop import CROP_SIDE_AT_2048, network_input, training_crop
 from chore_eval.model.items import (
@@ -35,7 +37,7 @@ from chore_eval.model.variants import (
     depth_aware_scale,
     scale_skip_reason,
 )
-from preprocessing.queries import item_rng
+from preprocessing.manifest import manifest_row
 from preprocessing.targets import QuerySettings, ViewGeometry, variant_targets
 
 #: GT meshes and the fits' poses must agree to this (metres), else the item fails.
@@ -111,16 +113,6 @@ class ViewInputs:
     K: np.ndarray
 
 
-# Per-process cache: a worker prepares many items of the same roots.
-_ROOTS: dict[str, BehaveRoot] = {}
-
-
-def _root(path: str) -> BehaveRoot:
-    if path not in _ROOTS:
-        _ROOTS[path] = BehaveRoot(path)
-    return _ROOTS[path]
-
-
 def load_view_inputs(
     root: BehaveRoot, sequence: str, frame: str, kinect: int, part_labels: str | None = None
 ) -> ViewInputs:
@@ -178,17 +170,7 @@ def load_view_inputs(
 
 
 def _row(task: ItemTask, variant: str, status: str, reason: str, scale: float | None, seconds: float) -> dict:
-    return {
-        "item": task.item,
-        "sequence": task.sequence,
-        "frame": task.frame,
-        "kinect": task.kinect,
-        "variant": variant,
-        "status": status,
-        "reason": reason,
-        "scale": "" if scale is None else round(float(scale), 6),
-        "seconds": round(seconds, 3),
-    }
+    return manifest_row(task.sequence, task.frame, task.kinect, variant, status, reason, scale, seconds)
 
 
 def _existing_scale(path: Path) -> float | int | None:
@@ -245,7 +227,7 @@ def prepare_item(task: ItemTask) -> list[dict]:
 
     try:
         inputs = load_view_inputs(
-            _root(task.root), task.sequence, task.frame, task.kinect, config.part_labels
+            shared_root(task.root), task.sequence, task.frame, task.kinect, config.part_labels
         )
         da_scale = depth_aware_scale(inputs.geometry.body_center, config.z0)
         skip = scale_skip_reason(da_scale, config.scale_range)
@@ -267,7 +249,7 @@ def prepare_item(task: ItemTask) -> list[dict]:
         variant_start = time.perf_counter()
         try:
             # A fresh Generator per variant: same stream whatever variants are requested or re-run.
-            rng = item_rng(config.seed, task.sequence, task.frame, task.kinect)
+            rng = keyed_rng(config.seed, task.sequence, task.frame, task.kinect)
             targets = variant_targets(inputs.geometry, variant, rng, config.z0, config.queries)
             write_item(paths[variant], {**targets, "crop": crop, "image": image, "K": inputs.K})
         except Exception as exc:

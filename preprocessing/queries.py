@@ -1,4 +1,4 @@
-"""Query points for CHORE training items (DESIGN.md §6, "Query points").
+"""Query points for CHORE training items, as the CHORE release samples them.
 
 Points are drawn on the concatenated human + object surface (area weighted), displaced by isotropic
 Gaussian noise of one of three standard deviations, and each of the three sets also receives 1 % extra
@@ -8,7 +8,6 @@ the meshes passed in (the variant's frame).
 
 from __future__ import annotations
 
-import hashlib
 from collections.abc import Sequence
 
 import numpy as np
@@ -20,17 +19,6 @@ DEFAULT_COUNTS: tuple[int, int, int] = (10_000, 49_000, 50_000)
 #: (min, max) per axis, metres, in the variant's camera frame.
 DEFAULT_BOX: tuple[tuple[float, float], ...] = ((-3.0, 3.0), (-0.9, 1.8), (0.2, 4.0))
 DEFAULT_UNIFORM_FRACTION = 0.01
-
-
-def item_rng(seed: int, *keys: object) -> np.random.Generator:
-    """A Generator determined only by ``seed`` and the item's ``keys`` (e.g. sequence, frame, view).
-
-    Uses SHA-256 of the keys (not Python's salted ``hash``), so the stream is the same in every
-    process and run, whatever the worker count or task order.
-    """
-    digest = hashlib.sha256("\x1f".join(str(key) for key in keys).encode("utf-8")).digest()
-    words = np.frombuffer(digest, dtype=np.uint32).tolist()
-    return np.random.default_rng(np.random.SeedSequence([int(seed) & 0xFFFFFFFF, *words]))
 
 
 def concatenate_meshes(

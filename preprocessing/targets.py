@@ -39,7 +39,7 @@ class ViewGeometry:
 
 @dataclass(frozen=True)
 class QuerySettings:
-    """How query points are drawn (DESIGN.md §6 defaults)."""
+    """How query points are drawn (defaults: the CHORE release's sigmas, counts and box)."""
 
     counts: tuple[int, ...] = DEFAULT_COUNTS
     sigmas: tuple[float, ...] = DEFAULT_SIGMAS

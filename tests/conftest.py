@@ -6,6 +6,7 @@ import torch
 pytest_plugins = [
     "tests.fixtures.behave_tree",
     "tests.fixtures.synth_tree",
+    "tests.fixtures.model_items",
 ]
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from chore_eval.cli.body import main
-from tests.test_body_lbs import random_model_arrays, write_official_pkl
+from tests.fixtures.body_files import random_model_arrays, write_official_pkl
 
 
 def test_info_free_json(capsys):

@@ -18,7 +18,7 @@ from chore_eval.body import (
     load_body_model,
 )
 from chore_eval.body.keypoints import SMPL_LANDMARKS
-from tests.test_body_lbs import random_model_arrays, write_npz, write_official_pkl
+from tests.fixtures.body_files import random_model_arrays, write_npz, write_official_pkl
 
 
 @pytest.fixture(scope="module")

@@ -3,20 +3,12 @@
 
 from __future__ import annotations
 
-import pickle
-import sys
-import types
-from pathlib import Path
-
 import numpy as np
 import pytest
-import scipy.sparse
 import torch
 from scipy.spatial.transform import Rotation
 
 from chore_eval.body import (
-    SMPL_PARENTS,
-    SMPLH_PARENTS,
     evaluation_joints,
     load_body_model,
     quality,
@@ -25,87 +17,7 @@ from chore_eval.body import (
     smplh_to_smpl_pose,
 )
 from chore_eval.body.model import BodyModel
-
-
-def random_model_arrays(
-    rng: np.random.Generator,
-    num_joints: int = 52,
-    num_vertices: int = 120,
-    num_betas: int = 10,
-    posedirs: bool = True,
-) -> dict[str, np.ndarray]:
-    """A random SMPL-family model: skinning weights with 1..4 influences, a sparse convex regressor."""
-    parents = SMPLH_PARENTS if num_joints == 52 else SMPL_PARENTS
-    template = rng.normal(scale=0.3, size=(num_vertices, 3))
-    weights = np.zeros((num_vertices, num_joints))
-    for v in range(num_vertices):
-        ids = rng.choice(num_joints, size=rng.integers(1, 5), replace=False)
-        weights[v, ids] = rng.dirichlet(np.ones(len(ids)))
-    regressor = np.zeros((num_joints, num_vertices))
-    for j in range(num_joints):
-        ids = rng.choice(num_vertices, size=6, replace=False)
-        regressor[j, ids] = rng.dirichlet(np.ones(6))
-    kintree = np.stack([parents, np.arange(num_joints)]).astype(np.int64)
-    kintree[0, 0] = 4294967295  # how the official files mark the root
-    arrays = {
-        "v_template": template,
-        "shapedirs": rng.normal(scale=0.02, size=(num_vertices, 3, num_betas)),
-        "J_regressor": regressor,
-        "weights": weights,
-        "kintree_table": kintree,
-        "f": rng.integers(0, num_vertices, size=(2 * num_vertices, 3)).astype(np.uint32),
-        "bs_style": "lbs",
-        "bs_type": "lrotmin",
-    }
-    if posedirs:
-        arrays["posedirs"] = rng.normal(scale=0.01, size=(num_vertices, 3, 9 * (num_joints - 1)))
-    return arrays
-
-
-def _fake_chumpy() -> tuple[type, dict[str, types.ModuleType]]:
-    chumpy = types.ModuleType("chumpy")
-    chumpy_ch = types.ModuleType("chumpy.ch")
-
-    class Ch:
-        pass
-
-    Ch.__module__ = "chumpy.ch"
-    Ch.__qualname__ = Ch.__name__ = "Ch"
-    chumpy_ch.Ch = Ch
-    chumpy.ch = chumpy_ch
-    return Ch, {"chumpy": chumpy, "chumpy.ch": chumpy_ch}
-
-
-def write_official_pkl(path: Path, arrays: dict[str, np.ndarray], protocol: int = 2) -> Path:
-    """Write ``arrays`` the way the official SMPL/SMPL-H .pkl files hold them: chumpy ``Ch`` objects for
-    v_template, shapedirs and posedirs, a scipy csc J_regressor, python-2-era module names."""
-    ch_class, modules = _fake_chumpy()
-    saved = {name: sys.modules.get(name) for name in modules}
-    sys.modules.update(modules)
-    try:
-        payload = dict(arrays)
-        for key in ("v_template", "shapedirs", "posedirs"):
-            if key in payload:
-                obj = ch_class.__new__(ch_class)
-                obj.__dict__.update({"x": np.asarray(payload[key]), "_dirty_vars": set()})
-                payload[key] = obj
-        payload["J_regressor"] = scipy.sparse.csc_matrix(payload["J_regressor"])
-        data = pickle.dumps(payload, protocol=protocol)
-    finally:
-        for name, module in saved.items():
-            if module is None:
-                sys.modules.pop(name, None)
-            else:
-                sys.modules[name] = module
-    if protocol == 0:  # text opcodes: rename to the module paths files written by numpy 1 / old scipy use
-        data = data.replace(b"numpy._core", b"numpy.core").replace(b"scipy.sparse._csc", b"scipy.sparse.csc")
-    path.write_bytes(data)
-    return path
-
-
-def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> Path:
-    np.savez(path, **{k: np.asarray(v) for k, v in arrays.items()})
-    return path
+from tests.fixtures.body_files import random_model_arrays, write_npz, write_official_pkl
 
 
 def numpy_lbs(

@@ -80,3 +80,21 @@ def test_thread_budget_follows_omp_num_threads(monkeypatch):
     assert thread_budget() == default_workers()
     monkeypatch.delenv("OMP_NUM_THREADS")
     assert thread_budget() == default_workers()
+
+
+def test_keyed_rng_streams():
+    import zlib
+
+    from chore_eval.common.rng import keyed_rng
+
+    # The rule every stream of the toolkit follows (and the committed demo's bytes rest on).
+    expected = np.random.default_rng([3, zlib.crc32(b"seq/t0001.000/k1"), 7])
+    assert keyed_rng(3, "seq/t0001.000/k1", 7).integers(1 << 30, size=4).tolist() == \
+        expected.integers(1 << 30, size=4).tolist()
+    draws = {keys: keyed_rng(0, *keys).random() for keys in [("a",), ("b",), ("a", 1), (1, "a"), (1,)]}
+    assert len(set(draws.values())) == len(draws)  # other keys, other streams
+    assert keyed_rng(0, "a").random() == draws[("a",)]  # same keys, same stream
+    with pytest.raises(ValueError, match="non-negative"):
+        keyed_rng(0, -1)
+    with pytest.raises(TypeError, match="text or non-negative integers"):
+        keyed_rng(0, 1.5)

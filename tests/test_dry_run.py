@@ -7,7 +7,6 @@ import os
 import pickle
 import subprocess
 import sys
-import types
 from pathlib import Path
 
 import cv2
@@ -191,23 +190,27 @@ def test_console_script_exit_status(tmp_path: Path, behave_tree_handwritten: Pat
 
 
 def test_full_run_is_delegated(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import preprocessing.pipeline
+    from chore_eval.common.parallel import ExecutionOptions
+    from chore_eval.model.variants import VARIANTS
+
     seen = {}
-    fake = types.ModuleType("preprocessing.pipeline")
 
-    def run_prep(args):
-        seen.update(vars(args))
-        return 0
+    def prepare_dataset(root, out, config, **options):
+        seen.update(root=root, out=out, config=config, **options)
+        return preprocessing.pipeline.PrepSummary(done=3)
 
-    fake.run_prep = run_prep
-    monkeypatch.setitem(sys.modules, "preprocessing.pipeline", fake)
+    monkeypatch.setattr(preprocessing.pipeline, "prepare_dataset", prepare_dataset)
     argv = [str(tmp_path), "-o", str(tmp_path / "out"), "--variant", "all", "--points", "10,20,30",
             "--kinects", "3,1", "--workers", "2", "--seed", "7", "--z0", "2.5", "--resolution", "256",
             "--overwrite", "--split", "test"]
     assert main(argv) == 0
-    assert seen["variant"] == "all" and seen["points"] == (10, 20, 30) and seen["kinects"] == [1, 3]
-    assert (seen["workers"], seen["seed"], seen["z0"], seen["resolution"]) == (2, 7, 2.5, 256)
+    config = seen["config"]
+    assert config.variants == VARIANTS and config.queries.counts == (10, 20, 30)
+    assert seen["kinects"] == [1, 3]
+    assert seen["execution"] == ExecutionOptions(workers=2)
+    assert (config.seed, config.z0, config.resolution) == (7, 2.5, 256)
     assert seen["overwrite"] and seen["split"] == "test" and seen["out"] == str(tmp_path / "out")
-    assert not seen["dry_run"]
 
 
 def test_fit_mesh_header_is_checked(behave_tree_handwritten: Path) -> None:

@@ -13,7 +13,7 @@ from chore_eval.model.inputs import base_crop_side, prepare_test_view
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.predictor import ChorePredictor
 from chore_eval.model.sampling import crop_grid, virtual_intrinsics
-from tests.test_model_fixture import micro_config
+from tests.fixtures.model_items import micro_config
 
 
 def _points(rng: np.random.Generator, n: int = 200) -> np.ndarray:

@@ -11,7 +11,7 @@ from chore_eval.fitting.fields import CountingFields, OracleFields, predictor_fi
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.predictor import ChorePredictor
-from tests.test_model_fixture import make_item, micro_config
+from tests.fixtures.model_items import make_item, micro_config
 
 
 @pytest.fixture(scope="module")

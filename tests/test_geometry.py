@@ -160,3 +160,15 @@ def test_sampling_with_given_areas_draws_the_same_points():
     a = sample_surface(v, f, 500, np.random.default_rng(3))
     b = sample_surface(v, f, 500, np.random.default_rng(3), areas=face_areas(v, f))
     assert np.array_equal(a[0], b[0]) and np.array_equal(a[1], b[1])
+
+
+def test_mask_boxes_share_one_rule():
+    from chore_eval.geometry.masks import mask_bbox, mask_box
+
+    mask = np.zeros((6, 8))
+    mask[2:4, 1:6] = 1.0
+    mask[5, 7] = 0.4  # not in the mask (≤ 0.5)
+    assert mask_box(mask) == (1, 2, 5, 3) == mask_box(mask > 0.5)
+    assert mask_box((mask > 0.5).astype(np.uint8) * 255) == (1, 2, 5, 3)
+    assert mask_bbox(mask) == (0.5, 1.5, 5.5, 3.5)
+    assert mask_box(np.zeros((3, 3), bool)) is None and mask_bbox(np.zeros((3, 3))) is None

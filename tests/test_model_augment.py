@@ -13,7 +13,7 @@ from chore_eval.geometry.rotations import random_rotations
 from chore_eval.model.augment import mirror_pca_axes, mirror_rotation, mirror_sample, part_flip_permutation
 from chore_eval.model.data import ItemError, ItemSet, find_items
 from chore_eval.model.sampling import crop_grid, sample_features
-from tests.test_model_fixture import micro_config, micro_prep  # noqa: F401
+from tests.fixtures.model_items import micro_config
 
 MIRROR = np.diag([-1.0, 1.0, 1.0])
 
@@ -101,7 +101,7 @@ def test_skewed_intrinsics_are_refused() -> None:
         mirror_sample(sample, "pca")
 
 
-def test_item_set_flips_only_training_draws_with_the_configured_probability(micro_prep) -> None:  # noqa: F811
+def test_item_set_flips_only_training_draws_with_the_configured_probability(micro_prep) -> None:
     paths = find_items(micro_prep, "depth-aware", "train")
     plain = ItemSet(paths, micro_config(horizontal_flip=1.0), seed=5)
     always = ItemSet(paths, micro_config(horizontal_flip=1.0), seed=5, augment=True)
@@ -122,7 +122,7 @@ def test_item_set_flips_only_training_draws_with_the_configured_probability(micr
         micro_config(horizontal_flip=1.5)
 
 
-def test_item_set_names_the_file_when_a_flip_is_impossible(micro_prep, monkeypatch) -> None:  # noqa: F811
+def test_item_set_names_the_file_when_a_flip_is_impossible(micro_prep, monkeypatch) -> None:
     paths = find_items(micro_prep, "depth-aware", "train")
     items = ItemSet(paths, micro_config(horizontal_flip=1.0), seed=0, augment=True)
     item = dict(items._item(0))

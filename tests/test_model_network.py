@@ -16,7 +16,7 @@ from chore_eval.model.decoders import HEAD_SIZES
 from chore_eval.model.losses import Targets, chore_loss, clamped_l1, masked_mse, part_cross_entropy
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.sampling import crop_grid, project_points, sample_features
-from tests.test_model_fixture import micro_config, micro_prep, write_prep_root  # noqa: F401
+from tests.fixtures.model_items import micro_config, write_prep_root
 
 
 def test_paper_config_matches_design() -> None:
@@ -192,7 +192,7 @@ def test_bfloat16_autocast_keeps_metre_layers_in_float32() -> None:
         micro_config(precision="float8")
 
 
-def test_item_draws_follow_sigma_fractions_and_are_deterministic(micro_prep) -> None:  # noqa: F811
+def test_item_draws_follow_sigma_fractions_and_are_deterministic(micro_prep) -> None:
     paths = find_items(micro_prep, "depth-aware", "train")
     assert len(paths) == 6 and len(find_items(micro_prep, "depth-aware", "test")) == 2
     assert find_items(micro_prep, "weak-perspective", "train") == []

@@ -15,7 +15,7 @@ from chore_eval.model.inputs import InputError, crop_side_at_test_time, prepare_
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.predictor import ChorePredictor, PointFields
 from chore_eval.model.reconstruction import neural_reconstruction, project_to_zero_level, surface_points
-from tests.test_model_fixture import make_item, micro_config  # noqa: F401
+from tests.fixtures.model_items import make_item, micro_config
 
 
 @pytest.fixture(scope="module")
@@ -177,7 +177,7 @@ def test_neural_reconstruction_with_exact_fields() -> None:
 
 
 def test_icp_similarity_recovers_a_known_transform() -> None:
-    from chore_eval.model.heldout import icp_similarity
+    from chore_eval.geometry.procrustes import icp_similarity
 
     rng = np.random.default_rng(7)
     target = rng.uniform(-0.5, 0.5, size=(800, 3)) * [1.0, 2.0, 0.5]

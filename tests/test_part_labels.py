@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import pickle
-from argparse import Namespace
 
 import numpy as np
 import pytest
@@ -13,8 +12,8 @@ from chore_eval.body import PartLabelsError, load_body_model, read_part_labels, 
 from chore_eval.body.skeleton import PART_NAMES
 from chore_eval.cli.eval import main as eval_main
 from preprocessing import prepare
-from preprocessing.pipeline import config_from_args
-from tests.test_body_lbs import random_model_arrays, write_npz
+from preprocessing.cli import build_parser, prep_config
+from tests.fixtures.body_files import random_model_arrays, write_npz
 
 
 def _part_file(path, labels, order=None, protocol=2):
@@ -78,12 +77,12 @@ def test_chore_prep_option_reaches_the_body_model_and_the_resume_check(tmp_path,
     labelled = shared_body_model_for_mesh(6890, "male", None, str(path))
     np.testing.assert_array_equal(labelled.part_labels, labels)
     assert not np.array_equal(shared_body_model_for_mesh(6890, "male").part_labels, labels)
-    config = config_from_args(Namespace(part_labels=str(path)))
+    config = prep_config(build_parser().parse_args([str(tmp_path), "--part-labels", str(path)]))
     assert config.part_labels == str(path.resolve())
     assert config.content_settings()["part_labels"].startswith("sha256:")
     assert prepare.PrepConfig().content_settings()["part_labels"] is None
     with pytest.raises(ValueError, match="no such file"):
-        config_from_args(Namespace(part_labels=str(tmp_path / "none.pkl")))
+        prep_config(build_parser().parse_args([str(tmp_path), "--part-labels", str(tmp_path / "none.pkl")]))
 
 
 def test_chore_eval_run_refuses_a_file_that_does_not_fit_before_any_view(tmp_path, capsys) -> None:

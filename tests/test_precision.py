@@ -16,7 +16,7 @@ from chore_eval.model.data import network_tensor
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.precision import choose_precision, precision_autocast
 from chore_eval.model.predictor import ChorePredictor
-from tests.test_model_fixture import make_item, micro_config, micro_prep  # noqa: F401
+from tests.fixtures.model_items import make_item, micro_config
 
 AMX = frozenset({"avx2", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16"})
 AVX2 = frozenset({"sse4_2", "avx", "avx2", "fma"})
@@ -92,7 +92,7 @@ def test_tiny_trains_in_auto_and_paper_in_float32() -> None:
 
 @pytest.mark.parametrize(("flags", "expected"), [(["amx_bf16"], "bfloat16"), ([], "float32")])
 def test_chore_train_records_the_choice_and_its_reason(
-    micro_prep, tmp_path, capsys, monkeypatch, flags, expected  # noqa: F811
+    micro_prep, tmp_path, capsys, monkeypatch, flags, expected
 ) -> None:
     monkeypatch.setattr(precision_module, "native_cpu_bfloat16", lambda flags_=None: flags)
     cfg_path = tmp_path / "micro.json"

@@ -7,6 +7,7 @@ import pytest
 import trimesh
 from trimesh.triangles import closest_point
 
+from chore_eval.common.rng import keyed_rng
 from chore_eval.geometry.camera import kinect_color_intrinsics, project
 from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.rotations import axis_angle_to_matrix
@@ -32,7 +33,7 @@ from chore_eval.model.variants import (
     variant_transform,
 )
 from preprocessing.labels import nearest_vertex_labels, unsigned_distances
-from preprocessing.queries import item_rng, sample_query_points, uniform_count
+from preprocessing.queries import sample_query_points, uniform_count
 from preprocessing.targets import QuerySettings, ViewGeometry, parse_counts, variant_targets
 
 
@@ -128,13 +129,13 @@ def test_query_noise_has_the_stated_sigmas_and_box_points():
 def test_query_points_are_seeded_per_item_and_follow_the_transform():
     g = _scene()
     v, f = g.human_vertices, g.human_faces
-    a, _ = sample_query_points(v, f, item_rng(7, "seq", "t0001.000", 1), (300, 300, 300))
-    b, _ = sample_query_points(v, f, item_rng(7, "seq", "t0001.000", 1), (300, 300, 300))
-    c, _ = sample_query_points(v, f, item_rng(7, "seq", "t0001.000", 2), (300, 300, 300))
+    a, _ = sample_query_points(v, f, keyed_rng(7, "seq", "t0001.000", 1), (300, 300, 300))
+    b, _ = sample_query_points(v, f, keyed_rng(7, "seq", "t0001.000", 1), (300, 300, 300))
+    c, _ = sample_query_points(v, f, keyed_rng(7, "seq", "t0001.000", 2), (300, 300, 300))
     np.testing.assert_array_equal(a, b)
     assert not np.allclose(a, c)
     shift = np.array([0.0, 0.0, -0.9])
-    d, sets = sample_query_points(v, f, item_rng(7, "seq", "t0001.000", 1), (300, 300, 300), shift=shift)
+    d, sets = sample_query_points(v, f, keyed_rng(7, "seq", "t0001.000", 1), (300, 300, 300), shift=shift)
     uniform = np.zeros(len(a), bool)
     for k in range(3):
         uniform[np.flatnonzero(sets == k)[300:]] = True
@@ -189,7 +190,7 @@ def test_pca_axes_are_orthonormal_and_transform_invariant():
 def test_variant_targets_shapes_and_consistency():
     g = _scene()
     settings = QuerySettings(counts=(200, 300, 400))
-    out = {v: variant_targets(g, v, item_rng(0, "s", "f", 1), queries=settings) for v in VARIANTS}
+    out = {v: variant_targets(g, v, keyed_rng(0, "s", "f", 1), queries=settings) for v in VARIANTS}
     for v, t in out.items():
         n = 900 + 2 + 3 + 4
         assert t["points"].shape == (n, 3) and t["points"].dtype == np.float32

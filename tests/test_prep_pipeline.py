@@ -23,6 +23,7 @@ from trimesh.triangles import closest_point
 from chore_eval.behave import pose_object
 from chore_eval.behave import writer as bw
 from chore_eval.body import PosedBody
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.geometry.camera import invert_rigid, kinect_color_intrinsics, project, transform_points
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.model.items import ITEM_KEYS, item_path, iter_items, list_items, load_item
@@ -36,6 +37,7 @@ SIZE = (256, 192)
 K = kinect_color_intrinsics(SIZE[0] / 2048)
 CENTER = np.array([0.0, 0.0, 2.6])
 SEQ_TRAIN, SEQ_TEST = "Date01_Sub01_boxsmall", "Date03_Sub06_boxsmall"
+SERIAL = ExecutionOptions(workers=1)  # in this process: quick and deterministic
 CONFIG = PrepConfig(queries=QuerySettings(counts=(300, 600, 600)), resolution=64, seed=3)
 
 
@@ -168,7 +170,7 @@ def _brute_udf(points: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> n
 
 def test_prepare_all_variants_statuses_and_invariants(prep_tree, tmp_path, stand_in_body):
     out = tmp_path / "prep"
-    summary = prepare_dataset(prep_tree, out, CONFIG, workers=1, progress=False)
+    summary = prepare_dataset(prep_tree, out, CONFIG, execution=SERIAL, progress=False)
     rows = _rows(out)
     assert (out / "manifest.csv").read_text().splitlines()[0] == ",".join(MANIFEST_COLUMNS)
     # Inventory skips: the corrupt pickle skips the frame (no kinect), the missing image one view.
@@ -240,7 +242,7 @@ def test_prepare_all_variants_statuses_and_invariants(prep_tree, tmp_path, stand
 def test_resume_after_a_killed_run_and_overwrite(prep_tree, tmp_path, stand_in_body):
     out = tmp_path / "prep"
     config = PrepConfig(variants=(DEPTH_AWARE,), queries=QuerySettings(counts=(100, 200, 200)), resolution=32)
-    prepare_dataset(prep_tree, out, config, split="train", workers=1, progress=False)
+    prepare_dataset(prep_tree, out, config, split="train", execution=SERIAL, progress=False)
     files = sorted((out / DEPTH_AWARE).glob("*/*/k*.npz"))
     assert len(files) == 3
     before = {f: (f.stat().st_mtime_ns, f.read_bytes()) for f in files}
@@ -251,7 +253,7 @@ def test_resume_after_a_killed_run_and_overwrite(prep_tree, tmp_path, stand_in_b
     stray = kept.parent / ".tmp-k9.npz.x1y2.npz"
     stray.write_bytes(b"partial")
     os.utime(kept, ns=(1_000_000_000, 1_000_000_000))
-    summary = prepare_dataset(prep_tree, out, config, split="all", workers=1, progress=False)
+    summary = prepare_dataset(prep_tree, out, config, split="all", execution=SERIAL, progress=False)
     assert kept.stat().st_mtime_ns == 1_000_000_000  # valid file untouched
     assert corrupt.read_bytes() == before[corrupt][1] and missing.read_bytes() == before[missing][1]
     assert not stray.exists()
@@ -264,14 +266,14 @@ def test_resume_after_a_killed_run_and_overwrite(prep_tree, tmp_path, stand_in_b
     # Other settings cannot silently mix with the existing items.
     with pytest.raises(PrepInputError, match="z0"):
         prepare_dataset(
-            prep_tree, out, PrepConfig(variants=(DEPTH_AWARE,), z0=2.0), workers=1, progress=False
+            prep_tree, out, PrepConfig(variants=(DEPTH_AWARE,), z0=2.0), execution=SERIAL, progress=False
         )
-    summary = prepare_dataset(prep_tree, out, config, workers=1, overwrite=True, progress=False)
+    summary = prepare_dataset(prep_tree, out, config, execution=SERIAL, overwrite=True, progress=False)
     assert summary.kept == 0 and kept.stat().st_mtime_ns != 1_000_000_000
     assert kept.read_bytes() == before[kept][1]  # same seed, same bytes
     # An item that has become unusable since: its old file goes, so files and manifest agree.
     (prep_tree / "sequences" / SEQ_TRAIN / "t0001.000" / "k1.person_mask.jpg").unlink()
-    prepare_dataset(prep_tree, out, config, workers=1, progress=False)
+    prepare_dataset(prep_tree, out, config, execution=SERIAL, progress=False)
     assert not item_path(out, DEPTH_AWARE, SEQ_TRAIN, "t0001.000", 1).exists()
     done = {
         (r["sequence"], r["frame"], int(r["kinect"])) for r in _rows(out).values() if r["status"] == "done"
@@ -282,12 +284,12 @@ def test_resume_after_a_killed_run_and_overwrite(prep_tree, tmp_path, stand_in_b
 def test_items_of_an_older_format_are_recomputed_on_resume(prep_tree, tmp_path, stand_in_body):
     out = tmp_path / "prep"
     config = PrepConfig(variants=(DEPTH_AWARE,), queries=QuerySettings(counts=(100, 200, 200)), resolution=32)
-    prepare_dataset(prep_tree, out, config, split="train", workers=1, progress=False)
+    prepare_dataset(prep_tree, out, config, split="train", execution=SERIAL, progress=False)
     old, current = sorted((out / DEPTH_AWARE).glob("*/*/k*.npz"))[:2]
     expected = old.read_bytes()
     with np.load(old) as data:  # format 1 had no format_version key
         np.savez(old, **{key: data[key] for key in data.files if key != "format_version"})
-    summary = prepare_dataset(prep_tree, out, config, split="train", workers=1, progress=False)
+    summary = prepare_dataset(prep_tree, out, config, split="train", execution=SERIAL, progress=False)
     assert old.read_bytes() == expected
     assert summary.recomputed == 1 and summary.kept == 2
     rows = _rows(out)
@@ -302,8 +304,8 @@ def test_items_of_an_older_format_are_recomputed_on_resume(prep_tree, tmp_path, 
 def test_two_workers_write_the_same_items(prep_tree, tmp_path, stand_in_body):
     config = PrepConfig(variants=(DEPTH_AWARE,), queries=QuerySettings(counts=(100, 200, 200)), resolution=32)
     one, two = tmp_path / "one", tmp_path / "two"
-    prepare_dataset(prep_tree, one, config, workers=1, progress=False)
-    prepare_dataset(prep_tree, two, config, workers=2, progress=False)
+    prepare_dataset(prep_tree, one, config, execution=SERIAL, progress=False)
+    prepare_dataset(prep_tree, two, config, execution=ExecutionOptions(workers=2), progress=False)
     files = sorted(p.relative_to(one) for p in one.glob(f"{DEPTH_AWARE}/*/*/k*.npz"))
     assert len(files) == 5
     for rel in files:
@@ -394,7 +396,7 @@ def test_real_free_body_model_item(tmp_path):
     [(person_v, joints)] = write_free_model_tree(root)
     out = tmp_path / "prep"
     config = PrepConfig(variants=(DEPTH_AWARE,), queries=QuerySettings(counts=(200, 400, 400)), resolution=32)
-    summary = prepare_dataset(root, out, config, workers=1, progress=False)
+    summary = prepare_dataset(root, out, config, execution=SERIAL, progress=False)
     assert summary.done == 1, read_manifest(out / "manifest.csv")
     item = load_item(item_path(out, DEPTH_AWARE, SEQ_TRAIN, "t0001.000", 1))
     mid_hip = (joints[1] + joints[2]) / 2  # Kinect 1 is the world frame
@@ -443,7 +445,7 @@ def test_resume_after_killing_a_real_run(tmp_path):
     config = PrepConfig(
         variants=(DEPTH_AWARE,), queries=QuerySettings(counts=(3000, 6000, 6000)), resolution=32
     )
-    summary = prepare_dataset(root, out, config, workers=1, progress=False)
+    summary = prepare_dataset(root, out, config, execution=SERIAL, progress=False)
     assert summary.done == frames and summary.kept == len(finished) and summary.failed == 0
     assert {p: p.stat().st_mtime_ns for p in finished} == finished
     rows = _rows(out)  # asserts no duplicate rows
@@ -463,7 +465,7 @@ def test_synthetic_tree_end_to_end(synth_root, tmp_path):
     config = PrepConfig(
         variants=(DEPTH_AWARE,), queries=QuerySettings(counts=(500, 1000, 2000)), resolution=128
     )
-    summary = prepare_dataset(synth_root, out, config, workers=2, progress=False)
+    summary = prepare_dataset(synth_root, out, config, execution=ExecutionOptions(workers=2), progress=False)
     inventory = build_inventory(synth_root)
     rows = _rows(out)
     assert summary.failed == 0, [r["reason"] for r in rows.values() if r["status"] == "failed"]

@@ -14,7 +14,7 @@ from chore_eval.model.heldout import rotation_init_errors
 from chore_eval.model.items import item_path, write_item
 from chore_eval.model.network import ChoreNet
 from tests.fixtures.behave_tree import write_small_behave_tree
-from tests.test_model_fixture import make_item, micro_config, micro_prep  # noqa: F401
+from tests.fixtures.model_items import make_item, micro_config
 
 BOX, MONITOR = "Date01_Sub01_boxsmall", "Date03_Sub06_monitor"
 HALF_TURN_Y = axis_angle_to_matrix(np.array([0.0, np.pi, 0.0]))
@@ -44,7 +44,7 @@ def test_errors_per_category_modulo_symmetries(tmp_path) -> None:
     assert result["views"] == 6
 
 
-def test_mean_rotation_fields_average_the_near_object_points(micro_prep) -> None:  # noqa: F811
+def test_mean_rotation_fields_average_the_near_object_points(micro_prep) -> None:
     from chore_eval.model.data import find_items
 
     config = micro_config()

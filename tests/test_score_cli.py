@@ -12,7 +12,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from chore_eval.behave import BehaveRoot, read_mesh, read_object_fit
+from chore_eval.behave import BehaveRoot
 from chore_eval.behave.predictions import (
     ObjectPrediction,
     PersonPrediction,
@@ -21,9 +21,7 @@ from chore_eval.behave.predictions import (
 )
 from chore_eval.cli.eval import main
 from chore_eval.geometry.rotations import axis_angle_to_matrix
-from tests.fixtures.behave_tree import write_small_behave_tree
-
-BOX, MONITOR = "Date01_Sub01_boxsmall", "Date03_Sub06_monitor"
+from tests.fixtures.behave_tree import BOX, MONITOR, frame_names, gt_in_view, write_small_behave_tree
 
 
 @pytest.fixture(scope="module")
@@ -31,36 +29,19 @@ def tree(tmp_path_factory):
     return write_small_behave_tree(tmp_path_factory.mktemp("gt") / "behave")
 
 
-def _gt_in_view(root, seq_name, frame_name, kinect=1):
-    r = BehaveRoot(root)
-    seq = r.sequence(seq_name)
-    frame = seq.frame(frame_name)
-    calib = r.calibration(seq, kinect)
-    body_v, body_f = read_mesh(frame.person_fit_paths()[1])
-    obj_v, obj_f = read_mesh(frame.object_fit_paths()[1])
-    fit = read_object_fit(frame.object_fit_paths()[0])
-    R_wl, t_wl = calib.world_to_local
-    return {"body": (calib.world_to_camera(body_v), body_f), "obj": (calib.world_to_camera(obj_v), obj_f),
-            "R": R_wl @ axis_angle_to_matrix(fit["angle"]), "t": R_wl @ fit["trans"] + t_wl}
-
-
-def _frames(root, seq):
-    return [f.name for f in BehaveRoot(root).sequence(seq).frames()]
-
-
 @pytest.fixture(scope="module")
 def predictions(tree, tmp_path_factory):
     """Six Kinect-1 predictions, one per situation."""
     pred = tmp_path_factory.mktemp("pred")
-    box_frames, mon_frames = _frames(tree, BOX), _frames(tree, MONITOR)
+    box_frames, mon_frames = frame_names(tree, BOX), frame_names(tree, MONITOR)
     params = {"pose": np.zeros(156), "betas": np.zeros(10), "trans": np.zeros(3)}
     # 1. perfect copy; the object as parameters only (the scorer poses the template)
-    gt = _gt_in_view(tree, BOX, box_frames[0])
+    gt = gt_in_view(tree, BOX, box_frames[0])
     write_prediction(pred, BOX, box_frames[0], 1,
                      person=PersonPrediction(**params, vertices=gt["body"][0], faces=gt["body"][1]),
                      obj=ObjectPrediction(rotation=gt["R"], translation=gt["t"]))
     # 2. a similarity copy (scale 1.25, rotated, shifted) of body and object, object 5 cm off in the camera
-    gt = _gt_in_view(tree, BOX, box_frames[1])
+    gt = gt_in_view(tree, BOX, box_frames[1])
     S = axis_angle_to_matrix(np.array([0.0, 0.4, 0.1]))
 
     def sim(x):
@@ -75,7 +56,7 @@ def predictions(tree, tmp_path_factory):
     path.parent.mkdir(parents=True)
     path.write_bytes(b"\x80\x04garbage")
     # 4. human only
-    gt = _gt_in_view(tree, MONITOR, mon_frames[0])
+    gt = gt_in_view(tree, MONITOR, mon_frames[0])
     body = PersonPrediction(vertices=gt["body"][0], faces=gt["body"][1])
     write_prediction(pred, MONITOR, mon_frames[0], 1, person=body)
     # 5. an object mesh with the wrong topology
@@ -100,7 +81,7 @@ def _row(df, seq, frame):
 
 def test_every_frame_has_a_row_with_its_status(tree, scored):
     df = pd.read_csv(scored / "frames.csv")
-    box, mon = _frames(tree, BOX), _frames(tree, MONITOR)
+    box, mon = frame_names(tree, BOX), frame_names(tree, MONITOR)
     assert len(df) == 6
     assert _row(df, BOX, box[0])["status"] == "scored"
     assert _row(df, BOX, box[1])["status"] == "scored"
@@ -120,7 +101,7 @@ def test_every_frame_has_a_row_with_its_status(tree, scored):
 
 def test_hand_computed_metrics(tree, scored):
     df = pd.read_csv(scored / "frames.csv")
-    box, mon = _frames(tree, BOX), _frames(tree, MONITOR)
+    box, mon = frame_names(tree, BOX), frame_names(tree, MONITOR)
     perfect = _row(df, BOX, box[0])
     assert perfect["v2v_human"] < 1e-6
     assert perfect["mssd"] < 1e-6 and perfect["mspd"] < 1e-4 and perfect["rotation_error"] < 1e-4
@@ -249,8 +230,8 @@ def test_rhobin_results_pkl(tree, tmp_path):
     import pickle
 
     results = {}
-    for frame in _frames(tree, MONITOR):
-        gt = _gt_in_view(tree, MONITOR, frame)
+    for frame in frame_names(tree, MONITOR):
+        gt = gt_in_view(tree, MONITOR, frame)
         results[f"{MONITOR}/{frame}/k1"] = {"vertices": gt["body"][0].astype(np.float16),
                                             "obj_rot": gt["R"], "obj_trans": gt["t"]}
     (tmp_path / "sub").mkdir()
@@ -272,8 +253,8 @@ def test_symmetries_and_categories(tree, tmp_path):
 
     flip = axis_angle_to_matrix(np.array([0.0, 0.0, np.pi]))  # the box template is symmetric under it
     results = {}
-    for frame in _frames(tree, MONITOR):
-        gt = _gt_in_view(tree, MONITOR, frame)
+    for frame in frame_names(tree, MONITOR):
+        gt = gt_in_view(tree, MONITOR, frame)
         results[f"{MONITOR}/{frame}/k1"] = {"vertices": gt["body"][0], "obj_rot": gt["R"] @ flip,
                                             "obj_trans": gt["t"]}
     (tmp_path / "results.pkl").write_bytes(pickle.dumps(results))
@@ -297,8 +278,8 @@ def test_object_scale_follows_each_format(tree, tmp_path):
     template = BehaveRoot(tree).template("monitor")
     expected_mssd = (s - 1) * np.linalg.norm(template.vertices - template.center, axis=1).max()
     results, layout = {}, tmp_path / "layout"
-    for frame in _frames(tree, MONITOR):
-        gt = _gt_in_view(tree, MONITOR, frame)
+    for frame in frame_names(tree, MONITOR):
+        gt = gt_in_view(tree, MONITOR, frame)
         results[f"{MONITOR}/{frame}/k1"] = {"vertices": gt["body"][0], "obj_rot": gt["R"],
                                             "obj_trans": gt["t"] / s, "obj_scale": s}
         write_prediction(layout, MONITOR, frame, 1,

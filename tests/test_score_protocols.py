@@ -15,8 +15,7 @@ import trimesh
 from chore_eval.cli.eval import main
 from chore_eval.metrics import Reconstruction, get_protocol, score_reconstruction
 from chore_eval.reports.report import HUMAN_CAPTION
-from tests.fixtures.behave_tree import write_small_behave_tree
-from tests.test_score_cli import MONITOR, _frames, _gt_in_view
+from tests.fixtures.behave_tree import MONITOR, frame_names, gt_in_view, write_small_behave_tree
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +49,7 @@ def test_human_metrics_are_aligned_on_the_body_alone() -> None:
 def _results(tree, frames, object_too=True):
     results = {}
     for frame in frames:
-        gt = _gt_in_view(tree, MONITOR, frame)
+        gt = gt_in_view(tree, MONITOR, frame)
         entry = {"vertices": gt["body"][0]}
         if object_too:
             entry.update(obj_rot=gt["R"], obj_trans=gt["t"] + [0.0, 0.2, 0.0])
@@ -68,7 +67,7 @@ def _score(tree, tmp_path, results, name, *extra):
 
 
 def test_report_human_table_is_body_aligned_for_every_method(tree, tmp_path) -> None:
-    out, df = _score(tree, tmp_path, _results(tree, _frames(tree, MONITOR)), "offset")
+    out, df = _score(tree, tmp_path, _results(tree, frame_names(tree, MONITOR)), "offset")
     assert (df["status"] == "scored").all() and (df["alignment"] == "body+object").all()
     assert (df["v2v_human"] < 1e-6).all()  # the body is exact; only the object is 20 cm off
     md = (out / "report.md").read_text()
@@ -81,7 +80,7 @@ def test_report_human_table_is_body_aligned_for_every_method(tree, tmp_path) -> 
 def test_frames_without_a_full_object_mask_are_dropped_and_listed(tree, tmp_path) -> None:
     gt = tmp_path / "behave"
     shutil.copytree(tree, gt)
-    frames = _frames(gt, MONITOR)
+    frames = frame_names(gt, MONITOR)
     (gt / "sequences" / MONITOR / frames[1] / "k1.obj_rend_full.jpg").unlink()
     results = _results(gt, frames)
     out, df = _score(gt, tmp_path, results, "dropped")
@@ -97,7 +96,7 @@ def test_frames_without_a_full_object_mask_are_dropped_and_listed(tree, tmp_path
 
 
 def test_rhobin_human_track_scores_every_frame_and_checks_coverage(tree, tmp_path) -> None:
-    frames = _frames(tree, MONITOR)
+    frames = frame_names(tree, MONITOR)
     # Visibility threshold above 1: every frame leaves the joint track, none the human track.
     out, df = _score(tree, tmp_path, _results(tree, frames), "track", "--protocol", "rhobin",
                      "--min-visibility", "1.01")

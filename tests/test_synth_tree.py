@@ -28,6 +28,7 @@ from chore_eval.behave import (
 )
 from chore_eval.body import load_body_model
 from chore_eval.cli.synth import main as synth_main
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.geometry.camera import project
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.procrustes import similarity_transform
@@ -195,7 +196,8 @@ def _hashes(root: Path) -> dict[str, str]:
 
 
 def test_same_seed_same_bytes(tmp_path):
-    config = dict(sequences=1, frames=1, categories=("boxtiny",), image_scale=0.06, seed=7, workers=1)
+    config = dict(sequences=1, frames=1, categories=("boxtiny",), image_scale=0.06, seed=7,
+                  execution=ExecutionOptions(workers=1))
     generate(SynthConfig(out_root=tmp_path / "a", **config), progress=False)
     generate(SynthConfig(out_root=tmp_path / "b", **config), progress=False)
     a, b = _hashes(tmp_path / "a"), _hashes(tmp_path / "b")

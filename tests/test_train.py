@@ -13,7 +13,7 @@ from chore_eval.cli.train import main as train_main
 from chore_eval.model.checkpoint import list_checkpoints, load_checkpoint, model_from_checkpoint
 from chore_eval.model.losses import LOSS_TERMS
 from chore_eval.model.train import TrainOptions, lr_factor, split_items, train
-from tests.test_model_fixture import micro_config, micro_prep, write_prep_root  # noqa: F401
+from tests.fixtures.model_items import micro_config, write_prep_root
 
 
 def _options(prep: Path, run: Path, **kw: object) -> TrainOptions:
@@ -23,7 +23,7 @@ def _options(prep: Path, run: Path, **kw: object) -> TrainOptions:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("precision", ["float32", "bfloat16"])
-def test_a_few_steps_lower_the_loss(micro_prep, tmp_path, precision) -> None:  # noqa: F811
+def test_a_few_steps_lower_the_loss(micro_prep, tmp_path, precision) -> None:
     cfg = micro_config(log_every=100, val_every=100, checkpoint_every=100, lr=3e-3, precision=precision)
     result = train(_options(micro_prep, tmp_path / "run", config=cfg, steps=30))
     weights = load_checkpoint(result.checkpoint)["model"]
@@ -40,7 +40,7 @@ def test_a_few_steps_lower_the_loss(micro_prep, tmp_path, precision) -> None:  #
     assert len(val) == 1 and val["udf_l1_human"].iloc[0] > 0
 
 
-def test_resume_matches_an_uninterrupted_run_step_for_step(micro_prep, tmp_path) -> None:  # noqa: F811
+def test_resume_matches_an_uninterrupted_run_step_for_step(micro_prep, tmp_path) -> None:
     cfg = micro_config(log_every=100, val_every=3, checkpoint_every=2)
     train(_options(micro_prep, tmp_path / "full", config=cfg, steps=6))
     # A run "killed" after step 3: its newest checkpoint is step 2, its log already has step 3.
@@ -60,7 +60,7 @@ def test_resume_matches_an_uninterrupted_run_step_for_step(micro_prep, tmp_path)
     assert all(torch.equal(a["model"][k], b["model"][k]) for k in a["model"])
 
 
-def test_run_folder_and_checkpoint_contents(micro_prep, tmp_path) -> None:  # noqa: F811
+def test_run_folder_and_checkpoint_contents(micro_prep, tmp_path) -> None:
     cfg = micro_config(log_every=2, val_every=2, checkpoint_every=2)
     run = tmp_path / "run"
     result = train(_options(micro_prep, run, config=cfg, steps=4, keep_checkpoints=1))
@@ -91,7 +91,7 @@ def test_lr_schedule_and_validation_fallback(tmp_path) -> None:
     assert len(train_items) == 11 and len(val_items) == 1 and "10th" in source
 
 
-def test_cli_errors_exit_2(micro_prep, tmp_path, capsys) -> None:  # noqa: F811
+def test_cli_errors_exit_2(micro_prep, tmp_path, capsys) -> None:
     assert train_main([str(tmp_path / "missing"), "-o", str(tmp_path / "r")]) == 2
     assert "no such folder" in capsys.readouterr().err
     empty = tmp_path / "empty"
@@ -104,7 +104,7 @@ def test_cli_errors_exit_2(micro_prep, tmp_path, capsys) -> None:  # noqa: F811
     assert "no checkpoint" in capsys.readouterr().err
 
 
-def test_cli_trains_from_a_json_config(micro_prep, tmp_path, capsys) -> None:  # noqa: F811
+def test_cli_trains_from_a_json_config(micro_prep, tmp_path, capsys) -> None:
     cfg_path = tmp_path / "micro.json"
     cfg_path.write_text(json.dumps(micro_config(log_every=100, val_every=100).to_dict()))
     run = tmp_path / "run"

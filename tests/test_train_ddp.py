@@ -12,13 +12,13 @@ import pandas as pd
 import pytest
 
 from chore_eval.model.checkpoint import list_checkpoints, load_checkpoint
-from tests.test_model_fixture import micro_config, micro_prep  # noqa: F401
+from tests.fixtures.model_items import micro_config
 
 REPO = Path(__file__).resolve().parents[1]
 
 
 @pytest.mark.slow
-def test_two_process_torchrun(micro_prep, tmp_path) -> None:  # noqa: F811
+def test_two_process_torchrun(micro_prep, tmp_path) -> None:
     cfg_path = tmp_path / "micro.json"
     cfg_path.write_text(json.dumps(micro_config(log_every=100, val_every=100, checkpoint_every=2).to_dict()))
     run = tmp_path / "run"

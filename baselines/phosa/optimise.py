@@ -24,8 +24,9 @@ from baselines.phosa.losses import (
     part_interaction_loss,
 )
 from chore_eval.fitting.losses import collision_loss
-from chore_eval.fitting.silhouette import RenderBox, mask_bbox, render_depth, render_silhouette
+from chore_eval.fitting.silhouette import RenderBox, render_depth, render_silhouette
 from chore_eval.geometry.distances import MeshQuery
+from chore_eval.geometry.masks import mask_bbox
 
 MAX_PART_POINTS = 400
 

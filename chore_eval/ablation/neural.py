@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from chore_eval.behave.predictions import PredictionMissingError, prediction_paths
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.metrics import protocol_alignment, score_point_clouds
 from chore_eval.metrics.reconstruction import FRAME_METRICS, Reconstruction
 from chore_eval.reports.scoring import FrameTask, GroundTruth, ScoreConfig, score_dataset
@@ -61,6 +62,8 @@ def neural_scorer(recon: Reconstruction, gt: GroundTruth, protocol, rng: np.rand
     return out
 
 
-def score_neural_reconstruction(config: ScoreConfig, workers: int | None = None) -> list[dict[str, Any]]:
+def score_neural_reconstruction(
+    config: ScoreConfig, execution: ExecutionOptions = ExecutionOptions()  # noqa: B008 (frozen dataclass)
+) -> list[dict[str, Any]]:
     """Rows of every selected frame for row a; ``config.pred_root`` is row g's prediction folder."""
-    return score_dataset(config, workers=workers, scorer=neural_scorer)
+    return score_dataset(config, execution=execution, scorer=neural_scorer)

@@ -45,7 +45,7 @@ import pandas as pd
 from chore_eval.ablation import checkpoints as ckpt
 from chore_eval.ablation.rows import BASELINES, ROWS, BaselineSpec, RowSpec
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
-from chore_eval.common.parallel import default_workers
+from chore_eval.common.parallel import ExecutionOptions, default_workers
 from chore_eval.common.provenance import write_provenance
 from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
 from chore_eval.reports.paper import ABLATION_BY_KEY
@@ -407,7 +407,7 @@ class AblationRun:
             config = ScoreConfig(gt_root=str(self.root), pred_root=str(g_pred), method=row.folder,
                                  protocol=protocol.name, split=o.split, kinect=o.kinect,
                                  min_visibility=o.min_visibility, joints=False, contacts=False, seed=o.seed)
-            rows = score_neural_reconstruction(config, workers=o.workers)
+            rows = score_neural_reconstruction(config, execution=ExecutionOptions(workers=o.workers))
             if not rows:
                 raise StageFailed("no frames selected")
             run = write_score_dir(out, rows, config.to_json(), protocol.unit, self.root.name)

@@ -23,6 +23,7 @@ from chore_eval.behave.templates import ObjectTemplate, load_template
 __all__ = [
     "BehaveRoot", "SequenceInfo", "FrameRef", "VIEW_KINDS", "view_file_candidates", "pick_view_file",
     "parse_frame_time", "gender_from_subject", "DEFAULT_KINECTS", "PERSON_FIT_DIR", "OBJECT_FIT_DIR",
+    "shared_root",
 ]
 
 DEFAULT_KINECTS = (0, 1, 2)  # what BEHAVE means when info.json has no "kinects"
@@ -280,3 +281,10 @@ class BehaveRoot:
             self._calibrations[key] = load_calibration(*key)
         return self._calibrations[key]
 
+
+
+@functools.lru_cache(maxsize=8)
+def shared_root(path: str) -> BehaveRoot:
+    """The :class:`BehaveRoot` at ``path``, opened once per process (its sequence list, calibrations and
+    templates are cached on it): what workers that read many frames of the same roots use."""
+    return BehaveRoot(path)

@@ -22,7 +22,8 @@ from typing import Any
 import numpy as np
 import scipy.sparse
 
-__all__ = ["UnsafePickleError", "PickleReadError", "ChumpyStandIn", "load_pickle", "loads_pickle"]
+__all__ = ["UnsafePickleError", "PickleReadError", "ChumpyStandIn", "load_pickle", "load_pickle_dict",
+           "loads_pickle"]
 
 
 class UnsafePickleError(ValueError):
@@ -131,3 +132,16 @@ def load_pickle(path: str | Path) -> Any:
     except OSError as exc:
         raise PickleReadError(f"{path}: cannot read ({exc.strerror})") from None
     return loads_pickle(data, str(path))
+
+
+def load_pickle_dict(path: str | Path, error: type[Exception] = PickleReadError,
+                     what: str = "values") -> dict:
+    """:func:`load_pickle` of a file that must hold a dict (of ``what``, for the message); a refused or
+    unreadable file, or an object of another type, raises ``error`` with a message naming the file."""
+    try:
+        data = load_pickle(path)
+    except (UnsafePickleError, PickleReadError) as exc:
+        raise error(str(exc)) from None
+    if not isinstance(data, dict):
+        raise error(f"{path}: expected a dict of {what}, got {type(data).__name__}")
+    return data

@@ -32,6 +32,7 @@ from chore_eval.body.skeleton import (
     SMPLH_PARENTS,
     body_center,
     evaluation_joints,
+    moved_fit,
     smpl_to_smplh_pose,
     smplh_to_smpl_pose,
 )
@@ -65,6 +66,7 @@ __all__ = [
     "free_model_path",
     "load_body_model",
     "model_name_for_mesh",
+    "moved_fit",
     "part_labels_from_weights",
     "PartLabelsError",
     "read_part_labels",

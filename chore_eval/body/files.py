@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse
 
-from chore_eval.behave.safe_pickle import PickleReadError, UnsafePickleError, load_pickle
+from chore_eval.behave.safe_pickle import load_pickle_dict
 from chore_eval.body.keypoints import LANDMARK_NAMES, SMPL_LANDMARKS
 from chore_eval.body.model import BodyModel, BodyModelData
 from chore_eval.body.parts import read_part_labels
@@ -198,12 +198,7 @@ def read_model_file(path: str | Path) -> BodyModelData:
 def _parse_model(path: Path) -> BodyModelData:
     source = str(path)
     if path.suffix.lower() == ".pkl":
-        try:
-            raw = load_pickle(path)
-        except (UnsafePickleError, PickleReadError) as exc:
-            raise BodyModelError(str(exc)) from None
-        if not isinstance(raw, dict):
-            raise BodyModelError(f"{source}: expected a dict of model arrays, got {type(raw).__name__}")
+        raw = load_pickle_dict(path, BodyModelError, "model arrays")
     elif path.suffix.lower() == ".npz":
         raw = _read_npz(path)
     else:

@@ -42,19 +42,6 @@ BODY25_NAMES: tuple[str, ...] = (
     "right_small_toe",
     "right_heel",
 )
-LANDMARK_NAMES: tuple[str, ...] = (
-    "nose",
-    "right_eye",
-    "left_eye",
-    "right_ear",
-    "left_ear",
-    "left_big_toe",
-    "left_small_toe",
-    "left_heel",
-    "right_big_toe",
-    "right_small_toe",
-    "right_heel",
-)
 # Vertex ids on the 6890-vertex SMPL / SMPL-H mesh used for these landmarks by the SMPL-X project's
 # OpenPose mapping (public vertex indices; no model data).
 SMPL_LANDMARKS: dict[str, int] = {
@@ -87,19 +74,10 @@ _JOINT_SLOTS = {
     13: 4,
     14: 7,
 }
-_LANDMARK_SLOTS = {
-    0: "nose",
-    15: "right_eye",
-    16: "left_eye",
-    17: "right_ear",
-    18: "left_ear",
-    19: "left_big_toe",
-    20: "left_small_toe",
-    21: "left_heel",
-    22: "right_big_toe",
-    23: "right_small_toe",
-    24: "right_heel",
-}
+#: BODY_25 slots filled by landmark vertices (named as the BODY_25 keypoint they stand for).
+_LANDMARK_SLOTS = {slot: BODY25_NAMES[slot] for slot in (0, *range(15, 25))}
+#: The landmark vertices a model needs for BODY_25 (``BodyModelData.landmarks`` keys), in slot order.
+LANDMARK_NAMES: tuple[str, ...] = tuple(_LANDMARK_SLOTS.values())
 
 
 def body25_keypoints(

@@ -1,6 +1,6 @@
-"""Per-vertex CHORE part labels (DESIGN.md §5): from skinning weights (the joint of largest weight →
-part, the toolkit's default for every model), or from CHORE's hand-made part file for SMPL-topology
-meshes (:func:`read_part_labels`)."""
+"""Per-vertex CHORE part labels (the 14 parts of :data:`~chore_eval.body.skeleton.PART_NAMES`): from
+skinning weights (the joint of largest weight → part, the toolkit's default for every model), or from
+CHORE's hand-made part file for SMPL-topology meshes (:func:`read_part_labels`)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from chore_eval.behave.safe_pickle import PickleReadError, UnsafePickleError, load_pickle
+from chore_eval.behave.safe_pickle import load_pickle_dict
 from chore_eval.body.skeleton import PART_NAMES, joint_to_part_map
 
 __all__ = ["PartLabelsError", "part_labels_from_weights", "read_part_labels"]
@@ -36,12 +36,7 @@ def read_part_labels(path: str | Path, num_vertices: int) -> np.ndarray:
     file, other keys, ids out of range, or vertices listed twice or not at all.
     """
     path = Path(path)
-    try:
-        data = load_pickle(path)
-    except (PickleReadError, UnsafePickleError) as exc:
-        raise PartLabelsError(str(exc)) from None
-    if not isinstance(data, dict):
-        raise PartLabelsError(f"{path}: expected a dict of part name → vertex ids, got {type(data).__name__}")
+    data = load_pickle_dict(path, PartLabelsError, "part name → vertex ids")
     names = {str(k) for k in data}
     if names != set(PART_NAMES):
         missing, extra = sorted(set(PART_NAMES) - names), sorted(names - set(PART_NAMES))

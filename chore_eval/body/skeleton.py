@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy.spatial.transform import Rotation
 
 __all__ = [
     "SMPLH_JOINT_NAMES",
@@ -107,10 +108,20 @@ PART_NAMES: tuple[str, ...] = (
 )
 #: CHORE's 14 body parts (the part head's classes, the labels of a prepared item).
 NUM_PARTS = len(PART_NAMES)
+
+
+def part_ids(*names: str) -> tuple[int, ...]:
+    """The label of each CHORE part name (its index in :data:`PART_NAMES`); ValueError for others."""
+    unknown = [name for name in names if name not in PART_NAMES]
+    if unknown:
+        raise ValueError(f"unknown part name(s) {', '.join(unknown)}; expected some of "
+                         f"{', '.join(PART_NAMES)}")
+    return tuple(PART_NAMES.index(name) for name in names)
+
 PART_FLIP_PAIRS: tuple[tuple[int, int], ...] = ((1, 6), (2, 7), (3, 8), (4, 9), (5, 10), (12, 13))
 
 # The joint that moves a vertex decides its part. CHORE's "forearm" is the hand and wrist, its
-# "midarm" the forearm (DESIGN.md §5), so the elbow joint (which moves the forearm) maps to midarm.
+# "midarm" the forearm (the release's part file), so the elbow joint (which moves the forearm) maps to midarm.
 _BODY_JOINT_TO_PART = {
     "pelvis": "torso",
     "spine1": "torso",
@@ -213,3 +224,18 @@ def smplh_to_smpl_pose(pose156: np.ndarray | torch.Tensor) -> np.ndarray | torch
     if isinstance(pose156, torch.Tensor):
         return torch.cat(parts, dim=-1)
     return np.concatenate(parts, axis=-1)
+
+
+def moved_fit(
+    pose: np.ndarray, trans: np.ndarray, R: np.ndarray, t: np.ndarray, root: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(pose', trans') of the same posed body after the rigid motion x ↦ R·x + t (e.g. world → camera).
+
+    LBS rotates the body about its root joint ``root`` (3,), the rest-pose root of the fit's shape
+    (``joints[0]`` of the zero pose), and adds ``trans`` afterwards; so the global orientation composes
+    with R and ``trans' = R·(root + trans) + t − root``. ``pose`` (3J,) axis-angle; the other joints'
+    values are kept.
+    """
+    moved = np.array(pose, dtype=np.float64, copy=True)
+    moved[:3] = (Rotation.from_matrix(R) * Rotation.from_rotvec(moved[:3])).as_rotvec()
+    return moved, R @ (root + trans) + t - root

@@ -98,7 +98,7 @@ def cmd_score(args: argparse.Namespace) -> int:
         joints=not args.no_joints, contacts=not args.no_contacts, body_model_dir=args.model_dir,
         seed=args.seed, symmetries=_load_symmetries(args.symmetries),
     )
-    rows = score_dataset(config, workers=args.workers, rhobin=rhobin)
+    rows = score_dataset(config, execution=execution_from_args(args), rhobin=rhobin)
     if rhobin is not None:
         selected = {(r["sequence"], r["frame"], int(r["kinect"])) for r in rows}
         unused = sorted(set(rhobin) - selected)
@@ -376,7 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     score.add_argument("--symmetries", default=None,
                        help='JSON {"category": [{"R": [9], "t": [3]}]} of object symmetries for MSSD/MSPD/RE')
     score.add_argument("--seed", type=int, default=0, help="seed of the surface samples (default 0)")
-    score.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    add_execution_arguments(score)
     score.set_defaults(func=cmd_score)
 
     report = sub.add_parser("report", help="combine several score folders into one comparison",

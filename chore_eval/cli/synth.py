@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from chore_eval.common.parallel import add_execution_arguments, execution_from_args
 from chore_eval.synth.generate import DEFAULT_IMAGE_SCALE, SynthConfig, generate
 from chore_eval.synth.templates import CATEGORIES
 
@@ -31,8 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="image size relative to BEHAVE's 2048x1536 Kinect colour images, intrinsics "
                              f"scaled to match (default {DEFAULT_IMAGE_SCALE} = 512x384; 1 = full size)")
     parser.add_argument("--seed", type=int, default=0, help="random seed; same seed, same bytes (default 0)")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="worker processes, one frame per task (default: all cores)")
+    add_execution_arguments(parser)
     parser.add_argument("--overwrite", action="store_true",
                         help="allow writing into a folder that already holds a sequences/ tree")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     config = SynthConfig(out_root=args.out_root, sequences=args.sequences, frames=args.frames,
                          categories=tuple(args.categories), image_scale=args.image_scale, seed=args.seed,
-                         workers=args.workers)
+                         execution=execution_from_args(args))
     try:
         config.validate()
         if args.workers is not None and args.workers < 1:

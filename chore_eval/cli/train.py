@@ -128,28 +128,33 @@ def _load_config(spec: str) -> ChoreConfig:
     return named_config(spec)
 
 
+#: Command-line flag → (``TrainConfig`` field, argparse destination) of the single-field overrides.
+_OVERRIDES = {
+    "--batch": ("batch_size", "batch"),
+    "--points": ("points_per_image", "points"),
+    "--lr": ("lr", "lr"),
+    "--precision": ("precision", "precision"),
+    "--flip": ("horizontal_flip", "flip"),
+    "--checkpoint-every": ("checkpoint_every", "checkpoint_every"),
+    "--val-every": ("val_every", "val_every"),
+    "--val-items": ("val_items", "val_items"),
+}
+_COUNT_FIELDS = ("batch_size", "points_per_image", "checkpoint_every", "val_every", "val_items")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         config = _load_config(args.config)
-        overrides = {
-            "batch_size": args.batch,
-            "points_per_image": args.points,
-            "lr": args.lr,
-            "precision": args.precision,
-            "horizontal_flip": args.flip,
-            "checkpoint_every": args.checkpoint_every,
-            "val_every": args.val_every,
-            "val_items": args.val_items,
-        }
-        overrides = {k: v for k, v in overrides.items() if v is not None}
-        for key, value in overrides.items():
-            if key not in ("lr", "precision", "horizontal_flip") and value < 1:
-                raise ValueError(f"--{key.replace('_', '-')} must be at least 1")
-        if args.resume and overrides:
-            raise ValueError(
-                "--resume continues with the checkpoint's configuration; drop " + ", ".join(sorted(overrides))
-            )
+        given = {flag: (field, getattr(args, dest)) for flag, (field, dest) in _OVERRIDES.items()
+                 if getattr(args, dest) is not None}
+        for flag, (field, value) in given.items():
+            if field in _COUNT_FIELDS and value < 1:
+                raise ValueError(f"{flag} must be at least 1")
+        if args.resume and given:
+            raise ValueError("--resume continues with the checkpoint's configuration; drop "
+                             + ", ".join(given))
+        overrides = {field: value for field, value in given.values()}
         config = config.replace(train=overrides)
         if args.threads is not None:
             if args.threads < 1:

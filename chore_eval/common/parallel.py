@@ -100,6 +100,11 @@ class ExecutionOptions:
 
     workers: int | None = None
 
+    @property
+    def worker_count(self) -> int:
+        """The number of processes :meth:`map` runs (all cores when ``workers`` is None)."""
+        return default_workers() if self.workers is None else max(1, int(self.workers))
+
     def map(self, fn: Callable[[Any], Any], tasks: Sequence[Any], desc: str = "", unit: str = "item",
             disable_progress: bool | None = None,
             max_pending: int | None = None) -> Iterator[tuple[int, Any]]:

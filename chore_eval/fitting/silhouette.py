@@ -29,14 +29,6 @@ import torch
 CUTOFF = 9.2
 
 
-def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
-    """(u0, v0, u1, v1) pixel-edge box of a (H, W) mask (pixel centres at integers), None when empty."""
-    rows, cols = np.nonzero(np.asarray(mask) > 0.5)
-    if not len(rows):
-        return None
-    return float(cols.min()) - 0.5, float(rows.min()) - 0.5, float(cols.max()) + 0.5, float(rows.max()) + 0.5
-
-
 @dataclass(frozen=True)
 class RenderBox:
     """A region of interest: image pixels [x, x + width) × [y, y + height), rendered at

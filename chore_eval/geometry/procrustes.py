@@ -1,10 +1,13 @@
-"""Similarity Procrustes: the least-squares scale, rotation and translation from one point set to another."""
+"""Similarity Procrustes: the least-squares scale, rotation and translation from one point set to another
+(with correspondences, :func:`similarity_transform`; without, by iterated closest points,
+:func:`icp_similarity`)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 
 @dataclass(frozen=True)
@@ -40,3 +43,19 @@ def similarity_transform(src: np.ndarray, dst: np.ndarray) -> SimilarityTransfor
     scale = float((s * np.diag(fix)).sum() / var) if var > 0 else 1.0
     t = mu_dst - scale * R @ mu_src
     return SimilarityTransform(scale=scale, rotation=R, translation=t)
+
+
+def icp_similarity(source: np.ndarray, target: np.ndarray, iterations: int = 30) -> SimilarityTransform:
+    """Similarity aligning (N, 3) ``source`` onto the (M, 3) cloud ``target`` without correspondences:
+    ``iterations`` rounds of nearest target points (KD-tree) and :func:`similarity_transform` on them,
+    starting from the identity. A local method: it converges to the nearest minimum."""
+    source = np.asarray(source, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    tree = cKDTree(target)
+    current = source.copy()
+    transform = similarity_transform(source, source)
+    for _ in range(iterations):
+        _, idx = tree.query(current)
+        transform = similarity_transform(source, target[idx])
+        current = transform(source)
+    return transform

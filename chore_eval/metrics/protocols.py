@@ -10,10 +10,11 @@ Human-only predictions are always aligned on the body alone, whatever the protoc
 
 from __future__ import annotations
 
-import zlib
 from dataclasses import dataclass
 
 import numpy as np
+
+from chore_eval.common.rng import keyed_rng
 
 UNIT_SCALES = {"m": 1.0, "cm": 100.0, "mm": 1000.0}
 
@@ -36,7 +37,7 @@ class Protocol:
     def frame_rng(self, key: str) -> np.random.Generator:
         """A generator for one frame, fixed by the protocol seed and the frame's key (so the result of a
         frame does not depend on which worker scores it, or in which order)."""
-        return np.random.default_rng([self.seed, zlib.crc32(key.encode("utf-8"))])
+        return keyed_rng(self.seed, key)
 
 
 PROTOCOLS: dict[str, Protocol] = {

@@ -49,7 +49,7 @@ POSE_REDUCTIONS = ("release", "masked_points")
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Loss weights and thresholds of DESIGN.md §6 (metres)."""
+    """Loss weights and thresholds (metres); the defaults are the CHORE release's training losses."""
 
     udf_clamp: float = 0.1
     w_udf_human: float = 1.0

@@ -13,6 +13,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from chore_eval.geometry.masks import mask_box
+
 #: CHORE's crop side at BEHAVE's 2048-pixel image width; scaled with the width for other sizes.
 CROP_SIDE_AT_2048 = 1200.0
 REFERENCE_WIDTH = 2048
@@ -21,16 +23,6 @@ REFERENCE_WIDTH = 2048
 def base_crop_side(image_width: int, side_at_2048: float = CROP_SIDE_AT_2048) -> float:
     """Crop side in pixels: ``side_at_2048`` (1200 px) scaled to an image ``image_width`` wide."""
     return side_at_2048 * image_width / REFERENCE_WIDTH
-
-
-def mask_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
-    """(x_min, y_min, x_max, y_max) inclusive pixel indices of a (H, W) bool mask, None when empty."""
-    mask = np.asarray(mask, dtype=bool)
-    cols = np.flatnonzero(mask.any(axis=0))
-    if cols.size == 0:
-        return None
-    rows = np.flatnonzero(mask.any(axis=1))
-    return int(cols[0]), int(rows[0]), int(cols[-1]), int(rows[-1])
 
 
 def training_crop(

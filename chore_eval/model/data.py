@@ -17,6 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from chore_eval.common.rng import keyed_rng
 from chore_eval.model.augment import mirror_sample
 from chore_eval.model.config import ChoreConfig
 from chore_eval.model.items import ItemFormatError, list_items, load_item, read_splits
@@ -105,9 +106,13 @@ def draw_point_indices(
     return np.concatenate(chosen)
 
 
+#: The stream id of an epoch's item order (the draws of item i of an epoch are the stream (epoch, i)).
+ORDER_STREAM = 0x5EED
+
+
 def epoch_order(num_items: int, seed: int, epoch: int) -> np.ndarray:
     """The item permutation of ``epoch``."""
-    return np.random.default_rng([seed, epoch, 0x5EED]).permutation(num_items)
+    return keyed_rng(seed, epoch, ORDER_STREAM).permutation(num_items)
 
 
 class ItemSet:
@@ -155,7 +160,7 @@ class ItemSet:
         """One item's tensors for ``epoch`` (image resized to the configured resolution)."""
         train, model = self.config.train, self.config.model
         item = self._item(index)
-        rng = np.random.default_rng([self.seed, epoch, index])
+        rng = keyed_rng(self.seed, epoch, index)
         try:
             idx = draw_point_indices(
                 item["point_set"], item["sigmas"], train.points_per_image, train.sigma_fractions, rng

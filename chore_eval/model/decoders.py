@@ -7,10 +7,12 @@ from collections.abc import Collection
 import torch
 from torch import nn
 
+from chore_eval.body.skeleton import NUM_PARTS
 from chore_eval.model.config import ModelConfig
 
-#: Output sizes (DESIGN.md §6): UDF human/object, 14 part logits, a 3×3 rotation, body centre + offset.
-HEAD_SIZES = {"udf": 2, "parts": 14, "rotation": 9, "centers": 6}
+#: Output sizes of the release's four decoders: UDF human/object, the part logits, a 3×3 rotation, body
+#: centre + object offset.
+HEAD_SIZES = {"udf": 2, "parts": NUM_PARTS, "rotation": 9, "centers": 6}
 #: Every head, in the order the decoders hold them.
 ALL_HEADS: tuple[str, ...] = tuple(HEAD_SIZES)
 

@@ -25,6 +25,7 @@ quartiles, in degrees.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -36,7 +37,7 @@ from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.fitting.init import rotation_init
 from chore_eval.geometry.pca import pca_axes
-from chore_eval.geometry.procrustes import similarity_transform
+from chore_eval.geometry.procrustes import icp_similarity
 from chore_eval.geometry.sampling import sample_surface
 from chore_eval.metrics.surfaces import chamfer_distance, nearest_distances
 from chore_eval.metrics.symmetries import category_symmetry, symmetric_rotation_error_deg
@@ -47,20 +48,6 @@ from chore_eval.model.evaluation import evaluate_items, mean_rotation_fields
 from chore_eval.model.items import load_item
 from chore_eval.model.predictor import ChorePredictor
 from chore_eval.model.reconstruction import neural_reconstruction
-
-
-def icp_similarity(source: np.ndarray, target: np.ndarray, iterations: int = 30):
-    """Similarity aligning (N, 3) ``source`` onto the (M, 3) cloud ``target`` (ICP from identity)."""
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(target)
-    current = source.copy()
-    transform = similarity_transform(source, source)
-    for _ in range(iterations):
-        _, idx = tree.query(current)
-        transform = similarity_transform(source, target[idx])
-        current = transform(source)
-    return transform
 
 
 def gt_surfaces(root: BehaveRoot, item_path: Path, item: dict, count: int, rng: np.random.Generator):
@@ -208,9 +195,6 @@ def main(argv: list[str] | None = None) -> int:
     except (CheckpointError, ItemError, ValueError) as exc:
         print(f"heldout: error: {exc}", file=sys.stderr)
         return 2
-    import json
-
-    text = json.dumps(result, indent=2)
     print(
         json.dumps(
             {
@@ -223,7 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     if args.output:
         write_json_atomic(args.output, result)
-    return 0 if text else 1
+    return 0
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""CHORE training losses (DESIGN.md §6), each a pure function on tensors.
+"""CHORE training losses (as the CHORE release trains), each a pure function on tensors.
 
 Reductions: point-wise terms (UDF L1, part cross-entropy) are summed over the points of an item and
 averaged over the batch, as the release's ``CHORE.get_errors``. The pose terms (rotation, object

@@ -1,4 +1,5 @@
-"""Neural reconstruction (DESIGN.md §6): surface points from the UDF fields by iterative projection.
+"""Neural reconstruction (the CHORE release's generator): surface points from the UDF fields by iterative
+projection.
 
 Start from uniform points in a box around depth z0, move each point ``steps`` times by
 p ← p − f·∇f/‖∇f‖ (f clamped at 2 m), keep points with f < 0.004 m, then resample around the kept
@@ -21,7 +22,7 @@ from chore_eval.model.predictor import ChorePredictor, EncodedView
 
 UdfFunction = Callable[[torch.Tensor], torch.Tensor]  # (N, 3) points → (N,) unsigned distances
 
-#: DESIGN.md's initial box: x ∈ [−3, 3], y ∈ [−2.5, 2.5], z ∈ [1.95, 2.45] metres.
+#: The release's initial box: x ∈ [−3, 3], y ∈ [−2.5, 2.5], z ∈ [1.95, 2.45] metres (around z0).
 DEFAULT_BOX = ((-3.0, -2.5, 1.95), (3.0, 2.5, 2.45))
 
 

@@ -172,184 +172,219 @@ def train(options: TrainOptions) -> TrainResult:
             dist.destroy_process_group()
 
 
-def _train(options: TrainOptions, world_size: int, rank: int, device: torch.device) -> TrainResult:
-    run_dir = Path(options.run_dir)
+def _start(options: TrainOptions, run_dir: Path, device: torch.device):
+    """(options with the run's variant and seed, configuration, checkpoint state or None, existing
+    checkpoints): a fresh run, or the newest checkpoint's run when resuming."""
     ckpt_dir = run_dir / "checkpoints"
     existing = list_checkpoints(ckpt_dir)
-    state = None
     if options.resume:
         if not existing:
             raise TrainingError(f"{run_dir}: --resume given but there is no checkpoint in {ckpt_dir}")
         state = load_checkpoint(existing[-1][1], map_location=device)
-        config = config_from_dict(state["config"])
-        variant, seed = state["variant"], int(state["seed"])
+        config, variant, seed = config_from_dict(state["config"]), state["variant"], int(state["seed"])
     else:
         if existing:
             raise TrainingError(f"{run_dir}: already holds checkpoints; pass --resume or choose a new folder")
+        state = None
         config, variant, seed = with_variant(options.config, options.variant), options.variant, options.seed
-    options = TrainOptions(**{**options.__dict__, "variant": variant, "seed": seed})
-    # The checkpoints and config.json hold the resolved precision, so a resumed run keeps it.
-    precision = choose_precision(config.train.precision, device)
-    config = config.replace(train={"precision": precision.precision})
-    if rank == 0:
-        announce(precision)
+    return TrainOptions(**{**options.__dict__, "variant": variant, "seed": seed}), config, state, existing
 
-    train_paths, val_paths, val_source = split_items(Path(options.prep_root), variant)
-    if not train_paths:
-        raise TrainingError(f"{options.prep_root}: no {variant} training items")
-    tc = config.train
-    per_epoch = steps_per_epoch(len(train_paths), tc.batch_size, world_size)
+
+def _total_steps(options: TrainOptions, epochs: int, per_epoch: int, state: dict | None) -> int:
+    """The run's length: ``--steps``, else ``--epochs``, else the resumed run's, else the configuration's."""
     if options.steps is not None:
-        total_steps = options.steps
+        total = options.steps
     elif options.epochs is not None:
-        total_steps = options.epochs * per_epoch
+        total = options.epochs * per_epoch
     elif state is not None:
-        total_steps = int(state["total_steps"])
+        total = int(state["total_steps"])
     else:
-        total_steps = tc.epochs * per_epoch
-    if total_steps < 1:
+        total = epochs * per_epoch
+    if total < 1:
         raise TrainingError("the run needs at least one step")
+    return total
 
-    torch.manual_seed(seed)
-    model = ChoreNet(config.model).to(device)
-    optimizer = torch.optim.Adam(model.parameters(), lr=tc.lr)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: lr_factor(s, total_steps, tc.lr_decay_at, tc.lr_gamma)
-    )
-    start_step = 0
-    if state is not None:
-        model.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        start_step = int(state["step"])
-    net: torch.nn.Module = model
-    if world_size > 1:
-        net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None
+
+class _Run:
+    """One process's training run: model, optimiser, scheduler, data and log, and its steps."""
+
+    def __init__(self, options: TrainOptions, world_size: int, rank: int, device: torch.device) -> None:
+        self.run_dir = Path(options.run_dir)
+        self.world_size, self.rank, self.device = world_size, rank, device
+        options, config, state, self.existing = _start(options, self.run_dir, device)
+        self.options, self.variant, self.seed = options, options.variant, options.seed
+        # The checkpoints and config.json hold the resolved precision, so a resumed run keeps it.
+        self.precision = choose_precision(config.train.precision, device)
+        self.config = config = config.replace(train={"precision": self.precision.precision})
+        if rank == 0:
+            announce(self.precision)
+
+        train_paths, val_paths, val_source = split_items(Path(options.prep_root), self.variant)
+        if not train_paths:
+            raise TrainingError(f"{options.prep_root}: no {self.variant} training items")
+        tc = self.tc = config.train
+        self.per_epoch = steps_per_epoch(len(train_paths), tc.batch_size, world_size)
+        self.total_steps = total = _total_steps(options, tc.epochs, self.per_epoch, state)
+        self._build_model(state)
+        self.train_items = ItemSet(train_paths, config, self.seed, options.cache_items, augment=True)
+        self.val_items = ItemSet(val_paths or train_paths, config, self.seed,
+                                 min(options.cache_items, tc.val_items))
+        self.val_indices = list(range(min(tc.val_items, len(self.val_items))))
+        settings = _settings(options, config, total, world_size, len(train_paths), val_source, self.precision)
+        self.log = TrainingLog(self.run_dir / "log.csv")
+        if rank == 0:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            write_json_atomic(self.run_dir / "config.json", settings)
+            write_provenance(self.run_dir, settings, {"seed": self.seed})
+            if state is not None:
+                self.log.resume(self.start_step)
+
+    def _build_model(self, state: dict | None) -> None:
+        """Network (seeded), Adam and the step-decay schedule, restored from ``state`` when resuming."""
+        tc, total = self.tc, self.total_steps
+        torch.manual_seed(self.seed)
+        self.model = ChoreNet(self.config.model).to(self.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=tc.lr)
+        self.scheduler = torch.optim.lr_scheduler.LambdaLR(
+            self.optimizer, lambda s: lr_factor(s, total, tc.lr_decay_at, tc.lr_gamma)
         )
-
-    train_items = ItemSet(train_paths, config, seed, options.cache_items, augment=True)
-    val_items = ItemSet(val_paths or train_paths, config, seed, min(options.cache_items, tc.val_items))
-    val_indices = list(range(min(tc.val_items, len(val_items))))
-    settings = _settings(options, config, total_steps, world_size, len(train_paths), val_source, precision)
-    log = TrainingLog(run_dir / "log.csv")
-    if rank == 0:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        write_json_atomic(run_dir / "config.json", settings)
-        write_provenance(run_dir, settings, {"seed": seed})
+        self.start_step = 0
         if state is not None:
-            log.resume(start_step)
+            self.model.load_state_dict(state["model"])
+            self.optimizer.load_state_dict(state["optimizer"])
+            self.scheduler.load_state_dict(state["scheduler"])
+            self.start_step = int(state["step"])
+        self.net: torch.nn.Module = self.model
+        if self.world_size > 1:
+            self.net = torch.nn.parallel.DistributedDataParallel(
+                self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None
+            )
 
-    def checkpoint(step: int) -> Path:
+    def checkpoint(self, step: int) -> Path:
+        ckpt_dir = self.run_dir / "checkpoints"
         path = checkpoint_path(ckpt_dir, step)
         save_checkpoint(
             path,
             {
-                "model": model.state_dict(),
-                "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(),
+                "model": self.model.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
+                "scheduler": self.scheduler.state_dict(),
                 "step": step,
-                "total_steps": total_steps,
-                "config": config.to_dict(),
-                "variant": variant,
-                "seed": seed,
-                "world_size": world_size,
+                "total_steps": self.total_steps,
+                "config": self.config.to_dict(),
+                "variant": self.variant,
+                "seed": self.seed,
+                "world_size": self.world_size,
             },
         )
-        prune_checkpoints(ckpt_dir, options.keep_checkpoints)
+        prune_checkpoints(ckpt_dir, self.options.keep_checkpoints)
         return path
 
-    def validate(step: int) -> None:
-        metrics = evaluate_items(model, val_items, val_indices, config, device)
-        model.train()
-        log.add(
+    def validate(self, step: int) -> None:
+        metrics = evaluate_items(self.model, self.val_items, self.val_indices, self.config, self.device)
+        self.model.train()
+        self.log.add(
             {
                 "step": step,
-                "epoch": step // per_epoch,
+                "epoch": step // self.per_epoch,
                 "split": "val",
-                "lr": optimizer.param_groups[0]["lr"],
+                "lr": self.optimizer.param_groups[0]["lr"],
                 **metrics,
             }
         )
 
-    def flush(plot: bool) -> None:
-        log.write()
+    def flush(self, plot: bool) -> None:
+        self.log.write()
         if plot:  # a figure costs about a second: only at validations and at the end
-            title = f"CHORE {config.name}, {variant}, seed {seed}"
-            plot_learning_curve(log.frame(), run_dir / "learning_curve.png", title)
+            title = f"CHORE {self.config.name}, {self.variant}, seed {self.seed}"
+            plot_learning_curve(self.log.frame(), self.run_dir / "learning_curve.png", title)
 
-    bar = tqdm(
-        total=total_steps,
-        initial=start_step,
-        desc="chore-train",
-        unit="step",
-        disable=not options.progress or rank != 0,
-        dynamic_ncols=True,
-    )
-    model.train()
-    autocast = precision_autocast(tc.precision, device)
-    last_ckpt: Path | None = None
-    step = start_step
-    tick = time.perf_counter()
-    try:
-        while step < total_steps:
-            if options.stop_after is not None and step >= options.stop_after:
-                return TrainResult(step, total_steps, last_ckpt, run_dir)
-            epoch, indices = step_indices(step, len(train_items), tc.batch_size, seed, world_size, rank)
-            batch = train_items.batch(indices, epoch).to(device)
-            with autocast:
-                outputs = net(batch.image, batch.points, batch.K, batch.crop)
-            loss, terms = chore_loss(outputs, batch.targets, config.loss, config.model.outside_udf)
-            if not torch.isfinite(loss):
-                raise TrainingError(f"loss became {float(loss)} at step {step}; lower the learning rate")
-            lr = optimizer.param_groups[0]["lr"]
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-            scheduler.step()
-            step += 1
-            values = torch.stack([loss.detach(), *(terms[k].detach() for k in LOSS_TERMS)])
-            if world_size > 1:
-                dist.all_reduce(values)
-                values /= world_size
-            now = time.perf_counter()
-            rate = 1.0 / max(now - tick, 1e-9)
-            tick = now
-            if rank == 0:
-                log.add(
-                    {
-                        "step": step,
-                        "epoch": epoch,
-                        "split": "train",
-                        "lr": lr,
-                        "loss": float(values[0]),
-                        **{k: float(v) for k, v in zip(LOSS_TERMS, values[1:], strict=True)},
-                        "steps_per_s": rate,
-                    }
-                )
-                bar.set_postfix(loss=f"{float(values[0]):.4g}", refresh=False)
-                bar.update(1)
-                is_last = step == total_steps
-                validating = step % tc.val_every == 0 or is_last
-                checkpointing = step % tc.checkpoint_every == 0 or is_last
-                if validating:
-                    validate(step)
-                if validating or checkpointing or step % tc.log_every == 0:
-                    flush(plot=validating)  # the log never lags behind a checkpoint
-                if checkpointing:
-                    last_ckpt = checkpoint(step)
-                tick = time.perf_counter()  # validation and writing are not training time
-    finally:
-        bar.close()
-    if rank == 0 and step == start_step and start_step == total_steps:
-        last_ckpt = existing[-1][1] if existing else None  # resumed a finished run: nothing to do
-    record = {
-        "rank": rank,
-        "world_size": world_size,
-        "steps": step,
-        "parameters_sha256": parameter_digest(model),
-    }
-    write_json_atomic(run_dir / "ranks" / f"rank{rank}.json", record)
-    if world_size > 1:
-        dist.barrier()
-    return TrainResult(step, total_steps, last_ckpt, run_dir)
+    def step(self, step: int, autocast) -> tuple[int, float, torch.Tensor]:
+        """One optimisation step from ``step``: (epoch, learning rate used, the losses averaged over the
+        processes: total first, then :data:`LOSS_TERMS`)."""
+        tc = self.tc
+        epoch, indices = step_indices(step, len(self.train_items), tc.batch_size, self.seed, self.world_size,
+                                      self.rank)
+        batch = self.train_items.batch(indices, epoch).to(self.device)
+        with autocast:
+            outputs = self.net(batch.image, batch.points, batch.K, batch.crop)
+        loss, terms = chore_loss(outputs, batch.targets, self.config.loss, self.config.model.outside_udf)
+        if not torch.isfinite(loss):
+            raise TrainingError(f"loss became {float(loss)} at step {step}; lower the learning rate")
+        lr = self.optimizer.param_groups[0]["lr"]
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.scheduler.step()
+        values = torch.stack([loss.detach(), *(terms[k].detach() for k in LOSS_TERMS)])
+        if self.world_size > 1:
+            dist.all_reduce(values)
+            values /= self.world_size
+        return epoch, lr, values
+
+    def after_step(self, step: int, epoch: int, lr: float, values: torch.Tensor, rate: float,
+                   bar: tqdm) -> Path | None:
+        """Rank 0's log row, progress, validation and checkpoint after ``step``; the checkpoint written."""
+        tc = self.tc
+        self.log.add(
+            {
+                "step": step,
+                "epoch": epoch,
+                "split": "train",
+                "lr": lr,
+                "loss": float(values[0]),
+                **{k: float(v) for k, v in zip(LOSS_TERMS, values[1:], strict=True)},
+                "steps_per_s": rate,
+            }
+        )
+        bar.set_postfix(loss=f"{float(values[0]):.4g}", refresh=False)
+        bar.update(1)
+        is_last = step == self.total_steps
+        validating = step % tc.val_every == 0 or is_last
+        checkpointing = step % tc.checkpoint_every == 0 or is_last
+        if validating:
+            self.validate(step)
+        if validating or checkpointing or step % tc.log_every == 0:
+            self.flush(plot=validating)  # the log never lags behind a checkpoint
+        return self.checkpoint(step) if checkpointing else None
+
+    def loop(self) -> TrainResult:
+        """Train from the start step to the end (or ``stop_after``), then write this rank's record."""
+        total, start = self.total_steps, self.start_step
+        bar = tqdm(total=total, initial=start, desc="chore-train", unit="step",
+                   disable=not self.options.progress or self.rank != 0, dynamic_ncols=True)
+        self.model.train()
+        autocast = precision_autocast(self.tc.precision, self.device)
+        last_ckpt: Path | None = None
+        step = start
+        tick = time.perf_counter()
+        try:
+            while step < total:
+                if self.options.stop_after is not None and step >= self.options.stop_after:
+                    return TrainResult(step, total, last_ckpt, self.run_dir)
+                epoch, lr, values = self.step(step, autocast)
+                step += 1
+                now = time.perf_counter()
+                rate = 1.0 / max(now - tick, 1e-9)
+                tick = now
+                if self.rank == 0:
+                    last_ckpt = self.after_step(step, epoch, lr, values, rate, bar) or last_ckpt
+                    tick = time.perf_counter()  # validation and writing are not training time
+        finally:
+            bar.close()
+        if self.rank == 0 and step == start and start == total:
+            last_ckpt = self.existing[-1][1] if self.existing else None  # resumed a finished run
+        record = {
+            "rank": self.rank,
+            "world_size": self.world_size,
+            "steps": step,
+            "parameters_sha256": parameter_digest(self.model),
+        }
+        write_json_atomic(self.run_dir / "ranks" / f"rank{self.rank}.json", record)
+        if self.world_size > 1:
+            dist.barrier()
+        return TrainResult(step, total, last_ckpt, self.run_dir)
+
+
+def _train(options: TrainOptions, world_size: int, rank: int, device: torch.device) -> TrainResult:
+    return _Run(options, world_size, rank, device).loop()

@@ -13,11 +13,12 @@ another maintained library we may ship offers a seeded cluster bootstrap; it is 
 
 from __future__ import annotations
 
-import zlib
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+
+from chore_eval.common.rng import keyed_rng
 
 #: Resamples per interval: the 2.5 % / 97.5 % percentiles are then stable to about 1 % of the width.
 DEFAULT_RESAMPLES = 10_000
@@ -44,11 +45,6 @@ class Interval:
     def to_dict(self, prefix: str = "") -> dict[str, float | int]:
         return {f"{prefix}estimate": self.estimate, f"{prefix}low": self.low, f"{prefix}high": self.high,
                 f"{prefix}frames": self.frames, f"{prefix}sequences": self.sequences}
-
-
-def keyed_rng(seed: int, key: str) -> np.random.Generator:
-    """A generator fixed by ``seed`` and a text key (one comparison = one stream, whatever the order)."""
-    return np.random.default_rng([int(seed), zlib.crc32(key.encode("utf-8"))])
 
 
 def cluster_bootstrap_mean(values: np.ndarray, groups: np.ndarray, rng: np.random.Generator,

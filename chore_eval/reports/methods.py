@@ -27,7 +27,6 @@ import argparse
 import dataclasses
 import functools
 import sys
-import zlib
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from chore_eval.behave import BehaveFormatError, BehaveRoot, FrameRef, ViewCalibration, read_mesh, read_mocap
+from chore_eval.behave.layout import shared_root
 from chore_eval.behave.predictions import (
     PersonPrediction,
     Prediction,
@@ -46,6 +46,7 @@ from chore_eval.behave.predictions import (
 )
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.plugins import group_entry_points
+from chore_eval.common.rng import keyed_rng
 
 __all__ = [
     "METHOD_GROUP", "METHODS", "BodyModelOptions", "MethodSpec", "RunContext", "RunOptions", "RunResult",
@@ -225,11 +226,6 @@ class RunResult:
     failures: list[dict[str, str]] = field(default_factory=list)
 
 
-@functools.lru_cache(maxsize=4)
-def _root(path: str) -> BehaveRoot:
-    return BehaveRoot(path)
-
-
 @dataclass(frozen=True)
 class _ViewTask:
     """One view to predict (picklable, sent to a worker)."""
@@ -242,11 +238,10 @@ class _ViewTask:
 
 def _run_task(task: _ViewTask) -> int:
     run = task.run
-    root = _root(str(run.gt_root))
+    root = shared_root(str(run.gt_root))
     seq = root.sequence(task.sequence)
     frame = seq.frame(task.frame)
-    view_key = zlib.crc32(f"{task.sequence}/{task.frame}/k{run.kinect}".encode())
-    rng = np.random.default_rng([run.seed, view_key])
+    rng = keyed_rng(run.seed, f"{task.sequence}/{task.frame}/k{run.kinect}")
     context = RunContext(root=root, calibration=root.calibration(seq, run.kinect),
                          options=task.method_options, rng=rng, output=run.output)
     prediction = available_methods()[run.method].run(frame, run.kinect, context)

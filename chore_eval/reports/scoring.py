@@ -14,7 +14,6 @@ filter: only :data:`HUMAN_TRACK_METRICS` are kept).
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
@@ -23,8 +22,9 @@ import numpy as np
 
 from chore_eval.behave import BehaveFormatError, BehaveRoot, read_mask
 from chore_eval.behave.groundtruth import load_view_ground_truth
+from chore_eval.behave.layout import shared_root
 from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction
-from chore_eval.common.parallel import parallel_map
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.metrics import FRAME_METRICS, Reconstruction, get_protocol, score_reconstruction
 
 STATUSES = ("scored", "missing", "unreadable", "gt_error", "failed", "low_visibility", "no_full_mask",
@@ -91,11 +91,6 @@ def select_frames(root: BehaveRoot, config: ScoreConfig,
 
 
 # ---- per-process caches (each worker builds its own once) -------------------------------------------
-
-@functools.lru_cache(maxsize=4)
-def _root(path: str) -> BehaveRoot:
-    return BehaveRoot(path)
-
 
 def _evaluation_joints(joints: np.ndarray) -> np.ndarray:
     from chore_eval.body import evaluation_joints  # torch only where a body is posed
@@ -201,7 +196,7 @@ def score_frame(args: tuple[FrameTask, ScoreConfig] | tuple[FrameTask, ScoreConf
                            "category": task.category, "status": "", "message": "", "visibility": np.nan,
                            "human_only": False, "alignment": ""}
     row.update(dict.fromkeys(FRAME_METRICS, np.nan))
-    root = _root(config.gt_root)
+    root = shared_root(config.gt_root)
     excluded, why = "", ""  # the visibility rule's verdict ("low_visibility" or "no_full_mask") and why
     try:
         if config.min_visibility > 0:
@@ -258,16 +253,16 @@ def score_frame(args: tuple[FrameTask, ScoreConfig] | tuple[FrameTask, ScoreConf
     return row
 
 
-def score_dataset(config: ScoreConfig, workers: int | None = None,
+def score_dataset(config: ScoreConfig, execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008
                   rhobin: dict[tuple[str, str, int], Prediction] | None = None,
                   progress: bool | None = None, scorer: FrameScorer = mesh_scorer) -> list[dict[str, Any]]:
-    """Rows of every selected frame in (sequence, frame) order, scored by ``workers`` processes with the
+    """Rows of every selected frame in (sequence, frame) order, scored as ``execution`` says with the
     metric step ``scorer``."""
-    root = _root(config.gt_root)
+    root = shared_root(config.gt_root)
     tasks = select_frames(root, config, rhobin)
     rows: list[dict[str, Any] | None] = [None] * len(tasks)
-    for index, result in parallel_map(score_frame, [(t, config, scorer) for t in tasks], workers=workers,
-                                      desc="scoring", unit="frame", disable_progress=progress is False):
+    for index, result in execution.map(score_frame, [(t, config, scorer) for t in tasks], desc="scoring",
+                                       unit="frame", disable_progress=progress is False):
         if isinstance(result, Exception):  # a bug, not bad input: keep the frame, say what happened
             task = tasks[index]
             result = {"sequence": task.sequence, "frame": task.frame, "kinect": task.kinect,

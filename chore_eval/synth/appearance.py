@@ -1,6 +1,6 @@
 """Random but plausible appearance: skin tones, hair, clothing colours and stripes, object tints, light.
 
-Per-vertex body colours come from the body's part labels (DESIGN.md §5 parts) and its rest-pose
+Per-vertex body colours come from the body's part labels (CHORE's 14 parts) and its rest-pose
 coordinates, so stripes and the hair line stay attached to the body as it moves. Real people look
 different from the front and the back (faces, shirt fronts, shoe toes); without such cues a network
 cannot tell a body's left from its right in a back view, so the hair covers the back of the head, the

@@ -21,11 +21,13 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from chore_eval.behave import writer
+from chore_eval.behave.layout import gender_from_subject
 from chore_eval.behave.templates import pose_object
-from chore_eval.body import shared_body_model
+from chore_eval.body import moved_fit, shared_body_model
 from chore_eval.common.atomic import write_text_atomic
-from chore_eval.common.parallel import parallel_map
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.provenance import write_provenance
+from chore_eval.common.rng import keyed_rng
 from chore_eval.synth import appearance, poses, render, rig, scenes, simulate
 from chore_eval.synth.templates import CATEGORIES, build_template
 
@@ -35,11 +37,6 @@ SUBJECTS = tuple(f"Sub{i:02d}" for i in range(1, 9))
 FIRST_FRAME_S = 3.0
 FRAME_STEP_S = 1.0
 DEFAULT_IMAGE_SCALE = 0.25
-
-
-def subject_gender(subject: str) -> str:
-    """BEHAVE's rule: Sub01..Sub05 male, Sub06..Sub08 female."""
-    return "male" if int(subject[3:]) <= 5 else "female"
 
 
 @dataclass
@@ -52,7 +49,7 @@ class SynthConfig:
     categories: tuple[str, ...] = CATEGORIES
     image_scale: float = DEFAULT_IMAGE_SCALE
     seed: int = 0
-    workers: int | None = None
+    execution: ExecutionOptions = field(default_factory=ExecutionOptions)
     #: Library-only: force the action of some categories (e.g. {"backpack": "back"}), else drawn at random.
     actions: dict[str, str] = field(default_factory=dict)
 
@@ -103,8 +100,15 @@ class DatasetPlan:
     sequences: list[SequencePlan] = field(default_factory=list)
 
 
-def _rng(seed: int, *keys: int) -> np.random.Generator:
-    return np.random.default_rng([seed, *keys])
+# Stream ids of :func:`~chore_eval.common.rng.keyed_rng` (integers, so the bytes of every dataset made
+# before they had names stay the same). Per date: the rig and the room; per subject: the shape; the
+# plan; per subject and date: the look. Per frame: the views and the detectors of sequence i draw from
+# (seed, SEQUENCE_STREAMS + i, frame index, VIEW_STREAMS + k | MOCAP_STREAM); per sequence, its object
+# seed draws the placement and the object's colours.
+RIG_STREAM, ROOM_STREAM, SHAPE_STREAM, PLAN_STREAM, LOOK_STREAM = 1, 2, 3, 4, 5
+SEQUENCE_STREAMS = 100
+VIEW_STREAMS, MOCAP_STREAM = 10, 20
+PLACEMENT_STREAM, OBJECT_COLOUR_STREAM = 0, 1
 
 
 def _date_of(index: int) -> str:
@@ -120,12 +124,13 @@ def plan_dataset(config: SynthConfig) -> DatasetPlan:
     """Draw the run's rigs, rooms and sequences from ``config.seed`` (no files touched)."""
     config.validate()
     dates = sorted({_date_of(i) for i in range(config.sequences)})
-    rigs = {d: rig.make_rig(_rng(config.seed, 1, int(d[4:])), config.image_scale) for d in dates}
-    rooms = {d: render.random_room(_rng(config.seed, 2, int(d[4:]))) for d in dates}
-    subject_shape = {s: np.clip(_rng(config.seed, 3, i).normal(0.0, 0.9, 10), -2.0, 2.0)
+    rigs = {d: rig.make_rig(keyed_rng(config.seed, RIG_STREAM, int(d[4:])), config.image_scale)
+            for d in dates}
+    rooms = {d: render.random_room(keyed_rng(config.seed, ROOM_STREAM, int(d[4:]))) for d in dates}
+    subject_shape = {s: np.clip(keyed_rng(config.seed, SHAPE_STREAM, i).normal(0.0, 0.9, 10), -2.0, 2.0)
                      for i, s in enumerate(SUBJECTS)}
     plan = DatasetPlan(rigs, rooms)
-    rng = _rng(config.seed, 4)
+    rng = keyed_rng(config.seed, PLAN_STREAM)
     order = list(config.categories)
     rng.shuffle(order)
     names: set[str] = set()
@@ -152,9 +157,10 @@ def plan_dataset(config: SynthConfig) -> DatasetPlan:
         root_end = root_start + rng.normal(0.0, walk, 2)
         toward = np.degrees(np.arctan2(cam1[0] - root_start[0], cam1[2] - root_start[1]))
         yaw_start = toward + rng.normal(0.0, 30.0)
-        look = appearance.random_appearance(_rng(config.seed, 5, SUBJECTS.index(subject), int(date[4:])))
+        look = appearance.random_appearance(
+            keyed_rng(config.seed, LOOK_STREAM, SUBJECTS.index(subject), int(date[4:])))
         plan.sequences.append(SequencePlan(
-            name=name, date=date, subject=subject, gender=subject_gender(subject), category=category,
+            name=name, date=date, subject=subject, gender=gender_from_subject(subject), category=category,
             action=action, mode=mode, betas=subject_shape[subject], look=look,
             key_start=poses.vary(key_a, rng), key_end=poses.vary(key_b, rng),
             yaw_start=float(yaw_start), yaw_end=float(yaw_start + rng.normal(0.0, 15.0)),
@@ -229,16 +235,13 @@ def make_frame(task: FrameTask) -> dict:
     root = (1 - alpha) * seq.root_start + alpha * seq.root_end
     shift = np.array([root[0], 0.0, root[1]])
     labels = np.asarray(model.part_labels)
-    placed = scenes.place_object(seq.mode, template, v0 + shift, labels, yaw, _rng(seq.object_seed, 0))
+    placed = scenes.place_object(seq.mode, template, v0 + shift, labels, yaw,
+                                 keyed_rng(seq.object_seed, PLACEMENT_STREAM))
     trans_scene = shift + placed.body_offset
 
-    # Scene → world (Kinect 1's colour camera): the root rotation composes, and the translation absorbs
-    # the rotation about the rest pelvis c (LBS rotates the root about it, trans is added after).
+    # Scene → world (Kinect 1's colour camera), the fit moved as one rigid body (about the rest pelvis).
     R_sw, t_sw = rg.scene_to_world
-    c = rest_j[0]
-    pose_w = pose.copy()
-    pose_w[:3] = (Rotation.from_matrix(R_sw) * Rotation.from_rotvec(pose[:3])).as_rotvec()
-    trans_w = R_sw @ (c + trans_scene) + t_sw - c
+    pose_w, trans_w = moved_fit(pose, trans_scene, R_sw, t_sw, rest_j[0])
     verts_w, joints_w = model.pose_arrays(pose_w, seq.betas, trans_w)
     angle_w = Rotation.from_matrix(R_sw @ placed.rotation).as_rotvec()
     obj_trans_w = R_sw @ placed.center + t_sw
@@ -254,24 +257,23 @@ def make_frame(task: FrameTask) -> dict:
         person_albedo=appearance.face_colors(look_colors, model.faces),
         object_vertices=obj_s, object_faces=template.faces,
         object_albedo=appearance.object_face_colors(template.part_colors, template.face_parts,
-                                                    _rng(seq.object_seed, 1)),
+                                                    keyed_rng(seq.object_seed, OBJECT_COLOUR_STREAM)),
         room=task.room, light_dir=light / np.linalg.norm(light),
     )
     renderer = render.FrameRenderer(frame)
     body25_w = np.asarray(model.body25(verts_w, joints_w))
     views, poses_c, trans_c, verts_c = {}, [], [], []
     for k in range(rig.NUM_KINECTS):
-        view_rng = _rng(task.seed, 100 + seq.index, task.frame_index, 10 + k)
+        view_rng = keyed_rng(task.seed, SEQUENCE_STREAMS + seq.index, task.frame_index, VIEW_STREAMS + k)
         image = renderer.render(rg.K, rg.size, rg.cam_R[k], rg.cam_t[k], view_rng)
         R_wc, t_wc = rg.world_to_camera(k)
         keypoints = simulate.simulate_openpose(body25_w @ R_wc.T + t_wc, rg.K, rg.size, image.depth, view_rng)
-        pose_c = pose_w.copy()
-        pose_c[:3] = (Rotation.from_matrix(R_wc) * Rotation.from_rotvec(pose_w[:3])).as_rotvec()
+        pose_c, trans_k = moved_fit(pose_w, trans_w, R_wc, t_wc, rest_j[0])
         poses_c.append(pose_c)
-        trans_c.append(R_wc @ (c + trans_w) + t_wc - c)
+        trans_c.append(trans_k)
         verts_c.append(verts_w @ R_wc.T + t_wc)
         views[k] = {"render": image, "openpose": keypoints}
-    mocap_rng = _rng(task.seed, 100 + seq.index, task.frame_index, 20)
+    mocap_rng = keyed_rng(task.seed, SEQUENCE_STREAMS + seq.index, task.frame_index, MOCAP_STREAM)
     mocaps = simulate.simulate_mocap(model, np.stack(poses_c), seq.betas, np.stack(trans_c),
                                      np.stack(verts_c), mocap_rng)
     for k, mocap in enumerate(mocaps):
@@ -383,7 +385,7 @@ def generate(config: SynthConfig, progress: bool | None = None) -> list[FrameRes
     results: list[FrameResult] = []
     failures: list[str] = []
     quiet = None if progress is None else not progress
-    for index, result in parallel_map(render_frame, tasks, workers=config.workers, desc="chore-synth",
+    for index, result in config.execution.map(render_frame, tasks, desc="chore-synth",
                                       unit="frame", disable_progress=quiet):
         if isinstance(result, Exception):
             task = tasks[index]

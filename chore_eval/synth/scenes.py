@@ -17,6 +17,7 @@ import numpy as np
 import open3d as o3d
 from scipy.spatial.transform import Rotation
 
+from chore_eval.body.skeleton import part_ids
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.synth.templates import Template
 
@@ -46,20 +47,25 @@ CATEGORY_ACTIONS: dict[str, tuple[tuple[str, str], ...]] = {
     "yogamat": (("stand", "stand_on"), ("lie", "lie_on")),
 }
 
-#: CHORE part ids (DESIGN.md §5) that should touch the object in each mode (at least one of them).
+_HANDS_AND_FOREARMS = ("left_forearm", "left_midarm", "right_forearm", "right_midarm")
+_SEAT = ("torso", "upper_left_leg", "upper_right_leg")
+#: CHORE part ids (``chore_eval.body.PART_NAMES``) that should touch the object in each mode (at least
+#: one of them). CHORE's "forearm" is the hand and wrist, its "midarm" the forearm.
 CONTACT_PARTS: dict[str, frozenset[int]] = {
-    "carry": frozenset({2, 4, 7, 9}),
-    "lift": frozenset({2, 4, 7, 9}),
-    "table": frozenset({2, 4, 7, 9}),
-    "hang": frozenset({7, 9}),
-    "back": frozenset({11, 5, 10}),
-    "sit": frozenset({11, 12, 13}),
-    "stand_on": frozenset({1, 6}),
-    "lie_on": frozenset({0, 3, 5, 8, 10, 11, 12, 13}),
+    "carry": frozenset(part_ids(*_HANDS_AND_FOREARMS)),
+    "lift": frozenset(part_ids(*_HANDS_AND_FOREARMS)),
+    "table": frozenset(part_ids(*_HANDS_AND_FOREARMS)),
+    "hang": frozenset(part_ids("right_forearm", "right_midarm")),
+    "back": frozenset(part_ids("torso", "left_upperarm", "right_upperarm")),
+    "sit": frozenset(part_ids(*_SEAT)),
+    "stand_on": frozenset(part_ids("left_foot", "right_foot")),
+    "lie_on": frozenset(part_ids("head", "left_leg", "left_upperarm", "right_leg", "right_upperarm", *_SEAT)),
 }
 _BODY_MOVES = {"sit", "stand_on", "lie_on"}
-_HAND_PARTS = (2, 7)
-_SEAT_PARTS = (11, 12, 13)
+_HAND_PARTS = part_ids("left_forearm", "right_forearm")
+_SEAT_PARTS = part_ids(*_SEAT)
+(_RIGHT_HAND,) = part_ids("right_forearm")
+(_TORSO,) = part_ids("torso")
 #: Horizontal offset (along the body's facing) of the seat centre from the pelvis, metres.
 _SEAT_OFFSET = {"chairblack": 0.03, "chairwood": 0.04, "stool": 0.06, "yogaball": -0.06}
 #: Seat heights (metres) used to angle the thighs so the feet reach the floor.
@@ -189,7 +195,7 @@ def place_object(mode: str, template: Template, body_vertices: np.ndarray, part_
         offset[1] = -body[:, 1].min()
     body = body + offset
     hands = body[np.isin(part_labels, _HAND_PARTS)]
-    right_hand = body[part_labels == 7]
+    right_hand = body[part_labels == _RIGHT_HAND]
     pelvis_xz = body[np.isin(part_labels, _SEAT_PARTS)].mean(axis=0)
     center = np.zeros(3)
 
@@ -205,14 +211,14 @@ def place_object(mode: str, template: Template, body_vertices: np.ndarray, part_
         half_lateral = np.abs(local @ left).max()
         center = h - left * (half_lateral - 0.02)
         center[1] = h[1] + 0.03 - hi[1]
-        search = (part_labels == 7, up, -left)
+        search = (part_labels == _RIGHT_HAND, up, -left)
     elif mode == "back":
-        torso = body[part_labels == 11]
+        torso = body[part_labels == _TORSO]
         chest = torso.mean(axis=0)
         depth = float(np.abs(local @ forward).max())
         center = chest - forward * (depth + 0.02)
         center[1] = torso[:, 1].max() - 0.12 - hi[1]
-        search = (part_labels == 11, up, -forward)
+        search = (part_labels == _TORSO, up, -forward)
     elif mode == "table":
         h = hands.mean(axis=0)
         near = float((local @ forward).min())
