@@ -26,7 +26,7 @@ from chore_eval.behave.layout import BehaveRoot
 from chore_eval.behave.writer import encode_image, write_mesh
 from chore_eval.common.atomic import write_bytes_atomic, write_json_atomic
 from chore_eval.common.provenance import write_provenance
-from chore_eval.model.crop import mask_box
+from chore_eval.geometry.masks import mask_box
 
 __all__ = ["ExportResult", "export_demo_layout", "crop_and_scale", "view_box"]
 

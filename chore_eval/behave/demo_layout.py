@@ -34,7 +34,7 @@ from chore_eval.geometry.camera import (
     chore_image_intrinsics,
     intrinsics_matrix,
 )
-from chore_eval.model.crop import mask_box
+from chore_eval.geometry.masks import mask_box
 
 __all__ = [
     "DEMO_KINECT", "DemoImage", "DemoView", "ImageCamera", "NotDemoLayoutError", "find_demo_images",

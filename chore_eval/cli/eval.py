@@ -306,7 +306,7 @@ def cmd_render(args: argparse.Namespace) -> int:
 
     try:
         result = render_folder(args.pred_root, args.output, gt_root=args.gt, seed=args.seed,
-                               max_side=args.max_side or None, workers=args.workers)
+                               max_side=args.max_side or None, execution=execution_from_args(args))
     except RenderInputError as exc:
         raise UsageError(str(exc)) from None
     print(f"{len(result.rendered)} views drawn, {len(result.failures)} failed → {args.output}")
@@ -454,7 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"longer side of the pictures in pixels; larger inputs are shrunk (default "
                              f"{DEFAULT_MAX_SIDE}; 0 = the input's size)")
     render.add_argument("--seed", type=int, default=0, help="seed of the contact point samples (default 0)")
-    render.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    add_execution_arguments(render)
     render.set_defaults(func=cmd_render)
 
     export = sub.add_parser(

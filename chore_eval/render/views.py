@@ -21,20 +21,21 @@ from __future__ import annotations
 import functools
 import json
 import re
-import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from chore_eval.behave import BehaveFormatError, BehaveRoot, read_color
+from chore_eval.behave import BehaveFormatError, read_color
+from chore_eval.behave.layout import shared_root
 from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction
 from chore_eval.behave.templates import ObjectTemplate, TemplateLibrary
 from chore_eval.behave.writer import encode_image
 from chore_eval.common.atomic import write_bytes_atomic, write_json_atomic
-from chore_eval.common.parallel import parallel_map
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.provenance import write_provenance
+from chore_eval.common.rng import keyed_rng
 from chore_eval.metrics import Reconstruction
 from chore_eval.render.colors import GT_PALETTE, RGB, method_color, method_palette
 from chore_eval.render.gltf import reconstruction_meshes, write_scene_glb
@@ -199,7 +200,7 @@ def _behave_view(task: RenderTask) -> ViewSource:
     """(image, K, template, GT or None) of a view of a BEHAVE-format dataset."""
     from chore_eval.reports.scoring import FrameTask, ScoreConfig, load_ground_truth
 
-    root = _behave_root(task.data_root)
+    root = shared_root(task.data_root)
     sequence, frame_name = task.rel.split("/")
     seq = root.sequence(sequence)
     frame = seq.frame(frame_name)
@@ -242,11 +243,6 @@ def _image_view(task: RenderTask) -> ViewSource:
 
 
 @functools.lru_cache(maxsize=4)
-def _behave_root(path: str) -> BehaveRoot:
-    return BehaveRoot(path)
-
-
-@functools.lru_cache(maxsize=4)
 def _templates(folder: str | None) -> TemplateLibrary:
     return TemplateLibrary(folder)
 
@@ -259,7 +255,7 @@ def load_view(task: RenderTask) -> tuple[ViewPictures, np.random.Generator]:
     sequence, frame = task.rel.split("/") if "/" in task.rel else ("", task.rel)
     pred = read_prediction(task.pred_root, sequence, frame, task.kinect)
     recon = prediction_meshes(pred, template)
-    rng = np.random.default_rng([task.seed, zlib.crc32(task.key.encode())])
+    rng = keyed_rng(task.seed, task.key)
     color = method_color(task.method) if task.color is None else task.color
     return ViewPictures(image=image, K=K, prediction=recon, color=color, gt=gt,
                         title=task.title or task.method), rng
@@ -315,17 +311,18 @@ def render_tasks(pred_root: str | Path, out_root: str | Path, gt_root: str | Pat
     if not data_root:
         raise RenderInputError(f"{pred_root}: no run.json naming the dataset of these predictions; "
                                "pass --gt BEHAVE_ROOT")
-    data_root = str(_behave_root(str(Path(data_root).resolve())).path)
+    data_root = str(shared_root(str(Path(data_root).resolve())).path)
     return [RenderTask(rel, k, data_root=data_root, gt=gt_root is not None, **common)
             for rel, k in views if rel.count("/") == 1]
 
 
-def render_predictions(tasks: list[RenderTask], workers: int | None = None,
+def render_predictions(tasks: list[RenderTask],
+                       execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008 (frozen dataclass)
                        progress: bool | None = None) -> RenderResult:
-    """Draw ``tasks`` on ``workers`` processes; a view that fails is recorded and the others go on."""
+    """Draw ``tasks`` as ``execution`` says; a view that fails is recorded and the others go on."""
     result = RenderResult()
-    for index, outcome in parallel_map(render_task, tasks, workers=workers, desc="rendering", unit="view",
-                                       disable_progress=progress is False):
+    for index, outcome in execution.map(render_task, tasks, desc="rendering", unit="view",
+                                        disable_progress=progress is False):
         task = tasks[index]
         if isinstance(outcome, Exception):
             where = task.data_root or task.pred_root
@@ -341,14 +338,15 @@ def render_predictions(tasks: list[RenderTask], workers: int | None = None,
 
 
 def render_folder(pred_root: str | Path, out_root: str | Path, gt_root: str | Path | None = None,
-                  seed: int = 0, max_side: int | None = DEFAULT_MAX_SIDE, workers: int | None = None,
+                  seed: int = 0, max_side: int | None = DEFAULT_MAX_SIDE,
+                  execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008 (frozen dataclass)
                   progress: bool | None = None) -> RenderResult:
     """``chore-eval render``: draw every view of ``pred_root`` into ``out_root`` and write
     ``render.json`` (views drawn with their files and notes, failures) and ``provenance.json``."""
     tasks = render_tasks(pred_root, out_root, gt_root=gt_root, seed=seed, max_side=max_side)
     if not tasks:
         raise RenderInputError(f"{pred_root}: no predictions found (k<view>.person.pkl/.ply)")
-    result = render_predictions(tasks, workers=workers, progress=progress)
+    result = render_predictions(tasks, execution=execution, progress=progress)
     out = Path(out_root)
     config = {"pred_root": str(Path(pred_root).resolve()),
               "gt_root": None if gt_root is None else str(Path(gt_root).resolve()), "max_side": max_side}
