@@ -90,6 +90,15 @@ def _mesh(vertices: Any, faces: Any, what: str) -> tuple[np.ndarray | None, np.n
     return vertices, faces
 
 
+def _set_mesh(record: Any, what: str, has_parameters: bool, parameters: str) -> None:
+    """Check and store a frozen record's (vertices, faces); it needs them or its ``parameters``."""
+    vertices, faces = _mesh(record.vertices, record.faces, what)
+    if vertices is None and not has_parameters:
+        raise ValueError(f"the {what} prediction needs {parameters} or vertices")
+    object.__setattr__(record, "vertices", vertices)
+    object.__setattr__(record, "faces", faces)
+
+
 @dataclass(frozen=True)
 class PersonPrediction:
     """A predicted body in the view's colour camera frame (metres): body-model parameters, a mesh, or
@@ -116,11 +125,7 @@ class PersonPrediction:
             object.__setattr__(self, "trans", _array(trans, (3,), "person trans"))
         elif self.betas is not None or self.trans is not None:
             raise ValueError("person betas/trans: given without a pose")
-        vertices, faces = _mesh(self.vertices, self.faces, "person")
-        if vertices is None and self.pose is None:
-            raise ValueError("a person prediction needs a pose (with betas) or vertices")
-        object.__setattr__(self, "vertices", vertices)
-        object.__setattr__(self, "faces", faces)
+        _set_mesh(self, "person", self.pose is not None, "a pose (with betas)")
 
     @property
     def has_parameters(self) -> bool:
@@ -155,11 +160,7 @@ class ObjectPrediction:
         if not np.isfinite(scale) or scale <= 0:
             raise ValueError(f"object scale: expected a positive number, got {self.scale}")
         object.__setattr__(self, "scale", scale)
-        vertices, faces = _mesh(self.vertices, self.faces, "object")
-        if vertices is None and self.rotation is None:
-            raise ValueError("an object prediction needs a pose (rotation, translation) or vertices")
-        object.__setattr__(self, "vertices", vertices)
-        object.__setattr__(self, "faces", faces)
+        _set_mesh(self, "object", self.rotation is not None, "a pose (rotation, translation)")
 
     @property
     def has_pose(self) -> bool:
