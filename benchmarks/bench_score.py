@@ -32,8 +32,10 @@ import numpy as np  # noqa: E402
 import chore_eval.metrics.contacts as contacts  # noqa: E402
 import chore_eval.metrics.reconstruction as reconstruction  # noqa: E402
 import chore_eval.reports.scoring as scoring  # noqa: E402
+from chore_eval.behave.layout import shared_root  # noqa: E402
+from chore_eval.body.model import BodyModel  # noqa: E402
 from chore_eval.common.machine import machine_line, peak_rss_mib  # noqa: E402
-from chore_eval.common.parallel import default_workers  # noqa: E402
+from chore_eval.common.parallel import ExecutionOptions, default_workers  # noqa: E402
 from chore_eval.geometry.distances import MeshQuery  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -62,14 +64,14 @@ def plain_contact_mask(body_vertices, body_faces, points, threshold=contacts.CON
 @contextmanager
 def previous_implementation():
     """Swap the previous joints, Chamfer and contact code into the scoring modules (this process)."""
-    saved = (scoring._body_joints, reconstruction.chamfer_distance, contacts.contact_mask)
-    scoring._body_joints = lambda model, person: scoring._pose_body(model, person)[1]
+    saved = (BodyModel.joints, reconstruction.chamfer_distance, contacts.contact_mask)
+    BodyModel.joints = lambda self, pose=None, betas=None, trans=None: self(pose, betas, trans).joints
     reconstruction.chamfer_distance = previous_chamfer
     contacts.contact_mask = plain_contact_mask
     try:
         yield
     finally:
-        scoring._body_joints, reconstruction.chamfer_distance, contacts.contact_mask = saved
+        BodyModel.joints, reconstruction.chamfer_distance, contacts.contact_mask = saved
 
 
 def make_data(folder: Path, sequences: int, frames: int) -> tuple[Path, Path]:
@@ -94,7 +96,7 @@ def _clean(row: dict) -> dict:
 def memory_run(root: Path, predictions: Path, count: int) -> None:
     """Score ``count`` frames (cycling through the tree) in this process; print the peak RSS as JSON."""
     config = _config(root, predictions)
-    tasks = scoring.select_frames(scoring._root(str(root)), config)
+    tasks = scoring.select_frames(shared_root(str(root)), config)
     for i in range(count):
         scoring.score_frame((tasks[i % len(tasks)], config))
     print(json.dumps({"frames": count, "peak_rss_mib": peak_rss_mib()}))
@@ -121,7 +123,7 @@ def main() -> None:
             memory_run(root, predictions, args.memory_run)
             return
         config = _config(root, predictions)
-        tasks = scoring.select_frames(scoring._root(str(root)), config)
+        tasks = scoring.select_frames(shared_root(str(root)), config)
         ours_s = {"wall": np.inf, "cpu": np.inf}
         ref_s = dict(ours_s)
         for task in tasks[:1]:  # warm-up: caches, first imports
@@ -159,7 +161,7 @@ def main() -> None:
 
         workers = default_workers()
         start = time.perf_counter()
-        rows = scoring.score_dataset(config, workers=workers, progress=False)
+        rows = scoring.score_dataset(config, execution=ExecutionOptions(workers=workers), progress=False)
         elapsed = time.perf_counter() - start
         print(f"score_dataset, {workers} workers: {len(rows) / elapsed:6.2f} frames/s (pool start included)")
         peaks = []
