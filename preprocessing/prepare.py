@@ -7,7 +7,6 @@ pool runs; it never raises for a bad item but returns manifest rows saying what 
 
 from __future__ import annotations
 
-import hashlib
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -19,8 +18,8 @@ import numpy as np
 from chore_eval.behave import BehaveFormatError, BehaveRoot, read_color
 from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.behave.layout import shared_root
+from chore_eval.common.provenance import file_sha256
 from chore_eval.common.rng import keyed_rng
-from chore_eval.geometry.camera import scale_intrinsics
 from chore_eval.model.crop import CROP_SIDE_AT_2048, network_input, training_crop
 from chore_eval.model.items import (
     ITEM_FORMAT_VERSION,
@@ -50,7 +49,7 @@ RECOMPUTED_PREFIX = "recomputed item format "
 def file_digest(path: str | Path) -> str:
     """``sha256:<hex>`` of a file's bytes (what a resumed run must have used), or why it is unreadable."""
     try:
-        return "sha256:" + hashlib.sha256(Path(path).read_bytes()).hexdigest()
+        return "sha256:" + file_sha256(path)
     except OSError as exc:
         return f"unreadable {path} ({exc.strerror})"
 
@@ -161,12 +160,8 @@ def load_view_inputs(
             f"{ref.view_file('person_mask', kinect)}, {ref.view_file('obj_mask', kinect)}: both masks are "
             "empty"
         )
-    width = rgb.shape[1]
-    calib = gt.calibration
-    K = calib.color_K
-    if width != calib.color_size[0]:  # an image stored at another resolution than calibrated
-        K = scale_intrinsics(K, width / calib.color_size[0])
-    return ViewInputs(geometry, rgb, person_mask, object_mask, np.asarray(K, dtype=np.float64))
+    K = gt.calibration.color_K_for(rgb.shape[1::-1])  # an image stored at another resolution than calibrated
+    return ViewInputs(geometry, rgb, person_mask, object_mask, K)
 
 
 def _row(task: ItemTask, variant: str, status: str, reason: str, scale: float | None, seconds: float) -> dict:

@@ -16,13 +16,15 @@ Every other option (configuration, steps, seed, resolution, point counts) is kep
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-VARIANTS = ("depth-aware", "weak-perspective", "direct-perspective")
+from chore_eval.common.provenance import file_sha256
+from chore_eval.model.variants import DEPTH_AWARE, DIRECT_PERSPECTIVE, WEAK_PERSPECTIVE
+
+VARIANTS = (DEPTH_AWARE, WEAK_PERSPECTIVE, DIRECT_PERSPECTIVE)  # the ablation's order (rows g, b, c)
 #: Options ``chore-train --resume`` refuses (the run keeps its configuration); each takes one value.
 TRAIN_OVERRIDES = ("--batch", "--points", "--lr", "--precision", "--flip", "--checkpoint-every",
                    "--val-every", "--val-items", "--config", "--variant")
@@ -57,14 +59,6 @@ def find_checkpoint(folder: Path, variant: str) -> Path | None:
     return newest_run_checkpoint(run_dir) if run_dir.is_dir() else None
 
 
-def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def checkpoint_variant(path: Path) -> str:
     """The preprocessing variant a checkpoint was trained on (its ``variant`` entry)."""
     from chore_eval.model.checkpoint import load_checkpoint
@@ -96,7 +90,7 @@ def resolve(folder: Path, variant: str, check_variant: bool = True) -> Resolved:
         found = checkpoint_variant(path)
         if found != variant:
             raise CheckpointSetError(f"{path}: a {found} checkpoint where the {variant} one was expected")
-    return Resolved(variant, path, digest=sha256(path))
+    return Resolved(variant, path, digest=file_sha256(path))
 
 
 # ---- recipes -------------------------------------------------------------------------------------------

@@ -15,7 +15,6 @@ from chore_eval.behave.calibration import ViewCalibration
 from chore_eval.behave.errors import BehaveFormatError
 from chore_eval.behave.layout import FrameRef
 from chore_eval.behave.readers import read_mask, read_mocap, read_openpose
-from chore_eval.geometry.camera import scale_intrinsics
 
 __all__ = ["ViewInputs", "read_view_inputs", "read_view_masks"]
 
@@ -56,8 +55,5 @@ def read_view_inputs(frame: FrameRef, kinect: int, calibration: ViewCalibration)
     person_mask, obj_mask = read_view_masks(frame, kinect)
     openpose = read_openpose(frame.view_file("openpose", kinect))
     mocap = read_mocap(frame.view_file("mocap_json", kinect))
-    K = np.asarray(calibration.color_K, dtype=np.float64)
-    W, H = calibration.color_size
-    if (H, W) != person_mask.shape:  # masks at another resolution than the calibration: rescale K
-        K = scale_intrinsics(K, person_mask.shape[1] / W)
+    K = calibration.color_K_for(person_mask.shape[::-1])  # masks may be stored smaller than calibrated
     return ViewInputs(person_mask, obj_mask, openpose, mocap["pose"], mocap["betas"], K)

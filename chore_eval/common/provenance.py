@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import platform
 import sys
 from pathlib import Path
@@ -28,3 +29,12 @@ def write_provenance(folder: str | Path, config: dict[str, Any], seeds: dict[str
     path = Path(folder) / name
     write_json_atomic(path, provenance_record(config, seeds))
     return path
+
+
+def file_sha256(path: str | Path) -> str:
+    """The SHA-256 (hex) of a file's bytes, read in 1 MiB blocks (what a record of the inputs keeps)."""
+    digest = hashlib.sha256()
+    with Path(path).open("rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

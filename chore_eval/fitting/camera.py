@@ -28,7 +28,13 @@ import torch
 from chore_eval.geometry.camera import backproject, project
 from chore_eval.model.inputs import PreparedView
 from chore_eval.model.sampling import virtual_intrinsics
-from chore_eval.model.variants import VARIANT_PROJECTION
+from chore_eval.model.variants import (
+    DEFAULT_Z0,
+    DEPTH_AWARE,
+    DIRECT_PERSPECTIVE,
+    VARIANT_PROJECTION,
+    WEAK_PERSPECTIVE,
+)
 
 VARIANTS = tuple(VARIANT_PROJECTION)
 
@@ -47,8 +53,8 @@ class FitCamera:
     crop: np.ndarray
     base_side: float
     ratio: float
-    variant: str = "depth-aware"
-    z0: float = 2.2
+    variant: str = DEPTH_AWARE
+    z0: float = DEFAULT_Z0
 
     @property
     def orthographic(self) -> bool:
@@ -65,8 +71,8 @@ class FitCamera:
                 "base_side": self.base_side, "ratio": self.ratio, "variant": self.variant, "z0": self.z0}
 
 
-def fit_camera(K: np.ndarray, crop: np.ndarray, base_side: float, variant: str = "depth-aware",
-               z0: float = 2.2, ratio: float | None = None) -> FitCamera:
+def fit_camera(K: np.ndarray, crop: np.ndarray, base_side: float, variant: str = DEPTH_AWARE,
+               z0: float = DEFAULT_Z0, ratio: float | None = None) -> FitCamera:
     """The :class:`FitCamera` of a view cut with ``crop`` = [cx, cy, side].
 
     Depth-aware: r = side/base_side and ``K_eff`` the virtual intrinsics. Direct and weak: the crop must
@@ -79,7 +85,7 @@ def fit_camera(K: np.ndarray, crop: np.ndarray, base_side: float, variant: str =
     crop = np.asarray(crop, dtype=np.float64).reshape(3)
     if not (base_side > 0 and crop[2] > 0):
         raise ValueError(f"crop side {crop[2]} and base side {base_side} must be positive")
-    if variant == "depth-aware":
+    if variant == DEPTH_AWARE:
         r = crop[2] / base_side
         if ratio is not None and not np.isclose(ratio, r, rtol=1e-6):
             raise ValueError(f"depth-aware crop side {crop[2]} / base side {base_side} != ratio {ratio}")
@@ -107,9 +113,9 @@ def map_back(camera: FitCamera, body_center_fit: np.ndarray) -> np.ndarray:
     ray, c_real = (c_v.z / r)·K⁻¹[u_c, 1], and t_fix = c_real − c_v. Weak: (0, 0, z0/r − z0). Direct: 0.
     """
     c = np.asarray(body_center_fit, dtype=np.float64).reshape(3)
-    if camera.variant == "direct-perspective":
+    if camera.variant == DIRECT_PERSPECTIVE:
         return np.zeros(3)
-    if camera.variant == "weak-perspective":
+    if camera.variant == WEAK_PERSPECTIVE:
         return np.array([0.0, 0.0, camera.z0 / camera.ratio - camera.z0])
     uv = project(c, camera.K_eff)
     return backproject(uv, c[2] / camera.ratio, camera.K) - c
@@ -119,14 +125,14 @@ def map_to_fit(camera: FitCamera, body_center_real: np.ndarray) -> np.ndarray:
     """(3,) translation carrying real-camera geometry whose body centre is ``body_center_real`` into the
     fit frame: the inverse of :func:`map_back` (``map_back(camera, c + t) = −t``)."""
     c = np.asarray(body_center_real, dtype=np.float64).reshape(3)
-    if camera.variant == "direct-perspective":
+    if camera.variant == DIRECT_PERSPECTIVE:
         return np.zeros(3)
-    if camera.variant == "weak-perspective":
+    if camera.variant == WEAK_PERSPECTIVE:
         return -map_back(camera, c)
     uv = project(c, camera.K)
     return backproject(uv, c[2] * camera.ratio, camera.K_eff) - c
 
 
-def camera_from_view(view: PreparedView, z0: float = 2.2) -> FitCamera:
+def camera_from_view(view: PreparedView, z0: float = DEFAULT_Z0) -> FitCamera:
     """The :class:`FitCamera` of a test view made by ``chore_eval.model.inputs.prepare_test_view``."""
     return fit_camera(view.K, view.crop, view.base_side, view.variant, z0, ratio=view.ratio)

@@ -20,6 +20,9 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from chore_eval.body.skeleton import NUM_PARTS
+from chore_eval.model.variants import DEFAULT_Z0
+
 #: Profiles accepted by :func:`fit_profile`.
 PROFILES = ("fast", "fast-paper", "release")
 #: Initialisations of the field estimates (``FitConfig.init``).
@@ -108,7 +111,7 @@ class HumanSchedule:
         _check(self.early_stop, EARLY_STOP_RULES, "human early-stop rule")
         if min(self.global_steps, self.pose_steps, self.kpt_steps) < 0:
             raise ValueError("human step counts must be non-negative")
-        if self.body_points is not None and self.body_points < 14 * self.min_points_per_part:
+        if self.body_points is not None and self.body_points < NUM_PARTS * self.min_points_per_part:
             raise ValueError(
                 f"body_points {self.body_points} cannot give each of the 14 parts "
                 f"{self.min_points_per_part} points"
@@ -273,7 +276,7 @@ class FitConfig:
     ablation: FitAblation = field(default_factory=FitAblation)
     init: str = "rays"
     estimates: EstimateSchedule = field(default_factory=EstimateSchedule)
-    z0: float = 2.2
+    z0: float = DEFAULT_Z0
     pose_prior_file: str | None = None
 
     def __post_init__(self) -> None:

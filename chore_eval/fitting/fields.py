@@ -24,6 +24,7 @@ from typing import Protocol
 import numpy as np
 import torch
 
+from chore_eval.body.skeleton import NUM_PARTS
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.nearest import nearest_vertex
 from chore_eval.model.decoders import ALL_HEADS, check_heads
@@ -96,7 +97,7 @@ class OracleFields:
 
     def __init__(self, human_vertices: np.ndarray, human_faces: np.ndarray, part_labels: np.ndarray,
                  object_vertices: np.ndarray, object_faces: np.ndarray, body_center: np.ndarray,
-                 rotation: np.ndarray, num_parts: int = 14, part_margin: float = 20.0) -> None:
+                 rotation: np.ndarray, num_parts: int = NUM_PARTS, part_margin: float = 20.0) -> None:
         self.human_vertices = np.asarray(human_vertices, dtype=np.float64)
         self.part_labels = np.asarray(part_labels, dtype=np.int64)
         if self.part_labels.shape != (len(self.human_vertices),):

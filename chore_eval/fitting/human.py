@@ -35,8 +35,6 @@ from chore_eval.fitting.losses import (
 from chore_eval.fitting.optim import EarlyStop, PhaseResult, release_decay, run_phase
 from chore_eval.geometry.sampling import face_areas
 
-NUM_PARTS = 14
-
 
 @dataclass
 class HumanFit:

@@ -33,6 +33,7 @@ from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.rotations import project_to_so3, rotation_from_pca_axes
 from chore_eval.geometry.sampling import sample_surface
 from chore_eval.model.reconstruction import DEFAULT_BOX, project_to_zero_level, surface_points
+from chore_eval.model.variants import DEFAULT_Z0, DIRECT_PERSPECTIVE
 
 
 class FitInputError(ValueError):
@@ -131,7 +132,7 @@ def _ray_points(camera: FitCamera, uv: np.ndarray, depths: np.ndarray) -> np.nda
 def _ray_surface_points(fields: FieldQuery, channel: str, camera: FitCamera, uv: np.ndarray,
                         schedule: EstimateSchedule) -> tuple[np.ndarray, dict[str, int]]:
     """Points on the zero level of one UDF from rays through ``uv`` (see the module docstring)."""
-    if camera.variant == "direct-perspective":
+    if camera.variant == DIRECT_PERSPECTIVE:
         depths = np.linspace(*schedule.direct_range, schedule.direct_depths)
     else:
         depths = camera.z0 + np.linspace(-schedule.depth_half_range, schedule.depth_half_range,
@@ -165,10 +166,10 @@ def _ray_surface_points(fields: FieldQuery, channel: str, camera: FitCamera, uv:
 def _neural_surface_points(fields: FieldQuery, channel: str, camera: FitCamera,
                            schedule: EstimateSchedule, rng: np.random.Generator) -> np.ndarray:
     lo, hi = (np.array(b, dtype=np.float64) for b in DEFAULT_BOX)
-    if camera.variant == "direct-perspective":
+    if camera.variant == DIRECT_PERSPECTIVE:
         lo[2], hi[2] = schedule.direct_range
-    else:  # the release's box is around z0 = 2.2; follow the fit's z0
-        lo[2], hi[2] = lo[2] - 2.2 + camera.z0, hi[2] - 2.2 + camera.z0
+    else:  # the release's box is around the default z0; follow the fit's z0
+        lo[2], hi[2] = lo[2] - DEFAULT_Z0 + camera.z0, hi[2] - DEFAULT_Z0 + camera.z0
 
     def udf(p: torch.Tensor) -> torch.Tensor:
         return getattr(fields(p, ("udf",)), channel)
@@ -218,7 +219,7 @@ def body_center_target(estimates: FieldEstimates, camera: FitCamera) -> np.ndarr
     """ĥ (3,): the predicted body centre with its depth replaced by z0 (CHORE's rule; the depth-aware
     and weak variants train every body at z0). The direct variant keeps the predicted depth."""
     target = np.array(estimates.body_center, dtype=np.float64)
-    if camera.variant != "direct-perspective":
+    if camera.variant != DIRECT_PERSPECTIVE:
         target[2] = camera.z0
     return target
 

@@ -18,28 +18,20 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import torch
 
-from chore_eval.behave import (
-    BehaveRoot,
-    read_mask,
-    read_mesh,
-    read_mocap,
-    read_object_fit,
-    read_openpose,
-    read_person_fit,
-)
-from chore_eval.body import body_center, load_body_model
+from chore_eval.behave import BehaveRoot
+from chore_eval.behave.groundtruth import load_view_ground_truth
+from chore_eval.behave.views import read_view_inputs
+from chore_eval.body import body_center
 from chore_eval.fitting.camera import FitCamera, fit_camera, map_back, map_to_fit
 from chore_eval.fitting.fields import OracleFields
 from chore_eval.fitting.init import FitTemplate, fit_template
-from chore_eval.geometry.camera import scale_intrinsics
 from chore_eval.geometry.pca import pca_axes
-from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.metrics.protocols import get_protocol
 from chore_eval.metrics.reconstruction import Reconstruction, score_reconstruction
 from chore_eval.model.crop import base_crop_side, training_crop
 from chore_eval.model.inputs import crop_side_at_test_time
+from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE
 
 
 @dataclass
@@ -64,62 +56,43 @@ class OracleView:
 
 
 def oracle_view(root: BehaveRoot | str, sequence: str, frame: str, kinect: int = 1, ratio: str = "exact",
-                z0: float = 2.2, rotation_target: str = "pca") -> OracleView:
+                z0: float = DEFAULT_Z0, rotation_target: str = "pca") -> OracleView:
     """Build the :class:`OracleView` of (sequence, frame, Kinect ``kinect``); the GT body must be the free
     model's (a ``chore-synth`` dataset) or match a model ``load_body_model`` finds."""
     root = root if isinstance(root, BehaveRoot) else BehaveRoot(root)
     seq = root.sequence(sequence)
-    fr = seq.frame(frame)
     calib = root.calibration(seq, kinect)
-    person_mask = read_mask(fr.view_file("person_mask", kinect))
-    obj_mask = read_mask(fr.view_file("obj_mask", kinect))
-    openpose = read_openpose(fr.view_file("openpose", kinect))
-    mocap = read_mocap(fr.view_file("mocap_json", kinect))
-    K = np.asarray(calib.color_K, dtype=np.float64)
-    W, H = calib.color_size
-    if (H, W) != person_mask.shape:
-        K = scale_intrinsics(K, person_mask.shape[1] / W)
-
-    person_pkl, person_ply = fr.person_fit_paths()
-    body_world, body_faces = read_mesh(person_ply)
-    fit = read_person_fit(person_pkl)
-    model = load_body_model("free" if len(body_world) != 6890 else "smplh", seq.gender)
-    with torch.no_grad():
-        out = model(pose=torch.as_tensor(fit["pose"][None]), betas=torch.as_tensor(fit["betas"][None]),
-                    trans=torch.as_tensor(fit["trans"][None]))
-    center_real = calib.world_to_camera(body_center(out.joints[0].double().numpy()))
-    body_real = calib.world_to_camera(body_world)
-
-    template_raw = root.template(seq.object)
-    obj_pkl, _ = fr.object_fit_paths()
-    obj_fit = read_object_fit(obj_pkl)
-    obj_real = calib.world_to_camera(template_raw.posed(obj_fit["angle"], obj_fit["trans"]))
-    R_wl, t_wl = calib.world_to_local
-    R_obj = R_wl @ axis_angle_to_matrix(obj_fit["angle"])
+    inputs = read_view_inputs(seq.frame(frame), kinect, calib)
+    person_mask, obj_mask, openpose, K = inputs.person_mask, inputs.obj_mask, inputs.openpose, inputs.K
+    gt_view = load_view_ground_truth(root, sequence, frame, kinect, body="required", check_mesh=True,
+                                     require_object=True)
+    model, body_real, body_faces = gt_view.body_model, gt_view.body_vertices, gt_view.body_faces
+    center_real = gt_view.body_center
+    template_raw = gt_view.obj.template if gt_view.obj.template is not None else root.template(seq.object)
+    R_obj = gt_view.obj.rotation
+    obj_real = template_raw.centred @ R_obj.T + gt_view.obj.translation
 
     crop = training_crop(person_mask, obj_mask)
     S = base_crop_side(person_mask.shape[1])
     if ratio == "exact":
         r = z0 / center_real[2]
     elif ratio == "crop-rule":
-        with torch.no_grad():
-            m = model(pose=torch.as_tensor(mocap["pose"][None]), betas=torch.as_tensor(mocap["betas"][None]))
-        verts, joints = m.vertices[0].double().numpy(), m.joints[0].double().numpy()
+        verts, joints = model.pose_arrays(inputs.pose, inputs.betas)
         width = person_mask.shape[1]
         side = crop_side_at_test_time(openpose, verts, model.body25(verts, joints), K, width, z0)
         r = side / S
     else:
         raise ValueError(f"unknown ratio {ratio!r}; choose exact or crop-rule")
-    camera = fit_camera(K, np.array([crop[0], crop[1], r * S]), S, "depth-aware", z0)
+    camera = fit_camera(K, np.array([crop[0], crop[1], r * S]), S, DEPTH_AWARE, z0)
     shift = map_to_fit(camera, center_real)
     target = pca_axes(obj_real) if rotation_target == "pca" else R_obj
     fields = OracleFields(body_real + shift, body_faces, np.asarray(model.part_labels), obj_real + shift,
                           template_raw.faces, center_real + shift, target)
     gt = Reconstruction(body_vertices=body_real, body_faces=body_faces, object_vertices=obj_real,
                         object_faces=template_raw.faces, object_rotation=R_obj,
-                        object_translation=R_wl @ obj_fit["trans"] + t_wl)
+                        object_translation=gt_view.obj.translation)
     return OracleView(fields=fields, camera=camera, shift=shift, person_mask=person_mask, obj_mask=obj_mask,
-                      openpose=openpose, mocap_pose=mocap["pose"], mocap_betas=mocap["betas"], model=model,
+                      openpose=openpose, mocap_pose=inputs.pose, mocap_betas=inputs.betas, model=model,
                       template=fit_template(template_raw), gt=gt, category=seq.object)
 
 
@@ -155,10 +128,7 @@ def start_prediction(fit, model, template: FitTemplate) -> dict[str, Any]:
     """The fit's starting point as a prediction (real camera frame): the initial body moved by the map
     back of its own centre, the object at its initial pose (first candidate) moved the same way."""
     h = fit.human_init
-    with torch.no_grad():
-        posed = model(pose=torch.as_tensor(h.pose[None]), betas=torch.as_tensor(h.betas[None]),
-                      trans=torch.as_tensor(h.trans[None]))
-    vertices, joints = posed.vertices[0].double().numpy(), posed.joints[0].double().numpy()
+    vertices, joints = model.pose_arrays(h.pose, h.betas, h.trans)
     t_fix = map_back(fit.camera, body_center(joints))
     person = {"vertices": vertices + t_fix, "faces": np.asarray(model.faces)}
     obj = None
