@@ -155,7 +155,8 @@ def fit_record(fit: ViewFit) -> dict[str, Any]:
         o = fit.obj
         record["object"] = {"phases": _phases(o.phases), "contacts": o.contacts, "R": o.R.tolist(),
                             "t": o.t.tolist(), "s": float(o.s),
-                            "R_init": None if o.R_init is None else np.asarray(o.R_init).tolist()}
+                            "R_init": None if o.R_init is None else np.asarray(o.R_init).tolist(),
+                            "skipped": o.skipped}
     return record
 
 
