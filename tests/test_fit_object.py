@@ -138,7 +138,7 @@ def test_oracle_object_fit_recovers_a_perturbed_pose(scene: Scene) -> None:
 
 def test_each_switch_changes_only_its_own_term(scene: Scene) -> None:
     init = _perturbed(scene)
-    config = _config(udf_steps=10, sil_steps=6, contact_steps=6, early_stop="none")
+    config = _config(udf_steps=10, sil_steps=12, contact_steps=6, early_stop="none")  # O2 spans 2 blocks
     base = _fit(scene, init, config)
     again = _fit(scene, init, config)  # deterministic
     assert np.array_equal(again.R, base.R) and np.array_equal(again.t, base.t) and again.s == base.s
@@ -166,8 +166,10 @@ def test_each_switch_changes_only_its_own_term(scene: Scene) -> None:
     assert no_sil.phases["O3"].first_losses != base.phases["O3"].first_losses  # O3 starts after O1 now
 
     # Quirks: the same start (identical first terms of O1), different trajectories.
-    for quirks in ({"rotation_param": "delta"}, {"accumulate_grad_object": False},
-                   {"uniform_decay_object": False}, {"svd_noise": 1e-4}):
+    q = config.quirks
+    for quirks in ({"rotation_param": "delta" if q.rotation_param == "matrix" else "matrix"},
+                   {"accumulate_grad_object": not q.accumulate_grad_object},
+                   {"uniform_decay_object": not q.uniform_decay_object}, {"svd_noise": 1e-4}):
         other = _fit(scene, init, config.replace(quirks=quirks))
         o1 = other.phases["O1"].first_losses
         # The same values up to float32 rounding (and noise of 1e-4 on R: well under a millimetre).

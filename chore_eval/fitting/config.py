@@ -129,8 +129,14 @@ class ObjectSchedule:
 
     ``sil_resolution`` is the render side; ``sil_resolution_large`` (when set) replaces it for templates
     of more than ``large_template_faces`` faces that are not closed (no back-face culling), see
-    :meth:`silhouette_resolution`. O3's ``release`` early stop is |ΔL|/L < ``release_tol``·L on the
-    decayed total, every step (the release's ``it > 25`` always holds there).
+    :meth:`silhouette_resolution`. ``sil_sigma`` is the soft rasteriser's blur in render pixels (the
+    release renders hard, with neural_renderer): the blur spills for free into the person pixels the
+    occlusion-aware loss ignores, which pulls the object toward an occluder. At 0.5 the drift from an
+    exact start is half of 1.0's, the fit is better (``fast``, 128², exact fields and masks of
+    ``tests/test_fit_object.make_scene``, 6 categories: rotation error 0.4–2.8° against 1.8–5.7°, mean
+    vertex error 0.2–2.8 against 0.6–3.1 cm) and a render costs about half (fewer pixel–triangle
+    pairs). O3's ``release`` early stop is |ΔL|/L < ``release_tol``·L on the decayed total,
+    every step (the release's ``it > 25`` always holds there).
     """
 
     udf_steps: int = 200
@@ -145,7 +151,7 @@ class ObjectSchedule:
     sil_resolution_large: int | None = None
     large_template_faces: int = 2000
     sil_expand: float = 1.3
-    sil_sigma: float = 1.0
+    sil_sigma: float = 0.5
     early_stop: str = "release"
     release_tol: float = 1e-4
     plateau_tol: float = 1e-3
