@@ -22,7 +22,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -36,7 +35,7 @@ import trimesh
 from chore_eval.behave import BehaveRoot, pose_object
 from chore_eval.behave import writer as bw
 from chore_eval.body import load_body_model
-from chore_eval.common.machine import machine_line, peak_rss_mib
+from chore_eval.common.machine import fresh_process_records, machine_line, peak_rss_mib
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.rng import keyed_rng
 from chore_eval.geometry.camera import (
@@ -290,11 +289,9 @@ def main() -> None:
             )
         print(f"peak resident memory: this process {peak_rss_mib():.0f} MiB, largest worker "
               f"{peak_rss_mib(children=True):.0f} MiB")
-        peaks = []
-        for count in (items, 4 * items):
-            text = subprocess.run([sys.executable, __file__, "--memory-run", str(root), str(out), str(count)],
-                                  check=True, capture_output=True, text=True).stdout
-            peaks.append(json.loads(text.strip().splitlines()[-1]))
+        peaks = fresh_process_records(
+            lambda count: [sys.executable, __file__, "--memory-run", str(root), str(out), str(count)],
+            (items, 4 * items))
         print("peak resident memory of one process preparing items one after another: " + ", ".join(
             f"{p['peak_rss_mib']:.0f} MiB after {p['items']} items" for p in peaks))
 

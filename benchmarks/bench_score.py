@@ -34,7 +34,7 @@ import chore_eval.metrics.reconstruction as reconstruction  # noqa: E402
 import chore_eval.reports.scoring as scoring  # noqa: E402
 from chore_eval.behave.layout import shared_root  # noqa: E402
 from chore_eval.body.model import BodyModel  # noqa: E402
-from chore_eval.common.machine import machine_line, peak_rss_mib  # noqa: E402
+from chore_eval.common.machine import fresh_process_records, machine_line, peak_rss_mib  # noqa: E402
 from chore_eval.common.parallel import ExecutionOptions, default_workers  # noqa: E402
 from chore_eval.geometry.distances import MeshQuery  # noqa: E402
 
@@ -47,8 +47,7 @@ def plain_contact_mask(body_vertices, body_faces, points, threshold=contacts.CON
     """The previous contact rule: bounding box, then the signed distance of every candidate point."""
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     body_vertices = np.asarray(body_vertices, dtype=np.float64)
-    low, high = body_vertices.min(axis=0) - threshold, body_vertices.max(axis=0) + threshold
-    near = np.all((points >= low) & (points <= high), axis=1)
+    near = contacts.within_box(points, body_vertices, threshold)
     mask = np.zeros(len(points), dtype=bool)
     if near.any():
         query = MeshQuery(body_vertices, body_faces)
@@ -164,12 +163,10 @@ def main() -> None:
         rows = scoring.score_dataset(config, execution=ExecutionOptions(workers=workers), progress=False)
         elapsed = time.perf_counter() - start
         print(f"score_dataset, {workers} workers: {len(rows) / elapsed:6.2f} frames/s (pool start included)")
-        peaks = []
-        for count in (len(tasks), 4 * len(tasks)):
-            out = subprocess.run([sys.executable, __file__, "--root", str(root), "--predictions",
-                                  str(predictions), "--memory-run", str(count)],
-                                 check=True, capture_output=True, text=True).stdout
-            peaks.append(json.loads(out.strip().splitlines()[-1]))
+        peaks = fresh_process_records(
+            lambda count: [sys.executable, __file__, "--root", str(root), "--predictions", str(predictions),
+                           "--memory-run", str(count)],
+            (len(tasks), 4 * len(tasks)))
         print("peak resident memory of one scoring process: " + ", ".join(
             f"{p['peak_rss_mib']:.0f} MiB after {p['frames']} frames" for p in peaks))
 

@@ -7,10 +7,13 @@ network's arithmetic from :func:`native_cpu_bfloat16`.
 
 from __future__ import annotations
 
+import json
 import os
 import platform
 import resource
+import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -80,3 +83,13 @@ def peak_rss_mib(children: bool = False) -> float:
     who = resource.RUSAGE_CHILDREN if children else resource.RUSAGE_SELF
     peak = resource.getrusage(who).ru_maxrss
     return peak / (1024 * 1024) if sys.platform == "darwin" else peak / 1024  # bytes on macOS, KiB on Linux
+
+
+def fresh_process_records(argv_for: Callable[[int], list[str]], counts: tuple[int, ...]) -> list[dict]:
+    """Run ``argv_for(count)`` (a command line that prints a JSON record as its last line, e.g. a
+    benchmark's own memory run) in a fresh process for each of ``counts``; their records, in order."""
+    records = []
+    for count in counts:
+        out = subprocess.run(argv_for(count), check=True, capture_output=True, text=True).stdout
+        records.append(json.loads(out.strip().splitlines()[-1]))
+    return records

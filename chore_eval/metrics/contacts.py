@@ -29,6 +29,13 @@ INSIDE_RAYS = 5
 BOUND_MARGIN = 1e-5
 
 
+def within_box(points: np.ndarray, vertices: np.ndarray, margin: float) -> np.ndarray:
+    """(N,) bool: which of the (N, 3) ``points`` lie in the bounding box of the (V, 3) ``vertices`` grown
+    by ``margin`` (metres) on every side (nothing outside it is within ``margin`` of the mesh)."""
+    low, high = vertices.min(axis=0) - margin, vertices.max(axis=0) + margin
+    return np.all((points >= low) & (points <= high), axis=1)
+
+
 def contact_mask(body_vertices: np.ndarray, body_faces: np.ndarray, points: np.ndarray,
                  threshold: float = CONTACT_THRESHOLD, rays: int = INSIDE_RAYS) -> np.ndarray:
     """(N,) bool: which of the (N, 3) points have signed distance to the body mesh below ``threshold``.
@@ -44,8 +51,7 @@ def contact_mask(body_vertices: np.ndarray, body_faces: np.ndarray, points: np.n
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     body_vertices = np.asarray(body_vertices, dtype=np.float64)
-    low, high = body_vertices.min(axis=0) - threshold, body_vertices.max(axis=0) + threshold
-    near = np.all((points >= low) & (points <= high), axis=1)
+    near = within_box(points, body_vertices, threshold)
     mask = np.zeros(len(points), dtype=bool)
     if near.any():
         faces = np.asarray(body_faces, dtype=np.int64)

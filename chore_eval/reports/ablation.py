@@ -173,18 +173,39 @@ def method_entries(runs: dict[str, ScoreRun | None], table: dict[str, tuple[floa
     return entries
 
 
+@dataclass
+class _MethodTable:
+    """A method table's pieces: the entries, their unit, the comparison frame, the orderings table and
+    each method's label."""
+
+    entries: list[Entry]
+    unit: str
+    frame: pd.DataFrame
+    orderings: pd.DataFrame
+    labels: dict[str, str]
+
+
+def _method_table(runs: dict[str, ScoreRun | None], paper: dict, metrics, orderings, key: str,
+                  settings: ReportSettings, notes: dict[str, str] | None) -> _MethodTable:
+    """Entries of ``runs`` beside the ``paper`` numbers, compared on ``metrics`` against CHORE with the
+    paper's ``orderings`` that both sides of which were run (``key`` names the table in orderings.csv)."""
+    entries = method_entries(runs, paper, metrics, notes)
+    unit = _unit(entries)
+    comparison = Comparison(entries, unit, settings.seed, settings.resamples)
+    kept = [o for o in orderings if o.lhs in runs and o.rhs in runs]
+    frame = comparison_frame(comparison, "chore", metrics, kept)
+    return _MethodTable(entries, unit, frame, orderings_frame(comparison, kept, key),
+                        {e.name: e.label for e in entries})
+
+
 def write_table1(out_dir: str | Path, runs: dict[str, ScoreRun | None], settings: ReportSettings,
                  notes: dict[str, str] | None = None) -> pd.DataFrame:
     """table1.md, table1.csv, table1_cdf.png, table1_categories.png; ``runs`` maps chore, phosa, naive
     to their score folders (combined alignment). Returns the orderings table."""
     out = Path(out_dir)
-    entries = method_entries(runs, TABLE1, CHAMFER_METRICS, notes)
-    unit = _unit(entries)
-    comparison = Comparison(entries, unit, settings.seed, settings.resamples)
-    orderings = [o for o in table1_orderings() if o.lhs in runs and o.rhs in runs]
-    frame = comparison_frame(comparison, "chore", CHAMFER_METRICS, orderings)
-    ordering_table = orderings_frame(comparison, orderings, "table1")
-    labels = {e.name: e.label for e in entries}
+    table = _method_table(runs, TABLE1, CHAMFER_METRICS, table1_orderings(), "table1", settings, notes)
+    entries, unit, frame, ordering_table, labels = (table.entries, table.unit, table.frame, table.orderings,
+                                                    table.labels)
     scored_runs = [_labelled(e) for e in entries if e.run is not None]
     lines = ["# Table 1: CHORE against the PHOSA-style baseline and the naive floor", "",
              *_intro(unit, settings, _protocols(entries), "body + object vertices"),
@@ -227,13 +248,9 @@ def write_table2(out_dir: str | Path, runs: dict[str, ScoreRun | None], settings
         if run is not None and _combined_alignment(run):
             raise ValueError(f"{name}: {_combined_alignment(run)} frames were aligned on body + object; "
                              "Table 2 needs scores made with --protocol body-only")
-    entries = method_entries(runs, TABLE2, HUMAN_METRICS, notes)
-    unit = _unit(entries)
-    comparison = Comparison(entries, unit, settings.seed, settings.resamples)
-    orderings = [o for o in table2_orderings() if o.lhs in runs and o.rhs in runs]
-    frame = comparison_frame(comparison, "chore", HUMAN_METRICS, orderings)
-    ordering_table = orderings_frame(comparison, orderings, "table2")
-    labels = {e.name: e.label for e in entries}
+    table = _method_table(runs, TABLE2, HUMAN_METRICS, table2_orderings(), "table2", settings, notes)
+    entries, unit, frame, ordering_table, labels = (table.entries, table.unit, table.frame, table.orderings,
+                                                    table.labels)
     lines = ["# Table 2: the human alone", "",
              *_intro(unit, settings, _protocols(entries), "the body vertices alone (every method)"),
              *markdown_table(frame, HUMAN_METRICS, unit, "chore", "CHORE"), ""]
