@@ -62,3 +62,22 @@ def test_recipe_commands_fill_the_work_folder() -> None:
                         ["chore-train", "/w/prep", "-o", "/w/runs/a b"]]
     with pytest.raises(ValueError, match="weak-perspective"):
         reference.recipe_commands("/w", ("weak-perspective",), recipe)
+
+
+def test_retrain_continues_a_started_run(tmp_path, capsys) -> None:
+    recipe = {"data": ["python -m chore_eval.cli.synth {work}/behave --seed 20"],
+              "checkpoints": {"depth-aware": {"train": [
+                  "python -m chore_eval.cli.train {work}/prep -o {work}/run --config tiny --steps 9"]}}}
+    commands = [reference._resumable(c) for c in reference.recipe_commands(tmp_path, ("depth-aware",),
+                                                                            recipe)]
+    assert commands[0][2:] == ["chore_eval.cli.synth", str(tmp_path / "behave"), "--seed", "20"]
+    assert commands[1][-1] == "9"
+    (tmp_path / "behave").mkdir()
+    (tmp_path / "behave" / "split.json").write_text("{}")
+    (tmp_path / "run" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "run" / "checkpoints" / "step_0000004.pt").write_bytes(b"")
+    commands = [reference._resumable(c) for c in reference.recipe_commands(tmp_path, ("depth-aware",),
+                                                                            recipe)]
+    assert commands[0] is None  # the dataset exists: not made again
+    assert commands[1][2:] == ["chore_eval.cli.train", str(tmp_path / "prep"), "-o", str(tmp_path / "run"),
+                               "--resume"]

@@ -94,9 +94,25 @@ def recipe_commands(work: str | Path, variants: tuple[str, ...] = REFERENCE_VARI
     return [[sys.executable, *c[1:]] if c[0] == "python" else c for c in commands]
 
 
+def _resumable(command: list[str]) -> list[str] | None:
+    """``command`` made safe to run again: a finished ``chore-synth`` is skipped (None), a ``chore-train``
+    whose run folder holds checkpoints continues with ``--resume``; ``chore-prep`` resumes by itself."""
+    module = command[2] if len(command) > 2 and command[1] == "-m" else ""
+    if module == "chore_eval.cli.synth" and (Path(command[3]) / "split.json").is_file():
+        return None
+    if module == "chore_eval.cli.train":
+        out = Path(command[command.index("-o") + 1])
+        if any((out / "checkpoints").glob("step_*.pt")):
+            return [command[0], "-m", module, command[3], "-o", str(out), "--resume"]
+    return command
+
+
 def retrain(work: str | Path, variants: tuple[str, ...] = REFERENCE_VARIANTS, dry_run: bool = False) -> None:
-    """Run the recipe's commands into ``work`` (each is resumable, so a re-run continues)."""
+    """Run the recipe's commands into ``work``; a re-run continues where the last one stopped."""
     for command in recipe_commands(work, variants):
+        command = _resumable(command)
+        if command is None:
+            continue
         print("+ " + shlex.join(command), flush=True)
         if not dry_run:
             subprocess.run(command, check=True)
