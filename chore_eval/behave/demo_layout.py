@@ -37,8 +37,8 @@ from chore_eval.geometry.camera import (
 from chore_eval.geometry.masks import mask_box
 
 __all__ = [
-    "DEMO_KINECT", "DemoImage", "DemoView", "ImageCamera", "NotDemoLayoutError", "find_demo_images",
-    "read_demo_view", "image_camera", "mask_union_center", "parse_intrinsics",
+    "DEMO_KINECT", "DemoImage", "DemoView", "ImageCamera", "NotDemoLayoutError", "PhotoSet",
+    "find_demo_images", "read_demo_view", "image_camera", "mask_union_center", "parse_intrinsics",
 ]
 
 #: The view id of every demo image (CHORE's demo names its files ``k1.*``).
@@ -197,3 +197,28 @@ def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
         raise ValueError(f"--intrinsics {text!r}: expected four finite numbers fx,fy,cx,cy with fx, fy > 0")
     return values  # type: ignore[return-value]
 
+
+
+@dataclass(frozen=True)
+class PhotoSet:
+    """The photos of a run (``chore-eval run --images``): the image folders under ``images`` (CHORE's demo
+    layout), all showing an object of ``category``, whose templates come from ``templates`` (a folder in
+    BEHAVE's ``objects/`` layout; None: the toolkit's procedural ones); the camera of each photo is
+    ``intrinsics`` (fx, fy, cx, cy in its pixels) or, when None, CHORE's rule; ``gender`` of the body
+    model ("neutral", "male", "female")."""
+
+    images: Path
+    category: str
+    templates: Path | None = None
+    intrinsics: tuple[float, float, float, float] | None = None
+    gender: str = "neutral"
+
+    def image_folders(self) -> list[DemoImage]:
+        """The image folders (:func:`find_demo_images`); NotDemoLayoutError when there are none."""
+        return find_demo_images(self.images)
+
+    def open(self, image: DemoImage) -> tuple[FrameRef, ImageCamera]:
+        """Check every input file of ``image`` (BehaveFormatError naming the file) and return it as a frame
+        (:meth:`DemoImage.frame`) with its camera."""
+        view = read_demo_view(image)
+        return image.frame(self.category, self.gender), image_camera(view, self.intrinsics)

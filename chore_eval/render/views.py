@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from chore_eval.behave import BehaveFormatError, read_color
+from chore_eval.behave.demo_layout import DemoImage, NotDemoLayoutError, find_demo_images
 from chore_eval.behave.layout import shared_root
 from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction
 from chore_eval.behave.templates import ObjectTemplate, TemplateLibrary
@@ -179,7 +180,7 @@ class RenderTask:
     method: str
     seed: int
     max_side: int | None
-    images_root: str | None = None  # a run on photos: the image folder is images_root/rel
+    image_dir: str | None = None  # a run on photos: the photo's folder (CHORE's demo layout)
     templates: str | None = None
     category: str | None = None
     data_root: str | None = None  # a run on a BEHAVE tree: rel is <sequence>/<frame>
@@ -221,9 +222,7 @@ def _behave_view(task: RenderTask) -> ViewSource:
 
 def _image_view(task: RenderTask) -> ViewSource:
     """(image, K, template, None) of a photo: the camera is the one the run wrote beside the prediction."""
-    from chore_eval.behave.demo_layout import DemoImage
-
-    image_dir = Path(task.images_root) / task.rel
+    image_dir = Path(task.image_dir)
     image = read_color(DemoImage(task.rel, image_dir).file("color"))
     camera_path = Path(task.pred_root) / task.rel / f"k{task.kinect}.camera.json"
     try:
@@ -249,7 +248,7 @@ def _templates(folder: str | None) -> TemplateLibrary:
 
 def load_view(task: RenderTask) -> tuple[ViewPictures, np.random.Generator]:
     """The view's inputs, prediction (and GT) ready to draw, and its contact-sampling generator."""
-    image, K, template, gt = (_image_view if task.images_root else _behave_view)(task)
+    image, K, template, gt = (_image_view if task.image_dir else _behave_view)(task)
     # A run on photos writes PRED_ROOT/<image>/ (its sequence has an empty name), a BEHAVE run
     # PRED_ROOT/<sequence>/<frame>/.
     sequence, frame = task.rel.split("/") if "/" in task.rel else ("", task.rel)
@@ -305,7 +304,12 @@ def render_tasks(pred_root: str | Path, out_root: str | Path, gt_root: str | Pat
     if record.get("images"):
         if gt_root is not None:
             raise RenderInputError(f"{pred_root}: a run on photos has no ground truth to show (--gt)")
-        return [RenderTask(rel, k, images_root=str(record["images"]), templates=record.get("templates"),
+        try:
+            folders = {image.name: str(image.path) for image in find_demo_images(record["images"])}
+        except NotDemoLayoutError as exc:
+            raise RenderInputError(f"{pred_root}/run.json: {exc}") from None
+        return [RenderTask(rel, k, image_dir=folders.get(rel, str(Path(record["images"]) / rel)),
+                           templates=record.get("templates"),
                            category=record.get("object"), **common) for rel, k in views]
     data_root = gt_root if gt_root is not None else record.get("gt_root")
     if not data_root:
