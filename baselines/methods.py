@@ -29,6 +29,7 @@ from baselines.phosa.optimise import JointConfig, Scene, optimise_scene
 from baselines.phosa.placement import place_human
 from chore_eval.behave import BehaveRoot, FrameRef
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
+from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.behave.views import ViewInputs, read_view_inputs
 from chore_eval.fitting.silhouette import RenderBox
 from chore_eval.geometry.masks import mask_bbox
@@ -84,9 +85,10 @@ class CategoryTemplate:
 
 
 @functools.lru_cache(maxsize=32)
-def _template(root_path: str, name: str, heuristics_path: str) -> CategoryTemplate:
-    """The baseline's template of a category (cached per process)."""
-    template = BehaveRoot(root_path).template(name)
+def _template(root: BehaveRoot | TemplateLibrary, name: str, heuristics_path: str) -> CategoryTemplate:
+    """The baseline's template of a category from ``root`` (the run's template source: a dataset, or the
+    templates of photos; one object per process, so the cache holds), cached per process."""
+    template = root.template(name)
     table = _heuristics(heuristics_path)
     if name not in table:
         raise ValueError(f"{heuristics_path}: no heuristics for category '{name}' "
@@ -117,7 +119,7 @@ def _prepare_view(frame: FrameRef, kinect: int, context: RunContext) -> _View:
     options: PhosaOptions = context.options
     inputs = read_view_inputs(frame, kinect, context.calibration)
     model = options.body.load(frame.sequence.gender)
-    template = _template(str(context.root.path), frame.sequence.object, options.heuristics_path)
+    template = _template(context.root, frame.sequence.object, options.heuristics_path)
     return _View(inputs, model, place_person(inputs, model), template)
 
 

@@ -29,6 +29,7 @@ from chore_eval.behave import (
     PickleReadError,
     UnsafePickleError,
 )
+from chore_eval.behave.demo_layout import DEMO_KINECT, PhotoSet, parse_intrinsics
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
 from chore_eval.common.provenance import write_provenance
@@ -172,7 +173,7 @@ def cmd_report(args: argparse.Namespace) -> int:
             config.update(settings_record(settings), reference=reference)
             write_ablation(args.output, entries, settings, reference=reference)
     path = write_comparison(args.output, runs, config, ablation=args.ablation, gallery=not args.no_gallery,
-                            workers=args.workers)
+                            execution=execution_from_args(args))
     written = args.ablation and (Path(args.output) / "ablation.md").is_file()
     print(f"{len(runs)} score folders combined → {path}"
           + (f" and {Path(args.output) / 'ablation.md'}" if written else ""))
@@ -181,11 +182,37 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 # ---- run -----------------------------------------------------------------------------------------------
 
+def _photo_set(args: argparse.Namespace) -> PhotoSet | None:
+    """The photos of ``--images`` (None without it); UsageError for a combination that makes no sense."""
+    photo_only = [flag for flag, value in (("--object", args.object), ("--templates", args.templates),
+                                           ("--intrinsics", args.intrinsics)) if value is not None]
+    if args.images is None:
+        if args.gt_root is None:
+            raise UsageError("give a BEHAVE_ROOT or --images DIR (photos in CHORE's demo layout)")
+        if photo_only:
+            raise UsageError(f"{', '.join(photo_only)} go with --images DIR (photos), not with a BEHAVE_ROOT")
+        return None
+    if args.gt_root is not None:
+        raise UsageError(f"give either a BEHAVE_ROOT ({args.gt_root}) or --images DIR, not both")
+    if not args.object:
+        raise UsageError("--images needs --object NAME (the object category the photos show)")
+    if args.kinect != DEMO_KINECT:
+        raise UsageError(f"--kinect {args.kinect}: photos in CHORE's demo layout are view {DEMO_KINECT}")
+    try:
+        intrinsics = None if args.intrinsics is None else parse_intrinsics(args.intrinsics)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    return PhotoSet(images=Path(args.images).expanduser().resolve(), category=args.object,
+                    templates=None if args.templates is None else Path(args.templates).expanduser().resolve(),
+                    intrinsics=intrinsics, gender=args.gender)
+
+
 def run_options(args: argparse.Namespace) -> RunOptions:
     """The typed options of ``chore-eval run`` from its parsed arguments (built once, here)."""
-    return RunOptions(method=args.method, gt_root=Path(args.gt_root), output=Path(args.output),
-                      split=args.split, kinect=args.kinect, seed=args.seed,
-                      execution=execution_from_args(args))
+    photos = _photo_set(args)
+    return RunOptions(method=args.method, gt_root=None if photos else Path(args.gt_root),
+                      output=Path(args.output), split=args.split, kinect=args.kinect, seed=args.seed,
+                      execution=execution_from_args(args), photos=photos)
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -193,16 +220,29 @@ def cmd_run(args: argparse.Namespace) -> int:
     spec = available_methods()[run.method]
     method_options = spec.make_options(args) if spec.make_options is not None else None
     result = run_method(run, method_options)
-    record = {"method": run.method, "gt_root": str(run.gt_root.resolve()), "split": run.split,
-              "kinect": run.kinect, "written": result.written, "failures": result.failures}
+    if run.photos is None:
+        record = {"method": run.method, "gt_root": str(run.gt_root.resolve()), "split": run.split,
+                  "kinect": run.kinect}
+    else:
+        record = {"method": run.method, **_json_ready(run.photos), "kinect": run.kinect}
+        record["object"] = record.pop("category")
+    record.update(written=result.written, failures=result.failures)
     write_json_atomic(run.output / "run.json", record)
     write_provenance(run.output, _json_ready({"run": run, "method_options": method_options}),
                      {"method": run.seed})
     print(f"{run.method}: {result.written} views predicted, {len(result.failures)} failed → {args.output}")
     if result.failures:
         first = result.failures[0]
-        print(f"warning: first failure {first['sequence']}/{first['frame']}: {first['reason']}",
-              file=sys.stderr)
+        where = "/".join(part for part in (first["sequence"], first["frame"]) if part)
+        print(f"warning: first failure {where}: {first['reason']}", file=sys.stderr)
+    if run.photos is not None and result.written and not args.no_render:
+        from chore_eval.render.views import render_folder
+
+        drawn = render_folder(run.output, run.output, seed=run.seed, execution=run.execution)
+        print(f"{len(drawn.rendered)} views drawn (overlay, side view, scene.glb) → {args.output}")
+        if drawn.failures:
+            print(f"warning: first drawing failure {drawn.failures[0]['view']}: "
+                  f"{drawn.failures[0]['reason']}", file=sys.stderr)
     return 0
 
 
@@ -398,15 +438,15 @@ def build_parser() -> argparse.ArgumentParser:
                         help="leave out the gallery (per method the best, median and worst frames by object "
                              "Chamfer, drawn over the input image and from the side beside the GT; it needs "
                              "the predictions and the dataset the score folders name)")
-    report.add_argument("--workers", type=int, default=None, help="processes drawing the gallery "
-                                                                  "(default: all cores)")
+    add_execution_arguments(report)
     report.set_defaults(func=cmd_report)
 
     methods = available_methods()
     run = sub.add_parser("run", help="run a method over a dataset and write its predictions",
                          description="Run a registered method on every view of a split. Methods: "
                                      + "; ".join(f"{n}: {m.help}" for n, m in sorted(methods.items())))
-    run.add_argument("gt_root", metavar="BEHAVE_ROOT", help="BEHAVE-format dataset root")
+    run.add_argument("gt_root", metavar="BEHAVE_ROOT", nargs="?", default=None,
+                     help="BEHAVE-format dataset root (or --images DIR)")
     run.add_argument("--method", required=True, choices=sorted(methods), help="method to run")
     run.add_argument("-o", "--output", required=True, metavar="PRED_ROOT", help="folder for the predictions")
     run.add_argument("--split", choices=("test", "train", "all"), default="test",
@@ -414,6 +454,32 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--kinect", type=int, default=1, help="view to predict (default 1)")
     run.add_argument("--seed", type=int, default=0, help="seed handed to the method (default 0)")
     add_execution_arguments(run)
+    photos = run.add_argument_group(
+        "photos outside a BEHAVE tree",
+        "DIR holds one folder per photo in CHORE's demo layout (k1.color.jpg of any size, "
+        "k1.person_mask.jpg, k1.obj_mask.jpg, k1.color.json with OpenPose BODY_25, k1.mocap.json with "
+        "FrankMocap's pose and "
+        "betas, optional k1.mocap.ply); predictions go to PRED_ROOT/<photo>/ with the photo's camera in "
+        "k1.camera.json, then the overlays, side views and scene.glb are drawn there. A folder with a bad "
+        "file is recorded in run.json and the others go on.")
+    photos.add_argument("--images", default=None, metavar="DIR", help="the photos (instead of BEHAVE_ROOT)")
+    photos.add_argument("--object", default=None, metavar="NAME",
+                        help="object category of the photos (one of the 20 BEHAVE objects, or a folder "
+                             "name under --templates)")
+    photos.add_argument("--templates", default=None, metavar="DIR",
+                        help="object templates in BEHAVE's objects/ layout (DIR/<name>/<name>_f1000.ply; a "
+                             "BEHAVE download's objects/ or its root); default: the toolkit's procedural "
+                             "template of the category")
+    photos.add_argument("--intrinsics", default=None, metavar="FX,FY,CX,CY",
+                        help="the photos' camera in their pixels; default: CHORE's rule (the photo "
+                             "brought to BEHAVE's 2048x1536 colour space by its longer side, the crop centre "
+                             "moved to the training set's mean, Kinect 1's colour intrinsics)")
+    photos.add_argument("--gender", choices=("neutral", "male", "female"), default="neutral",
+                        help="gender of the body model for the photos (default neutral; official SMPL-H "
+                             "files have no neutral model)")
+    photos.add_argument("--no-render", action="store_true",
+                        help="do not draw the pictures after the run (chore-eval render PRED_ROOT draws "
+                             "them)")
     seen: set[Any] = set()
     for spec in methods.values():
         if spec.add_arguments is not None and spec.add_arguments not in seen:

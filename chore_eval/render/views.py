@@ -35,7 +35,7 @@ from chore_eval.behave.templates import ObjectTemplate, TemplateLibrary
 from chore_eval.behave.writer import encode_image
 from chore_eval.common.atomic import write_bytes_atomic, write_json_atomic
 from chore_eval.common.parallel import ExecutionOptions
-from chore_eval.common.provenance import write_provenance
+from chore_eval.common.provenance import provenance_record, write_provenance
 from chore_eval.common.rng import keyed_rng
 from chore_eval.metrics import Reconstruction
 from chore_eval.render.colors import GT_PALETTE, RGB, method_color, method_palette
@@ -345,8 +345,9 @@ def render_folder(pred_root: str | Path, out_root: str | Path, gt_root: str | Pa
                   seed: int = 0, max_side: int | None = DEFAULT_MAX_SIDE,
                   execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008 (frozen dataclass)
                   progress: bool | None = None) -> RenderResult:
-    """``chore-eval render``: draw every view of ``pred_root`` into ``out_root`` and write
-    ``render.json`` (views drawn with their files and notes, failures) and ``provenance.json``."""
+    """``chore-eval render``: draw every view of ``pred_root`` into ``out_root`` and write ``render.json``
+    (views drawn with their files and notes, failures, the provenance record) and, unless ``out_root`` is
+    ``pred_root`` (whose ``provenance.json`` is the run's), ``provenance.json``."""
     tasks = render_tasks(pred_root, out_root, gt_root=gt_root, seed=seed, max_side=max_side)
     if not tasks:
         raise RenderInputError(f"{pred_root}: no predictions found (k<view>.person.pkl/.ply)")
@@ -354,7 +355,9 @@ def render_folder(pred_root: str | Path, out_root: str | Path, gt_root: str | Pa
     out = Path(out_root)
     config = {"pred_root": str(Path(pred_root).resolve()),
               "gt_root": None if gt_root is None else str(Path(gt_root).resolve()), "max_side": max_side}
-    write_json_atomic(out / "render.json",
-                      {**config, "rendered": result.rendered, "failures": result.failures})
-    write_provenance(out, config, {"contacts": seed})
+    provenance = provenance_record(config, {"contacts": seed})
+    write_json_atomic(out / "render.json", {**config, "rendered": result.rendered,
+                                            "failures": result.failures, "provenance": provenance})
+    if out.resolve() != Path(pred_root).resolve():  # drawn beside the predictions: theirs stays
+        write_provenance(out, config, {"contacts": seed})
     return result

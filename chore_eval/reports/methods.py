@@ -1,4 +1,5 @@
-"""Methods that ``chore-eval run --method NAME`` runs over a BEHAVE-format dataset, and their registry.
+"""Methods that ``chore-eval run --method NAME`` runs over a BEHAVE-format dataset or photos, and their
+registry.
 
 A method is a :class:`MethodSpec`: a function ``run(frame, kinect, context) -> Prediction`` that predicts
 one view of one frame in that view's colour camera frame (:class:`~chore_eval.behave.predictions.Prediction`,
@@ -35,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from chore_eval.behave import BehaveFormatError, BehaveRoot, FrameRef, ViewCalibration, read_mesh, read_mocap
+from chore_eval.behave.demo_layout import DEMO_KINECT, DemoImage, PhotoSet
 from chore_eval.behave.layout import shared_root
 from chore_eval.behave.predictions import (
     PersonPrediction,
@@ -44,6 +46,8 @@ from chore_eval.behave.predictions import (
     read_prediction,
     write_prediction,
 )
+from chore_eval.behave.templates import TemplateLibrary
+from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.plugins import group_entry_points
 from chore_eval.common.rng import keyed_rng
@@ -61,29 +65,42 @@ SPLITS = ("test", "train", "all")
 @dataclass(frozen=True)
 class RunOptions:
     """What ``chore-eval run`` was asked to do, besides the method's own options: method ``method`` on
-    the views ``kinect`` of the ``split`` sequences ("test", "train" or "all") of ``gt_root``, writing
-    under ``output``; ``seed`` seeds every view's generator; ``execution`` how views are spread."""
+    the views ``kinect`` of the ``split`` sequences ("test", "train" or "all") of ``gt_root``, or on the
+    ``photos`` (CHORE's demo layout, view 1; then ``gt_root`` is None and ``split`` unused), writing under
+    ``output``; ``seed`` seeds every view's generator; ``execution`` how views are spread."""
 
     method: str
-    gt_root: Path
+    gt_root: Path | None
     output: Path
     split: str = "test"
     kinect: int = 1
     seed: int = 0
     execution: ExecutionOptions = field(default_factory=ExecutionOptions)
+    photos: PhotoSet | None = None
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
             raise ValueError(f"unknown split {self.split!r}; expected one of {', '.join(SPLITS)}")
+        if (self.gt_root is None) == (self.photos is None):
+            raise ValueError("a run reads either a BEHAVE-format dataset or photos (--images), not both")
+        if self.photos is not None and self.kinect != DEMO_KINECT:
+            raise ValueError(f"photos in CHORE's demo layout are view {DEMO_KINECT} (k{DEMO_KINECT}.*), "
+                             f"not view {self.kinect}")
 
 
 @dataclass
 class RunContext:
-    """What a method may use besides the frame: the dataset, the view's calibration, the method's typed
-    options (``MethodSpec.make_options(args)``, None when it has none), the folder the predictions go to
-    (for :func:`existing_prediction`) and a generator seeded for this frame and view."""
+    """What a method may use besides the frame: where templates come from (``root.template(name)``: the
+    dataset, or for photos their :class:`~chore_eval.behave.templates.TemplateLibrary`), the view's
+    calibration (for photos a colour camera only), the method's typed options
+    (``MethodSpec.make_options(args)``, None when it has none), the folder the predictions go to (for
+    :func:`existing_prediction`) and a generator seeded for this frame and view.
 
-    root: BehaveRoot
+    A method that reads its view through ``frame.view_file``, :func:`chore_eval.behave.views.read_view_inputs`
+    and ``root.template`` runs on photos unchanged: a photo is a frame whose files are CHORE's demo files
+    (:meth:`chore_eval.behave.demo_layout.DemoImage.frame`)."""
+
+    root: BehaveRoot | TemplateLibrary
     calibration: ViewCalibration
     options: Any
     rng: np.random.Generator
@@ -226,47 +243,79 @@ class RunResult:
     failures: list[dict[str, str]] = field(default_factory=list)
 
 
+@functools.lru_cache(maxsize=4)
+def _templates(folder: Path | None) -> TemplateLibrary:
+    return TemplateLibrary(folder)
+
+
 @dataclass(frozen=True)
 class _ViewTask:
-    """One view to predict (picklable, sent to a worker)."""
+    """One view to predict (picklable, sent to a worker): a frame of a sequence, or a photo (``sequence``
+    empty, ``frame`` the image's name, ``path`` its folder)."""
 
     run: RunOptions
     method_options: Any
     sequence: str
     frame: str
+    path: str | None = None
+
+
+def _open_view(task: _ViewTask) -> tuple[FrameRef, ViewCalibration, BehaveRoot | TemplateLibrary]:
+    """(frame, calibration, template source) of a task's view. A photo is checked whole first (every
+    file, mask sizes, keypoint counts; BehaveFormatError names the file) and its camera is written beside
+    its prediction (``k1.camera.json``: the intrinsics and the rule that gave them)."""
+    run = task.run
+    if run.photos is not None:
+        frame, camera = run.photos.open(DemoImage(task.frame, Path(task.path)))
+        folder = prediction_paths(run.output, frame.sequence, frame, DEMO_KINECT)["person_pkl"].parent
+        write_json_atomic(folder / f"k{DEMO_KINECT}.camera.json", camera.to_json())
+        return frame, ViewCalibration.color_only(camera.K, camera.size), _templates(run.photos.templates)
+    root = shared_root(str(run.gt_root))
+    seq = root.sequence(task.sequence)
+    return seq.frame(task.frame), root.calibration(seq, run.kinect), root
 
 
 def _run_task(task: _ViewTask) -> int:
     run = task.run
-    root = shared_root(str(run.gt_root))
-    seq = root.sequence(task.sequence)
-    frame = seq.frame(task.frame)
+    frame, calibration, root = _open_view(task)
     rng = keyed_rng(run.seed, f"{task.sequence}/{task.frame}/k{run.kinect}")
-    context = RunContext(root=root, calibration=root.calibration(seq, run.kinect),
-                         options=task.method_options, rng=rng, output=run.output)
+    context = RunContext(root=root, calibration=calibration, options=task.method_options, rng=rng,
+                         output=run.output)
     prediction = available_methods()[run.method].run(frame, run.kinect, context)
-    write_prediction(run.output, task.sequence, task.frame, run.kinect, person=prediction.person,
+    write_prediction(run.output, frame.sequence, frame, run.kinect, person=prediction.person,
                      obj=prediction.obj)
     return 1
 
 
-def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
-    """Run method ``run.method`` on every frame of ``run.split`` seen by ``run.kinect`` and write the
-    predictions under ``run.output``; ``method_options`` is the method's typed options record (its
-    ``make_options(args)``). Failing views are recorded, the run goes on."""
-    methods = available_methods()
-    if run.method not in methods:
-        raise ValueError(f"unknown method {run.method!r}; available: {', '.join(sorted(methods))}")
+def _tasks(run: RunOptions, method_options: Any) -> tuple[list[_ViewTask], Path]:
+    """The views of a run and the folder failure reasons are shown relative to."""
+    if run.photos is not None:
+        images = run.photos.image_folders()
+        _templates(run.photos.templates).template(run.photos.category)  # an unknown category stops here
+        return ([_ViewTask(run, method_options, "", image.name, str(image.path)) for image in images],
+                Path(run.photos.images).resolve())
     root = BehaveRoot(run.gt_root)
     if run.split != "all" and not root.split():
         raise ValueError(f"{root.path}: no split.json, so no '{run.split}' split; use --split all")
-    tasks = [_ViewTask(run, method_options, seq.name, frame.name)
+    return ([_ViewTask(run, method_options, seq.name, frame.name)
              for seq in root.sequences() if (run.split == "all" or seq.split == run.split)
-             and run.kinect in seq.kinects for frame in seq.frames()]
+             and run.kinect in seq.kinects for frame in seq.frames()], root.path)
+
+
+def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
+    """Run method ``run.method`` on every frame of ``run.split`` seen by ``run.kinect`` (or on every photo
+    of ``run.photos``: their predictions go to ``run.output/<image>/``) and write the predictions under
+    ``run.output``; ``method_options`` is the method's typed options record (its ``make_options(args)``).
+    Failing views are recorded, the run goes on; an unknown object category of photos stops it first
+    (ValueError)."""
+    methods = available_methods()
+    if run.method not in methods:
+        raise ValueError(f"unknown method {run.method!r}; available: {', '.join(sorted(methods))}")
+    tasks, where = _tasks(run, method_options)
     result = RunResult()
     for index, outcome in run.execution.map(_run_task, tasks, desc=f"running {run.method}", unit="view"):
         if isinstance(outcome, Exception):
-            reason = outcome.reason(root.path) if isinstance(outcome, BehaveFormatError) else \
+            reason = outcome.reason(where) if isinstance(outcome, BehaveFormatError) else \
                 f"{type(outcome).__name__}: {outcome}"
             task = tasks[index]
             result.failures.append({"sequence": task.sequence, "frame": task.frame, "kinect": str(run.kinect),

@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.provenance import write_provenance
 from chore_eval.render.colors import method_colors
 from chore_eval.reports.gallery import write_galleries
@@ -304,7 +305,7 @@ def render_markdown(runs: list[ScoreRun], title: str, ablation: bool = False,
 
 
 def write_report(out_dir: str | Path, runs: list[ScoreRun], title: str, ablation: bool = False,
-                 gallery: bool = False, workers: int | None = None) -> Path:
+                 gallery: bool = False, execution: ExecutionOptions | None = None) -> Path:
     """Write report.md, cdf.png and categories.png (and, with ``gallery``, the pictures of
     :mod:`chore_eval.reports.gallery`) for ``runs`` into ``out_dir``; returns report.md. Each run keeps
     one colour in every plot and picture."""
@@ -313,14 +314,15 @@ def write_report(out_dir: str | Path, runs: list[ScoreRun], title: str, ablation
     colors = method_colors(methods)
     plot_error_cdf(methods, runs[0].unit, out / "cdf.png", colors)
     plot_category_bars(methods, runs[0].unit, out / "categories.png", colors)
-    sections = write_galleries(out, runs, colors, workers=workers) if gallery else None
+    sections = write_galleries(out, runs, colors, execution) if gallery else None
     path = out / "report.md"
     write_text_atomic(path, render_markdown(runs, title, ablation, sections))
     return path
 
 
 def write_comparison(out_dir: str | Path, runs: list[ScoreRun], config: dict[str, Any],
-                     ablation: bool = False, gallery: bool = True, workers: int | None = None) -> Path:
+                     ablation: bool = False, gallery: bool = True,
+                     execution: ExecutionOptions | None = None) -> Path:
     """Combine several score folders: summary.csv (one block per method), categories.csv, report.md, plots
     and (``gallery``) each method's best, median and worst frames.
 
@@ -348,6 +350,6 @@ def write_comparison(out_dir: str | Path, runs: list[ScoreRun], config: dict[str
     write_text_atomic(out / "summary.csv", _csv_text(pd.concat(summaries, ignore_index=True)))
     write_text_atomic(out / "categories.csv", _csv_text(pd.concat(categories, ignore_index=True)))
     title = "Ablation" if ablation else "Comparison: " + ", ".join(names)
-    path = write_report(out, runs, title, ablation, gallery=gallery, workers=workers)
+    path = write_report(out, runs, title, ablation, gallery=gallery, execution=execution)
     write_provenance(out, config)
     return path
