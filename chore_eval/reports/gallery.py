@@ -86,7 +86,8 @@ def gallery_tasks(run: Any, color: RGB, out_dir: Path) -> tuple[list[tuple[Any, 
 
 
 def write_galleries(out_dir: str | Path, runs: list[Any], colors: dict[str, RGB],
-                    execution: ExecutionOptions | None = None) -> list[dict[str, Any]]:
+                    execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008 (frozen dataclass)
+                    ) -> list[dict[str, Any]]:
     """Draw every run's gallery under ``out_dir``; returns per run {"name", "note", "rows"}, each row
     {"rank", "view", "value" (display unit), "path" (relative to ``out_dir``), "problem" (or "")}."""
     from chore_eval.render.views import panel_task
@@ -98,7 +99,6 @@ def write_galleries(out_dir: str | Path, runs: list[Any], colors: dict[str, RGB]
         jobs += tasks
         sections.append({"name": run.name, "note": note, "rows": rows})
     failed: dict[str, str] = {}
-    execution = execution or ExecutionOptions()
     for index, outcome in execution.map(panel_task, jobs, desc="gallery", unit="view"):
         if isinstance(outcome, Exception):
             failed[jobs[index][1]] = f"{type(outcome).__name__}: {outcome}"

@@ -305,7 +305,9 @@ def render_markdown(runs: list[ScoreRun], title: str, ablation: bool = False,
 
 
 def write_report(out_dir: str | Path, runs: list[ScoreRun], title: str, ablation: bool = False,
-                 gallery: bool = False, execution: ExecutionOptions | None = None) -> Path:
+                 gallery: bool = False,
+                 execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008 (frozen dataclass)
+                 ) -> Path:
     """Write report.md, cdf.png and categories.png (and, with ``gallery``, the pictures of
     :mod:`chore_eval.reports.gallery`) for ``runs`` into ``out_dir``; returns report.md. Each run keeps
     one colour in every plot and picture."""
@@ -322,7 +324,8 @@ def write_report(out_dir: str | Path, runs: list[ScoreRun], title: str, ablation
 
 def write_comparison(out_dir: str | Path, runs: list[ScoreRun], config: dict[str, Any],
                      ablation: bool = False, gallery: bool = True,
-                     execution: ExecutionOptions | None = None) -> Path:
+                     execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008 (frozen dataclass)
+                     ) -> Path:
     """Combine several score folders: summary.csv (one block per method), categories.csv, report.md, plots
     and (``gallery``) each method's best, median and worst frames.
 
