@@ -3,12 +3,14 @@ the fitter without a trained network (``tests/test_fit_oracle.py``, ``benchmarks
 ``reports/chore_fitter/``).
 
 The GT body and object are moved into the fit frame of a depth-aware virtual camera
-(:func:`chore_eval.fitting.camera.map_to_fit`) and :class:`~chore_eval.fitting.fields.OracleFields` is
-built on them. The fitter starts from the view's own inputs: its masks, its OpenPose keypoints and its
-FrankMocap estimate (on a ``chore-synth`` dataset: the GT perturbed to 6–8 cm v2v, FrankMocap's error).
-With ``ratio="exact"`` the zoom is z0 / (GT body-centre depth), so the GT body centre lands at depth z0
-as the network's training target says; ``ratio="crop-rule"`` uses the test-time crop rule on the
-FrankMocap mesh, as a real run does (its error then shows in the depth term).
+(:func:`fit_frame_points`: each point keeps its real pixel under ``K_eff``, as for a pixel-aligned
+network, and moves in depth by the body centre's shift) and
+:class:`~chore_eval.fitting.fields.OracleFields` is built on them. The fitter starts from the view's
+own inputs: its masks, its OpenPose keypoints and its FrankMocap estimate (on a ``chore-synth``
+dataset: the GT perturbed to 6–8 cm v2v, FrankMocap's error). With ``ratio="exact"`` the zoom is
+z0 / (GT body-centre depth), so the GT body centre lands at depth z0 as the network's training target
+says; ``ratio="crop-rule"`` uses the test-time crop rule on the FrankMocap mesh, as a real run does
+(its error then shows in the depth term).
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from chore_eval.body import body_center
 from chore_eval.fitting.camera import FitCamera, fit_camera, map_back, map_to_fit
 from chore_eval.fitting.fields import OracleFields
 from chore_eval.fitting.init import FitTemplate, fit_template
+from chore_eval.geometry.camera import backproject, project
 from chore_eval.geometry.pca import pca_axes
 from chore_eval.metrics.protocols import get_protocol
 from chore_eval.metrics.reconstruction import Reconstruction, score_reconstruction
@@ -55,10 +58,26 @@ class OracleView:
     category: str
 
 
+def fit_frame_points(camera: FitCamera, points: np.ndarray, shift: np.ndarray, mode: str = "pixel"
+                     ) -> np.ndarray:
+    """Real-camera points (N, 3) in the fit frame of a depth-aware ``camera``: ``rigid`` adds the
+    translation ``shift`` (:func:`~chore_eval.fitting.camera.map_to_fit` of the body centre); ``pixel``
+    keeps each point's real pixel exactly under ``K_eff`` and moves its depth by ``shift``'s z, which is
+    what a pixel-aligned network sees (its surfaces lie on the rays of the pixels showing them). The two
+    agree at the body centre and differ at second order elsewhere (1–4 px on 512-wide views)."""
+    points = np.asarray(points, dtype=np.float64)
+    if mode == "rigid":
+        return points + shift
+    if mode != "pixel":
+        raise ValueError(f"unknown fit-frame mode {mode!r}; choose pixel or rigid")
+    return backproject(project(points, camera.K), points[:, 2] + shift[2], camera.K_eff)
+
+
 def oracle_view(root: BehaveRoot | str, sequence: str, frame: str, kinect: int = 1, ratio: str = "exact",
-                z0: float = DEFAULT_Z0, rotation_target: str = "pca") -> OracleView:
+                z0: float = DEFAULT_Z0, rotation_target: str = "pca", mode: str = "pixel") -> OracleView:
     """Build the :class:`OracleView` of (sequence, frame, Kinect ``kinect``); the GT body must be the free
-    model's (a ``chore-synth`` dataset) or match a model ``load_body_model`` finds."""
+    model's (a ``chore-synth`` dataset) or match a model ``load_body_model`` finds. ``mode`` how the GT
+    enters the fit frame (:func:`fit_frame_points`)."""
     root = root if isinstance(root, BehaveRoot) else BehaveRoot(root)
     seq = root.sequence(sequence)
     calib = root.calibration(seq, kinect)
@@ -85,9 +104,11 @@ def oracle_view(root: BehaveRoot | str, sequence: str, frame: str, kinect: int =
         raise ValueError(f"unknown ratio {ratio!r}; choose exact or crop-rule")
     camera = fit_camera(K, np.array([crop[0], crop[1], r * S]), S, DEPTH_AWARE, z0)
     shift = map_to_fit(camera, center_real)
-    target = pca_axes(obj_real) if rotation_target == "pca" else R_obj
-    fields = OracleFields(body_real + shift, body_faces, np.asarray(model.part_labels), obj_real + shift,
-                          template_raw.faces, center_real + shift, target)
+    target = pca_axes(obj_real) if rotation_target == "pca" else R_obj  # rotation targets are rigid
+    fields = OracleFields(fit_frame_points(camera, body_real, shift, mode), body_faces,
+                          np.asarray(model.part_labels), fit_frame_points(camera, obj_real, shift, mode),
+                          template_raw.faces, fit_frame_points(camera, center_real[None], shift, mode)[0],
+                          target)
     gt = Reconstruction(body_vertices=body_real, body_faces=body_faces, object_vertices=obj_real,
                         object_faces=template_raw.faces, object_rotation=R_obj,
                         object_translation=gt_view.obj.translation)
