@@ -21,6 +21,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from chore_eval.common.plugins import console_main
+from chore_eval.fitting.method import default_checkpoint
 from chore_eval.reports.methods import available_methods
 
 #: Human-only methods are scored with body-only Procrustes (the paper's Table 2); the others with the
@@ -56,6 +57,10 @@ def run_demo(work: Path, reports: Path, sequences: int, frames: int, seed: int, 
            [str(data), "-o", str(prep), "--seed", str(seed), *jobs])
     score_dirs = []
     for method in available_methods():
+        if method == "chore" and default_checkpoint() is None:
+            print("\n== skip chore: no reference checkpoint in this installation "
+                  "(chore_eval/model/checkpoints/depth-aware.pt)", flush=True)
+            continue
         _stage(f"run {method} on the test split", "chore-eval",
                ["run", "--method", method, str(data), "-o", str(preds / method), "--seed", str(seed), *jobs])
         protocol = "body-only" if method in HUMAN_ONLY_METHODS else "chore-paper"

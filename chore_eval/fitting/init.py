@@ -235,11 +235,10 @@ def human_init(model, mocap_pose: np.ndarray, mocap_betas: np.ndarray, center: n
     betas = np.zeros(model.num_betas)
     given = np.asarray(mocap_betas, dtype=np.float64).reshape(-1)[: model.num_betas]
     betas[: len(given)] = given
-    with torch.no_grad():
-        out = model(pose=pose, betas=torch.as_tensor(betas[None]))
+    joints = model.pose_arrays(mocap_pose, betas, vertices=False).joints
     full_pose = _model_pose(model, pose)
     center = np.asarray(center, dtype=np.float64).reshape(3)
-    trans = center.copy() if origin_at_center else center - joints_body_center(out.joints)[0].numpy()
+    trans = center.copy() if origin_at_center else center - joints_body_center(joints)
     return HumanInit(pose=full_pose, betas=betas, trans=trans, pose0=full_pose[3:66].copy())
 
 
@@ -319,12 +318,7 @@ def object_init(estimates: FieldEstimates, human_center: np.ndarray, fitted_body
 
 def fit_template(template: ObjectTemplate) -> FitTemplate:
     """The :class:`FitTemplate` of a BEHAVE template: vertices centred on their mean, PCA axes with the
-    training target's sign rule, and whether the mesh is closed (watertight, consistently wound, positive
-    volume), which lets the silhouette cull back faces."""
-    import trimesh  # lazily: seconds to import
-
-    centred = template.vertices - template.center
-    mesh = trimesh.Trimesh(centred, template.faces, process=False)
-    closed = bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
+    training target's sign rule, and whether back faces can be culled (``ObjectTemplate.closed``)."""
+    centred = template.centred
     return FitTemplate(name=template.name, vertices=centred, faces=np.asarray(template.faces, dtype=np.int64),
-                       axes=pca_axes(centred), closed=closed)
+                       axes=pca_axes(centred), closed=template.closed)

@@ -119,17 +119,25 @@ def oracle_view(root: BehaveRoot | str, sequence: str, frame: str, kinect: int =
 
 def score_against_gt(view: OracleView, prediction: dict[str, Any], seed: int = 0) -> dict[str, float]:
     """The toolkit's metrics of a prediction (``to_prediction``'s dict, real camera frame) against the
-    view's GT under the ``chore-paper`` protocol (combined Procrustes, 10 000 samples): Chamfer and v2v
-    in metres, the rotation error in degrees."""
+    view's GT under the ``chore-paper`` protocol (combined Procrustes on body + object vertices, 10 000
+    samples): Chamfer and v2v in metres, the rotation error in degrees; plus ``chamfer_object_body`` the
+    object Chamfer after the body-only Procrustes. (For a symmetric object, e.g. a ball, the combined
+    Procrustes pairs vertices of a rotation the data cannot tell, so it can move a well placed object.)"""
     person, obj = prediction["person"], prediction.get("obj")
     pred = Reconstruction(body_vertices=person["vertices"], body_faces=person["faces"])
     if obj is not None:
         pred.object_vertices, pred.object_faces = obj["vertices"], obj["faces"]
         pred.object_rotation, pred.object_translation = obj["rotation"], obj["translation"]
-    scores = score_reconstruction(pred, view.gt, get_protocol("chore-paper", seed),
-                                  np.random.default_rng(seed), K=view.camera.K,
-                                  template_points=view.template.vertices if obj is not None else None,
-                                  contacts=False)
+    scores: dict[str, float] = {}
+    for protocol in ("body-only", "chore-paper"):
+        out = score_reconstruction(pred, view.gt, get_protocol(protocol, seed), np.random.default_rng(seed),
+                                   K=view.camera.K,
+                                   template_points=view.template.vertices if obj is not None else None,
+                                   contacts=False)
+        if protocol == "body-only" and "chamfer_object" in out:
+            scores["chamfer_object_body"] = out["chamfer_object"]
+        else:
+            scores.update(out)
     return {k: float(v) for k, v in scores.items() if isinstance(v, float) and np.isfinite(v)}
 
 

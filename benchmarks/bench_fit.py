@@ -1,0 +1,148 @@
+"""The CHORE fitter's cost and accuracy per profile: ``fast`` (and ``fast-paper``) against ``release``.
+
+Part 1 (network): one view fitted by ``chore-eval run --method chore``'s code path with a network (the
+given checkpoint, else the committed depth-aware reference, else a random-weight ``tiny`` network:
+timings only mean something for the cost, not the result), once per profile: wall time per stage
+(encode, estimates, human, object) and point queries per stage and head, with the ratio of each profile
+to ``release`` (the reference run, same process, same view).
+
+Part 2 (oracle): the same view (or ``--oracle-views`` views) fitted on exact fields computed from its GT
+meshes (``chore_eval.fitting.oracle``) from the view's own FrankMocap and OpenPose inputs, per profile:
+SMPL and object Chamfer (combined Procrustes, ``chore-paper``), SMPL v2v and the object rotation error
+at the start and after the fit, so the accuracy each cut costs is measured.
+
+The CPU model, its vector extensions and the torch thread count are printed beside every time; the
+machine may be shared, so compare ratios taken in one run.
+
+  python benchmarks/bench_fit.py [--root BEHAVE_ROOT] [--sequence S] [--frame F] [--checkpoint CKPT]
+      [--profiles fast release] [--no-network] [--no-oracle] [--oracle-views N] [--threads N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from chore_eval.behave import BehaveRoot
+from chore_eval.common.machine import machine_line
+from chore_eval.fitting.config import fit_profile
+from chore_eval.fitting.fields import CountingFields
+from chore_eval.fitting.method import ChoreOptions, default_checkpoint, view_problem
+from chore_eval.fitting.oracle import oracle_fit, oracle_view
+
+STAGES = ("encode", "estimates", "human", "object")
+
+
+def random_checkpoint(folder: Path) -> Path:
+    """A random-weight ``tiny`` depth-aware checkpoint (seed 0), for timings without a trained network."""
+    from chore_eval.model.checkpoint import save_checkpoint
+    from chore_eval.model.config import tiny_config
+    from chore_eval.model.network import ChoreNet
+
+    torch.manual_seed(0)
+    config = tiny_config()
+    net = ChoreNet(config.model)
+    return save_checkpoint(folder / "random-tiny.pt", {"model": net.state_dict(), "config": config.to_dict(),
+                                                       "variant": "depth-aware"})
+
+
+def small_dataset(folder: Path) -> Path:
+    """A one-frame synthetic BEHAVE tree (boxmedium, carried; 512×384) to benchmark on."""
+    from chore_eval.synth.generate import SynthConfig, generate
+
+    config = SynthConfig(out_root=folder / "behave", sequences=2, frames=1, categories=("boxmedium",),
+                         image_scale=0.25, seed=0, workers=1, actions={"boxmedium": "carry"})
+    generate(config, progress=False)
+    return config.out_root
+
+
+def network_run(root: BehaveRoot, seq, frame, kinect: int, checkpoint: str, profile: str) -> dict:
+    options = ChoreOptions(checkpoint=checkpoint, profile=profile, device="cpu")
+    start = time.perf_counter()
+    problem = view_problem(root, frame, kinect, root.calibration(seq, kinect), options)
+    encode = time.perf_counter() - start
+    counted = CountingFields(problem.fields)
+    fit = problem.fit(np.random.default_rng(0), counted)
+    row = {"encode": encode, **fit.timings, "total": encode + sum(fit.timings.values()),
+           "queries": fit.queries, "precision": problem.network.predictor.precision.describe(),
+           "steps": {**{k: p.steps for k, p in fit.human.phases.items()},
+                     **({k: p.steps for k, p in fit.obj.phases.items()} if fit.obj else {})}}
+    return row
+
+
+def print_network(rows: dict[str, dict], reference: str) -> None:
+    names = list(rows)
+    print("\n| stage | " + " | ".join(f"{n} (s)" for n in names) + " | "
+          + " | ".join(f"{n}/{reference}" for n in names if n != reference) + " |")
+    print("|---" * (1 + 2 * len(names) - 1) + "|")
+    for stage in (*STAGES, "total"):
+        times = [rows[n].get(stage, float("nan")) for n in names]
+        ratios = [rows[n].get(stage, np.nan) / rows[reference].get(stage, np.nan)
+                  for n in names if n != reference]
+        print(f"| {stage} | " + " | ".join(f"{t:.2f}" for t in times) + " | "
+              + " | ".join(f"{r:.3f}" for r in ratios) + " |")
+    print("\npoint queries (points × heads evaluated) per stage:")
+    for n in names:
+        q = rows[n]["queries"]
+        print(f"  {n}: " + ", ".join(f"{stage} {q[stage]['points']:,} ({q[stage]['calls']} calls)"
+                                    for stage in q) + f"; steps {rows[n]['steps']}; {rows[n]['precision']}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--root", type=Path, default=None, help="BEHAVE-format root (default: a synthetic "
+                        "one-category tree made in a temporary folder)")
+    parser.add_argument("--sequence", default=None, help="sequence (default: the first test sequence)")
+    parser.add_argument("--frame", default=None, help="frame (default: the sequence's first)")
+    parser.add_argument("--kinect", type=int, default=1)
+    parser.add_argument("--checkpoint", default=None, help="network checkpoint (default: the committed "
+                        "depth-aware reference, else a random-weight tiny network)")
+    parser.add_argument("--profiles", nargs="+", default=["fast", "release"],
+                        choices=("fast", "fast-paper", "release"))
+    parser.add_argument("--no-network", action="store_true", help="skip part 1")
+    parser.add_argument("--no-oracle", action="store_true", help="skip part 2")
+    parser.add_argument("--oracle-views", type=int, default=1, help="test views fitted on oracle fields")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    reference = "release" if "release" in args.profiles else args.profiles[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        root = BehaveRoot(args.root or small_dataset(tmp))
+        seqs = [s for s in root.sequences() if s.split == "test"] or root.sequences()
+        seq = root.sequence(args.sequence) if args.sequence else seqs[0]
+        frame = seq.frame(args.frame) if args.frame else seq.frames()[0]
+        print(f"{machine_line()}, torch threads {torch.get_num_threads()} (the machine may be shared)")
+        print(f"view {seq.name}/{frame.name}/k{args.kinect} ({seq.object})")
+        if not args.no_network:
+            checkpoint = args.checkpoint or default_checkpoint() or random_checkpoint(tmp)
+            print(f"network: {checkpoint}")
+            rows = {p: network_run(root, seq, frame, args.kinect, str(checkpoint), p) for p in args.profiles}
+            print_network(rows, reference)
+        if not args.no_oracle:
+            views = [(seq, frame)] + [(s, s.frames()[0]) for s in seqs if s.name != seq.name]
+            print("\noracle fields (exact, from the GT meshes); Chamfer after the combined Procrustes, cm:")
+            print("| profile | view | SMPL start | SMPL fit | object start | object fit | v2v fit | "
+                  "rotation start (°) | rotation fit (°) | seconds |")
+            print("|---|---|---|---|---|---|---|---|---|---|")
+            for profile in args.profiles:
+                for s, f in views[: args.oracle_views]:
+                    view = oracle_view(root, s.name, f.name, args.kinect)
+                    result = oracle_fit(view, fit_profile(profile), np.random.default_rng(0))
+                    a, b = result.init_scores, result.scores
+                    print(f"| {profile} | {s.object} | {100 * a['chamfer_human']:.2f} | "
+                          f"{100 * b['chamfer_human']:.2f} | {100 * a.get('chamfer_object', np.nan):.2f} | "
+                          f"{100 * b.get('chamfer_object', np.nan):.2f} | {100 * b['v2v_human']:.2f} | "
+                          f"{a.get('rotation_error', np.nan):.1f} | {b.get('rotation_error', np.nan):.1f} | "
+                          f"{result.seconds:.1f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,371 @@
+"""``chore-eval run --method chore``: the CHORE fitter on every view of a BEHAVE-format split.
+
+Per view: the masks, OpenPose and FrankMocap inputs (:func:`chore_eval.behave.views.read_view_inputs`)
+and the colour image make the test-time crop and its virtual camera
+(:func:`chore_eval.model.inputs.prepare_test_view`, the variant's crop rule); the network (the
+checkpoint's variant and rotation target) is encoded once; :func:`chore_eval.fitting.chore.fit_view`
+fits the body and the object; the prediction goes out in the real camera frame, with
+``k<view>.chore.json`` (the fit's record) and, with ``--chore-save-neural``, ``k<view>.neural.npz``.
+A view whose prediction files and record exist is read back, not fitted again (``--chore-overwrite``
+fits it again). Registered in the ``chore_eval.methods`` entry-point group as ``chore``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from chore_eval import __version__
+from chore_eval.behave import (
+    BehaveFormatError,
+    BehaveRoot,
+    FrameRef,
+    ViewCalibration,
+    load_pickle,
+    read_color,
+)
+from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction, prediction_paths
+from chore_eval.behave.views import read_view_inputs
+from chore_eval.common.atomic import save_npz_atomic, write_json_atomic
+from chore_eval.fitting.camera import camera_from_view
+from chore_eval.fitting.chore import ViewFit, fit_record, fit_view, neural_points, to_prediction
+from chore_eval.fitting.config import (
+    INIT_MODES,
+    PROFILES,
+    ROTATION_INITS,
+    TRANSLATION_INITS,
+    FitConfig,
+    FitQuirks,
+    fit_profile,
+)
+from chore_eval.fitting.fields import predictor_fields
+from chore_eval.fitting.init import FitTemplate, fit_template
+from chore_eval.model import reference
+from chore_eval.model.checkpoint import load_checkpoint
+from chore_eval.model.inputs import prepare_test_view
+from chore_eval.model.predictor import ChorePredictor
+from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
+
+DEVICES = ("auto", "cpu", "cuda")
+
+
+def default_checkpoint() -> Path | None:
+    """The committed depth-aware reference checkpoint (:mod:`chore_eval.model.reference`), or None when
+    this installation has none."""
+    try:
+        return reference.reference_checkpoint("depth-aware")
+    except reference.ReferenceError:
+        return None
+
+
+@dataclass(frozen=True)
+class ChoreOptions:
+    """Options of ``--method chore`` (FITTER.md §3.5); ``None`` counts and modes keep the profile's.
+
+    ``checkpoint`` the network (its variant and rotation target come from it); ``profile``
+    ``fast``/``fast-paper``/``release``; ``device`` and ``precision`` for the network; ``init``
+    ``rays``/``neural``; ablation switches ``rotation_init``, ``translation_init``, ``ocent``,
+    ``contact``, ``silhouette``; ``human_steps`` (H1, H2, H3) and ``object_steps`` (O1, O2, O3);
+    ``body_points`` (0 = every vertex), ``object_points``, ``sil_resolution``; ``pose_prior`` a user
+    Gaussian file; ``release_quirks`` every :class:`FitQuirks` switch at the release's value;
+    ``save_neural`` also write ``k<view>.neural.npz``; ``overwrite`` refit views already written.
+    """
+
+    checkpoint: str | None = None
+    profile: str = "fast"
+    device: str = "auto"
+    precision: str = "auto"
+    init: str | None = None
+    rotation_init: str = "field"
+    translation_init: str = "field"
+    ocent: bool = True
+    contact: bool = True
+    silhouette: bool = True
+    human_steps: tuple[int, int, int] | None = None
+    object_steps: tuple[int, int, int] | None = None
+    body_points: int | None = None
+    object_points: int | None = None
+    sil_resolution: int | None = None
+    pose_prior: str | None = None
+    release_quirks: bool = False
+    save_neural: bool = False
+    overwrite: bool = False
+    body: BodyModelOptions = field(default_factory=BodyModelOptions)
+
+    def __post_init__(self) -> None:
+        if self.profile not in PROFILES:
+            raise ValueError(f"unknown --chore-profile {self.profile!r}; choose one of {', '.join(PROFILES)}")
+        if self.device not in DEVICES:
+            raise ValueError(f"unknown --chore-device {self.device!r}; choose one of {', '.join(DEVICES)}")
+
+    def fit_config(self) -> FitConfig:
+        """The profile with this run's overrides applied."""
+        config = fit_profile(self.profile)
+        human: dict[str, Any] = {}
+        obj: dict[str, Any] = {}
+        if self.human_steps is not None:
+            human.update(zip(("global_steps", "pose_steps", "kpt_steps"), self.human_steps, strict=True))
+        if self.body_points is not None:
+            human["body_points"] = self.body_points or None
+        if self.object_steps is not None:
+            obj.update(zip(("udf_steps", "sil_steps", "contact_steps"), self.object_steps, strict=True))
+        if self.object_points is not None:
+            obj["object_points"] = self.object_points
+        if self.sil_resolution is not None:
+            obj.update(sil_resolution=self.sil_resolution, sil_resolution_large=None)
+        return config.replace(
+            human=human, obj=obj, init=self.init or config.init, pose_prior_file=self.pose_prior,
+            quirks=FitQuirks.release() if self.release_quirks else config.quirks,
+            ablation={"rotation_init": self.rotation_init, "translation_init": self.translation_init,
+                      "ocent": self.ocent, "contact": self.contact, "silhouette": self.silhouette})
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> ChoreOptions:
+        checkpoint = args.chore_checkpoint or default_checkpoint()
+        return cls(checkpoint=None if checkpoint is None else str(checkpoint), profile=args.chore_profile,
+                   device=args.chore_device, precision=args.chore_precision, init=args.chore_init,
+                   rotation_init=args.chore_rotation_init, translation_init=args.chore_translation_init,
+                   ocent=not args.chore_no_ocent, contact=not args.chore_no_contact,
+                   silhouette=not args.chore_no_silhouette, human_steps=args.chore_human_steps,
+                   object_steps=args.chore_object_steps, body_points=args.chore_body_points,
+                   object_points=args.chore_object_points, sil_resolution=args.chore_sil_resolution,
+                   pose_prior=args.chore_pose_prior, release_quirks=args.chore_release_quirks,
+                   save_neural=args.chore_save_neural, overwrite=args.chore_overwrite,
+                   body=BodyModelOptions.from_args(args))
+
+
+# ---- cached per process ------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class _Network:
+    predictor: ChorePredictor
+    variant: str
+    rotation_target: str
+    path: str
+
+
+@functools.lru_cache(maxsize=2)
+def _network(path: str, device: str, precision: str) -> _Network:
+    state = load_checkpoint(path)
+    variant = str(state.get("variant") or "depth-aware")
+    target = str(state["config"].get("train", {}).get("rotation_target", "pca"))
+    predictor = ChorePredictor.from_checkpoint(path, device=device, precision=precision)
+    return _Network(predictor, variant, target, path)
+
+
+@functools.lru_cache(maxsize=32)
+def _template(root: str, name: str) -> FitTemplate:
+    from chore_eval.behave import BehaveRoot
+
+    return fit_template(BehaveRoot(root).template(name))
+
+
+@functools.lru_cache(maxsize=4)
+def _pose_prior(path: str) -> tuple[np.ndarray, np.ndarray]:
+    return load_pose_prior(path)
+
+
+def load_pose_prior(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """A user-supplied Gaussian pose prior: (mean (63,), factor (63, 63)) with the prior's value
+    ‖(θ − mean)·factor‖² over the 63 body-pose values. Reads CHORE/IP-Net's ``body_prior.pkl`` layout
+    (``mean``, ``precision``: the factor) through the allow-list unpickler, or an ``.npz`` with ``mean``
+    and ``factor``. Never shipped: the user's own file under its own licence."""
+    path = Path(path)
+    if not path.is_file():
+        raise BehaveFormatError(path, "missing", "no pose prior file")
+    if path.suffix == ".npz":
+        with np.load(path, allow_pickle=False) as data:
+            values = {k: np.asarray(data[k]) for k in data.files}
+        mean, factor = values.get("mean"), values.get("factor")
+    else:
+        values = load_pickle(path)
+        if not isinstance(values, dict):
+            raise BehaveFormatError(path, "bad content", "expected a dict with 'mean' and 'precision'")
+        mean, factor = values.get("mean"), values.get("precision")
+    try:
+        mean = np.asarray(mean, dtype=np.float64).reshape(63)
+        factor = np.asarray(factor, dtype=np.float64).reshape(63, 63)
+    except (TypeError, ValueError):
+        raise BehaveFormatError(path, "bad content", "expected a mean of 63 values and a 63x63 factor "
+                                "('mean' and 'precision', or 'mean' and 'factor' in an .npz)") from None
+    return mean, factor
+
+
+# ---- one view ----------------------------------------------------------------------------------------
+
+def record_path(output: Path, frame: FrameRef, kinect: int, kind: str = "chore.json") -> Path:
+    """``k<view>.<kind>`` beside the view's prediction files."""
+    person = prediction_paths(output, frame.sequence, frame, kinect)["person_pkl"]
+    return person.with_name(f"k{kinect}.{kind}")
+
+
+def _resumed(context: RunContext, frame: FrameRef, kinect: int, options: ChoreOptions) -> Prediction | None:
+    if options.overwrite or context.output is None:
+        return None
+    if not record_path(context.output, frame, kinect).is_file():
+        return None
+    if options.save_neural and not record_path(context.output, frame, kinect, "neural.npz").is_file():
+        return None
+    return existing_prediction(context.output, frame, kinect)
+
+
+@dataclass
+class ViewProblem:
+    """Everything :func:`fit_view` needs for one view, read and prepared (see :func:`view_problem`)."""
+
+    fields: Any
+    camera: Any
+    model: Any
+    template: FitTemplate
+    inputs: Any
+    config: FitConfig
+    network: _Network
+    pose_prior: tuple[np.ndarray, np.ndarray] | None = None
+
+    def fit(self, rng: np.random.Generator, fields: Any = None) -> ViewFit:
+        """Run :func:`fit_view` (``fields`` replaces the network's, e.g. to count queries)."""
+        i = self.inputs
+        return fit_view(fields or self.fields, self.camera, self.model, self.template, i.person_mask,
+                        i.obj_mask, i.openpose, i.pose, i.betas, self.config, rng,
+                        self.network.rotation_target, self.pose_prior)
+
+
+def view_problem(root: BehaveRoot, frame: FrameRef, kinect: int, calibration: ViewCalibration,
+                 options: ChoreOptions) -> ViewProblem:
+    """Read one view's inputs, cut its test-time crop (the checkpoint variant's rule), build its fit
+    camera and encode it (FITTER.md §3.3–3.4, steps 1 and 2)."""
+    if options.checkpoint is None:
+        raise ValueError("no --chore-checkpoint given and this installation has no reference checkpoint "
+                         f"({reference.REFERENCE_DIR / 'depth-aware.pt'})")
+    config = options.fit_config()
+    net = _network(options.checkpoint, options.device, options.precision)
+    inputs = read_view_inputs(frame, kinect, calibration)
+    color = read_color(frame.view_file("color", kinect))
+    if color.shape[:2] != inputs.person_mask.shape:  # masks stored at another size: follow the masks
+        color = cv2.resize(color, inputs.person_mask.shape[::-1], interpolation=cv2.INTER_AREA)
+    model = options.body.load(frame.sequence.gender)
+    mocap = model.pose_arrays(inputs.pose, inputs.betas)
+    mocap_b25 = model.body25(mocap.vertices, mocap.joints)
+    view = prepare_test_view(color, inputs.person_mask, inputs.obj_mask, inputs.K, inputs.openpose,
+                             mocap.vertices, mocap_b25, net.predictor.resolution, config.z0, net.variant)
+    camera = camera_from_view(view, config.z0)
+    encoded = net.predictor.encode_prepared(view)
+    fields = predictor_fields(net.predictor, encoded, all_heads=config.quirks.all_heads)
+    prior = _pose_prior(config.pose_prior_file) if config.pose_prior_file else None
+    template = _template(str(root.path), frame.sequence.object)
+    return ViewProblem(fields, camera, model, template, inputs, config, net, prior)
+
+
+def run_chore(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
+    """Fit one view (see the module docstring)."""
+    options: ChoreOptions = context.options or ChoreOptions()
+    done = _resumed(context, frame, kinect, options)
+    if done is not None:
+        return done
+    start = time.perf_counter()
+    problem = view_problem(context.root, frame, kinect, context.calibration, options)
+    fit = problem.fit(context.rng)
+    prediction = to_prediction(fit, problem.model.faces, problem.template)
+    if context.output is not None:
+        net = problem.network
+        record = fit_record(fit)
+        record.update(view={"sequence": frame.sequence.name, "frame": frame.name, "kinect": kinect},
+                      checkpoint={"path": net.path, "variant": net.variant,
+                                  "rotation_target": net.rotation_target,
+                                  "precision": net.predictor.precision.to_dict()},
+                      body_model=dataclasses.asdict(options.body), toolkit_version=__version__,
+                      seconds=round(time.perf_counter() - start, 3))
+        if options.save_neural:
+            save_npz_atomic(record_path(context.output, frame, kinect, "neural.npz"), **neural_points(fit))
+        write_json_atomic(record_path(context.output, frame, kinect), record)
+    person, obj = prediction["person"], prediction["obj"]
+    return Prediction(person=PersonPrediction(**person),
+                      obj=None if obj is None else ObjectPrediction(**obj))
+
+
+# ---- command line ------------------------------------------------------------------------------------
+
+def _triple(text: str) -> tuple[int, int, int]:
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 3 or min(values) < 0:
+        raise argparse.ArgumentTypeError(f"expected three step counts A,B,C (>= 0), got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def _human_steps(text: str) -> tuple[int, int, int]:
+    if "," not in text:  # one number: H3's steps, H1 and H2 as the release (10 each)
+        return _triple(f"10,10,{text}")
+    return _triple(text)
+
+
+def _count(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a count >= 0, got {text}")
+    return value
+
+
+def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
+    """The ``--chore-*`` options (the body model options are shared with the other methods)."""
+    fast = fit_profile("fast")
+    add = parser.add_argument
+    add("--chore-checkpoint", default=None, metavar="CKPT",
+        help="trained CHORE network (chore-train checkpoint); its variant and rotation target are read from "
+             "it (default: the committed depth-aware reference checkpoint, when installed)")
+    add("--chore-profile", choices=PROFILES, default="fast",
+        help="fitter profile: fast (default, about 30 s per view on 2 CPU cores), fast-paper (for the "
+             "paper-size network), release (CHORE's step counts and quirks)")
+    add("--chore-device", choices=DEVICES, default="auto", help="device of the network (default auto)")
+    add("--chore-precision", choices=("auto", "float32", "bfloat16"), default="auto",
+        help="network arithmetic (default auto: bfloat16 only where the CPU/GPU has it natively)")
+    add("--chore-init", choices=INIT_MODES, default=None,
+        help="field estimates from mask rays near z0 (rays) or from the neural reconstruction (neural; "
+             "default: the profile's, rays for fast, neural for release)")
+    add("--chore-rotation-init", choices=ROTATION_INITS, default="field",
+        help="object rotation start: the rotation field (default), identity (ablation d), or field-best4 "
+             "(the best of the four 180° turns about the template's axes)")
+    add("--chore-translation-init", choices=TRANSLATION_INITS, default="field",
+        help="object translation start: predicted body centre + offset (default) or the fitted body centre "
+             "(body, ablation e)")
+    add("--chore-no-ocent", action="store_true", help="drop the object-centre term (ablation e)")
+    add("--chore-no-contact", action="store_true", help="drop the contact term (ablation f)")
+    add("--chore-no-silhouette", action="store_true", help="skip the silhouette phase O2")
+    add("--chore-human-steps", type=_human_steps, default=None, metavar="N|H1,H2,H3",
+        help=f"steps of the human phases (one number: H3; default fast "
+             f"{fast.human.global_steps},{fast.human.pose_steps},{fast.human.kpt_steps})")
+    add("--chore-object-steps", type=_triple, default=None, metavar="O1,O2,O3",
+        help=f"steps of the object phases (default fast {fast.obj.udf_steps},{fast.obj.sil_steps},"
+             f"{fast.obj.contact_steps})")
+    add("--chore-body-points", type=_count, default=None, metavar="N",
+        help=f"body vertices queried per human step, stratified per part (0 = all; default fast "
+             f"{fast.human.body_points})")
+    add("--chore-object-points", type=_count, default=None, metavar="N",
+        help=f"template surface samples of the object terms (default fast {fast.obj.object_points})")
+    add("--chore-sil-resolution", type=_count, default=None, metavar="R",
+        help=f"silhouette render side in pixels (default fast {fast.obj.sil_resolution}, "
+             f"{fast.obj.sil_resolution_large} for large open templates)")
+    add("--chore-pose-prior", default=None, metavar="FILE",
+        help="your Gaussian body-pose prior (CHORE/IP-Net body_prior.pkl layout, or .npz mean/factor); "
+             "none is shipped")
+    add("--chore-release-quirks", action="store_true",
+        help="every release quirk at the release's value (accumulation, decay, dropped betas[2:], "
+             "s0·t0, origin at the centre, SVD noise, all heads)")
+    add("--chore-save-neural", action="store_true",
+        help="also write k<view>.neural.npz (the points the estimates were taken on; ablation row a)")
+    add("--chore-overwrite", action="store_true",
+        help="fit views again whose prediction files exist (default: resume, keep them)")
+
+
+CHORE = MethodSpec(run=run_chore, help="the CHORE fitter (body and object fitted to the network's fields)",
+                   add_arguments=add_chore_arguments, make_options=ChoreOptions.from_args)
