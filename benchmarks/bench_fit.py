@@ -53,10 +53,12 @@ def random_checkpoint(folder: Path) -> Path:
 
 def small_dataset(folder: Path) -> Path:
     """A one-frame synthetic BEHAVE tree (boxmedium, carried; 512×384) to benchmark on."""
+    from chore_eval.common.parallel import ExecutionOptions
     from chore_eval.synth.generate import SynthConfig, generate
 
     config = SynthConfig(out_root=folder / "behave", sequences=2, frames=1, categories=("boxmedium",),
-                         image_scale=0.25, seed=0, workers=1, actions={"boxmedium": "carry"})
+                         image_scale=0.25, seed=0, execution=ExecutionOptions(workers=1),
+                         actions={"boxmedium": "carry"})
     generate(config, progress=False)
     return config.out_root
 

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from chore_eval.behave import BehaveRoot
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.fitting.config import fit_profile
 from chore_eval.fitting.oracle import oracle_fit, oracle_view
 from chore_eval.geometry.rotations import rotation_angle_deg
@@ -19,8 +20,8 @@ def carried_box(tmp_path_factory):
     second sequence in the test split. (The session tree's 256×192 views are too coarse for the
     silhouette phase to keep a box's rotation within a few degrees.)"""
     config = SynthConfig(out_root=tmp_path_factory.mktemp("carried") / "behave", sequences=2, frames=1,
-                         categories=("boxmedium",), image_scale=0.25, seed=0, workers=1,
-                         actions={"boxmedium": "carry"})
+                         categories=("boxmedium",), image_scale=0.25, seed=0,
+                         execution=ExecutionOptions(workers=1), actions={"boxmedium": "carry"})
     generate(config, progress=False)
     return config.out_root
 
