@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from chore_eval.behave.errors import BehaveFormatError
-from chore_eval.behave.readers import fit_array, load_fit_pickle, read_mesh
+from chore_eval.behave.readers import fit_array, fit_value, load_fit_pickle, read_mesh
 from chore_eval.behave.templates import ObjectTemplate
 from chore_eval.behave.writer import write_mesh
 from chore_eval.common.atomic import write_bytes_atomic
@@ -245,12 +245,9 @@ def _read_person(pkl: Path, ply: Path) -> PersonPrediction | None:
 
 def _pkl_array(path: Path, data: Any, key: str, shape: tuple[int, ...]) -> np.ndarray:
     """``data[key]`` as a finite float64 array of ``shape``; BehaveFormatError naming the file otherwise."""
-    if not isinstance(data, dict):
-        raise BehaveFormatError(path, "bad content", f"expected a dict, got {type(data).__name__}")
-    if key not in data:
-        raise BehaveFormatError(path, "bad content", f"no key '{key}'")
+    value = fit_value(path, data, key)
     try:
-        return _array(data[key], shape, f"'{key}'")
+        return _array(value, shape, f"'{key}'")
     except (TypeError, ValueError) as exc:
         raise BehaveFormatError(path, "bad content", str(exc)) from None
 

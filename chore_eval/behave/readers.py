@@ -22,7 +22,7 @@ from chore_eval.behave.safe_pickle import PickleReadError, UnsafePickleError, lo
 
 __all__ = [
     "read_color", "read_mask", "read_depth", "read_openpose", "read_mocap", "read_person_fit",
-    "read_object_fit", "read_mesh", "read_json", "load_fit_pickle", "fit_array",
+    "read_object_fit", "read_mesh", "read_json", "load_fit_pickle", "fit_value", "fit_array",
 ]
 
 MASK_THRESHOLD = 127  # BEHAVE masks are jpgs: a pixel is inside when its grey value is > 127
@@ -82,14 +82,20 @@ def read_json(path: str | Path) -> Any:
         raise BehaveFormatError(path, "unreadable", f"invalid JSON ({exc})") from None
 
 
-def fit_array(path: Path, data: Any, key: str, sizes: tuple[int, ...]) -> np.ndarray:
-    """``data[key]`` as a flat float64 array whose length is one of ``sizes``, finite; else an error."""
+def fit_value(path: Path, data: Any, key: str) -> Any:
+    """``data[key]`` of a fit file's content (a dict); BehaveFormatError naming ``path`` otherwise."""
     if not isinstance(data, dict):
         raise BehaveFormatError(path, "bad content", f"expected a dict, got {type(data).__name__}")
     if key not in data:
         raise BehaveFormatError(path, "bad content", f"no key '{key}'")
+    return data[key]
+
+
+def fit_array(path: Path, data: Any, key: str, sizes: tuple[int, ...]) -> np.ndarray:
+    """``data[key]`` as a flat float64 array whose length is one of ``sizes``, finite; else an error."""
+    raw = fit_value(path, data, key)
     try:
-        value = np.asarray(data[key], dtype=np.float64)
+        value = np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError):
         raise BehaveFormatError(path, "bad content", f"'{key}' is not numeric") from None
     squeezed = value.reshape(-1) if value.ndim > 1 and max(value.shape) == value.size else value

@@ -113,7 +113,7 @@ class HumanSchedule:
             raise ValueError("human step counts must be non-negative")
         if self.body_points is not None and self.body_points < NUM_PARTS * self.min_points_per_part:
             raise ValueError(
-                f"body_points {self.body_points} cannot give each of the 14 parts "
+                f"body_points {self.body_points} cannot give each of the {NUM_PARTS} parts "
                 f"{self.min_points_per_part} points"
             )
 

@@ -48,6 +48,7 @@ from chore_eval.model.evaluation import evaluate_items, mean_rotation_fields
 from chore_eval.model.items import load_item
 from chore_eval.model.predictor import ChorePredictor
 from chore_eval.model.reconstruction import neural_reconstruction
+from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
 
 def gt_surfaces(root: BehaveRoot, item_path: Path, item: dict, count: int, rng: np.random.Generator):
@@ -101,7 +102,7 @@ def evaluate_checkpoint(
     checkpoint: Path,
     prep_root: Path,
     behave_root: Path | None,
-    variant: str = "depth-aware",
+    variant: str = DEPTH_AWARE,
     split: str = "test",
     max_items: int | None = None,
     recon_items: int = 4,
@@ -166,7 +167,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("prep_root", type=Path, help="the chore-prep folder the run trained on")
     parser.add_argument("--behave-root", type=Path, help="BEHAVE root with the GT fits (for Chamfer)")
     parser.add_argument("-o", "--output", type=Path, help="write the results as JSON here")
-    parser.add_argument("--variant", default="depth-aware", help="prep variant (default depth-aware)")
+    parser.add_argument("--variant", default=DEPTH_AWARE, choices=VARIANTS,
+                        help=f"prep variant (default {DEPTH_AWARE})")
     parser.add_argument("--split", default="test", help="split to evaluate (default test)")
     parser.add_argument("--max-items", type=int, help="evaluate at most this many items")
     parser.add_argument("--recon-items", type=int, default=4, help="items to reconstruct (default 4)")

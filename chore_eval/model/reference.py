@@ -30,10 +30,11 @@ import torch
 
 from chore_eval.common.atomic import atomic_path
 from chore_eval.model.checkpoint import load_checkpoint
+from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
 REFERENCE_DIR = Path(__file__).resolve().parent / "checkpoints"
 RECIPE_FILE = REFERENCE_DIR / "recipe.json"
-REFERENCE_VARIANTS = ("depth-aware", "direct-perspective", "weak-perspective")
+REFERENCE_VARIANTS = VARIANTS  # one reference checkpoint per preprocessing variant
 STORAGE_DTYPE = torch.float16  # 10 mantissa bits: weight rounding far below the fields' errors
 
 
@@ -41,7 +42,7 @@ class ReferenceError(FileNotFoundError):
     """A reference checkpoint or the recipe is missing; the message names the file."""
 
 
-def reference_checkpoint(variant: str = "depth-aware") -> Path:
+def reference_checkpoint(variant: str = DEPTH_AWARE) -> Path:
     """Path of the committed reference checkpoint of ``variant``."""
     if variant not in REFERENCE_VARIANTS:
         raise ValueError(f"unknown variant {variant!r}; choose one of {list(REFERENCE_VARIANTS)}")
@@ -58,7 +59,7 @@ def export_checkpoint(source: str | Path, destination: str | Path,
     weights cast to ``dtype`` (floating tensors only), configuration, variant, seed and step."""
     state = load_checkpoint(source)
     weights = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state["model"].items()}
-    slim = {"model": weights, "config": state["config"], "variant": state.get("variant", "depth-aware"),
+    slim = {"model": weights, "config": state["config"], "variant": state.get("variant", DEPTH_AWARE),
             "seed": state.get("seed"), "step": state.get("step"), "total_steps": state.get("total_steps"),
             "toolkit_version": state.get("toolkit_version"), "weights_dtype": str(dtype).split(".")[-1]}
     destination = Path(destination)

@@ -45,6 +45,7 @@ from chore_eval.model.losses import LOSS_TERMS, chore_loss
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.precision import PrecisionChoice, announce, choose_precision, precision_autocast
 from chore_eval.model.runlog import TrainingLog, plot_learning_curve
+from chore_eval.model.variants import DEPTH_AWARE
 
 
 class TrainingError(ValueError):
@@ -58,7 +59,7 @@ class TrainOptions:
     prep_root: Path
     run_dir: Path
     config: ChoreConfig
-    variant: str = "depth-aware"
+    variant: str = DEPTH_AWARE
     steps: int | None = None
     epochs: int | None = None
     device: str = "auto"

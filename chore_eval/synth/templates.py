@@ -185,6 +185,15 @@ def _monitor() -> list[_Part]:
     ]
 
 
+def _top_handle(x: float, post: tuple[float, float, float], post_y: float, bar: tuple[float, float, float],
+                bar_y: float, color: tuple[float, float, float]) -> list[_Part]:
+    """A carry handle on top (suitcase, toolbox): two posts of extents ``post`` centred at (±``x``,
+    ``post_y``, 0) and a bar of extents ``bar`` across them centred at (0, ``bar_y``, 0), metres."""
+    posts = [_Part(f"handlepost{i}", "box", post, (sx * x, post_y, 0), color=color)
+             for i, sx in enumerate((-1, 1))]
+    return [*posts, _Part("handle", "box", bar, (0, bar_y, 0), color=color)]
+
+
 def _suitcase() -> list[_Part]:
     blue, grey = (0.15, 0.22, 0.45), (0.2, 0.2, 0.2)
     w, h, d, wheel_r = 0.42, 0.62, 0.24, 0.03
@@ -193,22 +202,14 @@ def _suitcase() -> list[_Part]:
         parts.append(_Part(f"wheel{i}", "sphere", (wheel_r,), (sx * (w / 2 - 0.04), wheel_r, -d / 2 + 0.04),
                            color=grey))
     top = 2 * wheel_r + h
-    for i, sx in enumerate((-1, 1)):
-        parts.append(_Part(f"handlepost{i}", "box", (0.02, 0.04, 0.025), (sx * 0.06, top + 0.02, 0),
-                           color=grey))
-    parts.append(_Part("handle", "box", (0.14, 0.02, 0.03), (0, top + 0.05, 0), color=grey))
-    return parts
+    return parts + _top_handle(0.06, (0.02, 0.04, 0.025), top + 0.02, (0.14, 0.02, 0.03), top + 0.05, grey)
 
 
 def _toolbox() -> list[_Part]:
     red, grey = (0.70, 0.10, 0.08), (0.15, 0.15, 0.15)
     w, h, d = 0.45, 0.22, 0.24
-    parts = [_Part("body", "box", (w, h, d), (0, h / 2, 0), color=red)]
-    for i, sx in enumerate((-1, 1)):
-        parts.append(_Part(f"handlepost{i}", "box", (0.02, 0.05, 0.02), (sx * 0.08, h + 0.025, 0),
-                           color=grey))
-    parts.append(_Part("handle", "box", (0.18, 0.025, 0.03), (0, h + 0.0625, 0), color=grey))
-    return parts
+    body = _Part("body", "box", (w, h, d), (0, h / 2, 0), color=red)
+    return [body, *_top_handle(0.08, (0.02, 0.05, 0.02), h + 0.025, (0.18, 0.025, 0.03), h + 0.0625, grey)]
 
 
 def _backpack() -> list[_Part]:
