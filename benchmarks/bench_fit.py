@@ -4,7 +4,10 @@ Part 1 (network): one view fitted by ``chore-eval run --method chore``'s code pa
 given checkpoint, else the committed depth-aware reference, else a random-weight ``tiny`` network:
 timings only mean something for the cost, not the result), once per profile: wall time per stage
 (encode, estimates, human, object) and point queries per stage and head, with the ratio of each profile
-to ``release`` (the reference run, same process, same view).
+to ``release`` (the reference run, same process, same view). ``--release-fraction F`` runs the release's
+H3 and O1–O3 for a fraction F of their steps (everything else as the release: all vertices, all heads,
+3 000 samples, 256² silhouette, the neural initialisation) and extrapolates each phase to its full step
+count from its measured time per step (no early stop assumed); the table says so.
 
 Part 2 (oracle): the same view (or ``--oracle-views`` views) fitted on exact fields computed from its GT
 meshes (``chore_eval.fitting.oracle``) from the view's own FrankMocap and OpenPose inputs, per profile:
@@ -15,7 +18,8 @@ The CPU model, its vector extensions and the torch thread count are printed besi
 machine may be shared, so compare ratios taken in one run.
 
   python benchmarks/bench_fit.py [--root BEHAVE_ROOT] [--sequence S] [--frame F] [--checkpoint CKPT]
-      [--profiles fast release] [--no-network] [--no-oracle] [--oracle-views N] [--threads N]
+      [--profiles fast release] [--release-fraction F] [--no-network] [--no-oracle] [--oracle-views N]
+      [--threads N]
 """
 
 from __future__ import annotations
@@ -63,17 +67,52 @@ def small_dataset(folder: Path) -> Path:
     return config.out_root
 
 
-def network_run(root: BehaveRoot, seq, frame, kinect: int, checkpoint: str, profile: str) -> dict:
-    options = ChoreOptions(checkpoint=checkpoint, profile=profile, device="cpu")
+#: Each phase's step count in a configuration (the phases' names in the fit's records).
+PHASE_STEPS = {"H1": ("human", "global_steps"), "H2": ("human", "pose_steps"), "H3": ("human", "kpt_steps"),
+               "O1": ("obj", "udf_steps"), "O2": ("obj", "sil_steps"), "O3": ("obj", "contact_steps")}
+
+
+def full_steps(profile: str) -> dict[str, int]:
+    config = fit_profile(profile)
+    return {name: getattr(getattr(config, section), key) for name, (section, key) in PHASE_STEPS.items()}
+
+
+def cut_steps(profile: str, fraction: float) -> tuple[tuple[int, int, int], tuple[int, int, int]]:
+    """H1–H3 and O1–O3 step counts with H3 and O1–O3 cut to ``fraction`` (at least 10 steps each)."""
+    steps = full_steps(profile)
+    cut = {k: v if k in ("H1", "H2") else max(10, round(v * fraction)) for k, v in steps.items()}
+    return (cut["H1"], cut["H2"], cut["H3"]), (cut["O1"], cut["O2"], cut["O3"])
+
+
+def network_run(root: BehaveRoot, seq, frame, kinect: int, checkpoint: str, profile: str,
+                fraction: float = 1.0) -> dict:
+    """One fit with ``profile`` (its H3 and object phases cut to ``fraction`` when < 1); per stage the
+    measured seconds and, with a cut, the seconds extrapolated to the profile's full step counts."""
+    human_steps = object_steps = None
+    if fraction < 1:
+        human_steps, object_steps = cut_steps(profile, fraction)
+    options = ChoreOptions(checkpoint=checkpoint, profile=profile, device="cpu", human_steps=human_steps,
+                           object_steps=object_steps)
     start = time.perf_counter()
     problem = view_problem(root, frame, kinect, root.calibration(seq, kinect), options)
     encode = time.perf_counter() - start
     counted = CountingFields(problem.fields)
     fit = problem.fit(np.random.default_rng(0), counted)
+    phases = {**fit.human.phases, **(fit.obj.phases if fit.obj else {})}
     row = {"encode": encode, **fit.timings, "total": encode + sum(fit.timings.values()),
            "queries": fit.queries, "precision": problem.network.predictor.precision.describe(),
-           "steps": {**{k: p.steps for k, p in fit.human.phases.items()},
-                     **({k: p.steps for k, p in fit.obj.phases.items()} if fit.obj else {})}}
+           "steps": {k: p.steps for k, p in phases.items()}, "fraction": fraction}
+    if fraction < 1:  # each phase's time per step × its full step count, the rest of the stage as run
+        full = full_steps(profile)
+        extra = {stage: 0.0 for stage in ("human", "object")}
+        for name, p in phases.items():
+            if p.steps:
+                extra["human" if name.startswith("H") else "object"] += p.seconds / p.steps * \
+                    (full[name] - p.steps)
+        for stage, seconds in extra.items():
+            row[stage] = row.get(stage, 0.0) + seconds
+        row["total"] += sum(extra.values())
+        row["extrapolated_steps"] = full
     return row
 
 
@@ -88,7 +127,12 @@ def print_network(rows: dict[str, dict], reference: str) -> None:
                   for n in names if n != reference]
         print(f"| {stage} | " + " | ".join(f"{t:.2f}" for t in times) + " | "
               + " | ".join(f"{r:.3f}" for r in ratios) + " |")
-    print("\npoint queries (points × heads evaluated) per stage:")
+    for n in names:
+        if rows[n]["fraction"] < 1:
+            print(f"\n{n}: H3 and O1–O3 run for {rows[n]['fraction']:g} of their steps ({rows[n]['steps']}); "
+                  f"human, object and total extrapolated per phase to {rows[n]['extrapolated_steps']} steps "
+                  "(no early stop)")
+    print("\npoint queries (points × heads evaluated) per stage, for the steps actually run:")
     for n in names:
         q = rows[n]["queries"]
         print(f"  {n}: " + ", ".join(f"{stage} {q[stage]['points']:,} ({q[stage]['calls']} calls)"
@@ -107,6 +151,9 @@ def main() -> None:
                         "depth-aware reference, else a random-weight tiny network)")
     parser.add_argument("--profiles", nargs="+", default=["fast", "release"],
                         choices=("fast", "fast-paper", "release"))
+    parser.add_argument("--release-fraction", type=float, default=1.0,
+                        help="run release's H3 and O1-O3 for this fraction of their steps and extrapolate "
+                             "(default 1: the full release; it takes tens of minutes on 2 CPU cores)")
     parser.add_argument("--no-network", action="store_true", help="skip part 1")
     parser.add_argument("--no-oracle", action="store_true", help="skip part 2")
     parser.add_argument("--oracle-views", type=int, default=1, help="test views fitted on oracle fields")
@@ -126,7 +173,8 @@ def main() -> None:
         if not args.no_network:
             checkpoint = args.checkpoint or default_checkpoint() or random_checkpoint(tmp)
             print(f"network: {checkpoint}")
-            rows = {p: network_run(root, seq, frame, args.kinect, str(checkpoint), p) for p in args.profiles}
+            rows = {p: network_run(root, seq, frame, args.kinect, str(checkpoint), p,
+                                   args.release_fraction if p == "release" else 1.0) for p in args.profiles}
             print_network(rows, reference)
         if not args.no_oracle:
             views = [(seq, frame)] + [(s, s.frames()[0]) for s in seqs if s.name != seq.name]

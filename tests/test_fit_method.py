@@ -51,6 +51,11 @@ def test_chore_is_registered_and_its_options_override_the_profile(tmp_path) -> N
         base = fast.to_dict()
         assert [k for k in base if base[k] != diff[k]] == [section]
         assert [k for k in base[section] if base[section][k] != diff[section][k]] == [name]
+    with pytest.raises(ValueError, match="missing.pt: no such checkpoint"):
+        ChoreOptions(checkpoint=str(tmp_path / "missing.pt"))
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match="no CUDA device"):
+            ChoreOptions(device="cuda")
     prior = tmp_path / "prior.npz"
     np.savez(prior, mean=np.zeros(63), factor=np.eye(63))
     mean, factor = load_pose_prior(prior)

@@ -22,6 +22,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import torch
 
 from chore_eval import __version__
 from chore_eval.behave import (
@@ -105,6 +106,11 @@ class ChoreOptions:
             raise ValueError(f"unknown --chore-profile {self.profile!r}; choose one of {', '.join(PROFILES)}")
         if self.device not in DEVICES:
             raise ValueError(f"unknown --chore-device {self.device!r}; choose one of {', '.join(DEVICES)}")
+        if self.device == "cuda" and not torch.cuda.is_available():
+            raise ValueError("--chore-device cuda: torch sees no CUDA device (torch.cuda.is_available() is "
+                             "False); use --chore-device auto or cpu")
+        if self.checkpoint is not None and not Path(self.checkpoint).is_file():
+            raise ValueError(f"{self.checkpoint}: no such checkpoint file (--chore-checkpoint)")
 
     def fit_config(self) -> FitConfig:
         """The profile with this run's overrides applied."""
