@@ -2,10 +2,13 @@
 
 1. ``chore-synth``: a small synthetic BEHAVE-format dataset (free body model, all object categories).
 2. ``chore-prep --dry-run`` then ``chore-prep``: the inventory and the depth-aware training items.
-3. ``chore-eval run``: every registered method on the test split (Kinect 1).
-4. ``chore-eval score`` per method and ``chore-eval report``: tables and plots in ``reports/demo/``.
+3. ``chore-eval --ablation``: the CHORE fitter's ablation rows a-g (from the committed checkpoints) and
+   the baselines (FrankMocap, PHOSA-style, naive) on the test split (Kinect 1), scored, with the
+   ablation table and Tables 1-2 in ``reports/ablation/``.
+4. ``chore-eval score`` per method (CHORE = row g) and ``chore-eval report``: the comparison in
+   ``reports/demo/``.
 
-Data goes to ``work-data/demo/`` (git-ignored); the report is committed so the README can show it.
+Data goes to ``work-data/demo/`` (git-ignored); the reports are committed so the README can show them.
 Each stage is a console script's ``main`` (found by its command name in the toolkit's entry points, so
 the library does not import the ``preprocessing`` package it runs) called with its argument list: the
 demo runs exactly the commands the README documents (printed before each stage). Finished stages are
@@ -21,12 +24,12 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from chore_eval.common.plugins import console_main
-from chore_eval.fitting.method import default_checkpoint
-from chore_eval.reports.methods import available_methods
 
 #: Human-only methods are scored with body-only Procrustes (the paper's Table 2); the others with the
 #: paper's combined protocol.
 HUMAN_ONLY_METHODS = ("mocap",)
+#: The comparison's methods and the ablation run's prediction folder of each (CHORE is row g).
+DEMO_METHODS = (("mocap", "mocap"), ("phosa", "phosa"), ("naive", "naive"), ("chore", "g_full"))
 
 
 def command(program: str) -> Callable[[Sequence[str]], int]:
@@ -37,16 +40,19 @@ def command(program: str) -> Callable[[Sequence[str]], int]:
         raise SystemExit(f"demo: {exc}") from None
 
 
-def _stage(title: str, program: str, argv: list[str]) -> None:
+def _stage(title: str, program: str, argv: list[str], allow: tuple[int, ...] = ()) -> int:
     print(f"\n== {title}\n$ {program} {shlex.join(argv)}", flush=True)
     status = command(program)(argv)
-    if status:
+    if status and status not in allow:
         raise SystemExit(f"demo: stage '{title}' failed with exit status {status}")
+    return status
 
 
-def run_demo(work: Path, reports: Path, sequences: int, frames: int, seed: int, workers: int | None) -> None:
-    """Run every stage into ``work`` and write the comparison report to ``reports``."""
-    data, prep, preds, scores = work / "behave", work / "prep", work / "predictions", work / "scores"
+def run_demo(work: Path, reports: Path, ablation_reports: Path, sequences: int, frames: int, seed: int,
+             workers: int | None) -> int:
+    """Run every stage into ``work``, write the ablation report to ``ablation_reports`` and the
+    comparison to ``reports``; 1 when an ablation stage failed (its report says which), else 0."""
+    data, prep, ablation, scores = work / "behave", work / "prep", work / "ablation", work / "scores"
     jobs = [] if workers is None else ["--workers", str(workers)]
     if not (data / "split.json").is_file():
         _stage("synthesise a BEHAVE-format dataset", "chore-synth",
@@ -55,21 +61,23 @@ def run_demo(work: Path, reports: Path, sequences: int, frames: int, seed: int, 
     _stage("validate it", "chore-prep", [str(data), "--dry-run"])
     _stage("preprocess the training items (depth-aware)", "chore-prep",
            [str(data), "-o", str(prep), "--seed", str(seed), *jobs])
+    status = _stage("run the ablation rows and the baselines, score them, write the tables", "chore-eval",
+                    ["--ablation", str(data), "-o", str(ablation), "--report-dir", str(ablation_reports),
+                     "--seed", str(seed), *jobs], allow=(1,))
     score_dirs = []
-    for method in available_methods():
-        if method == "chore" and default_checkpoint() is None:
-            print("\n== skip chore: no reference checkpoint in this installation "
-                  "(chore_eval/model/checkpoints/depth-aware.pt)", flush=True)
+    for method, folder in DEMO_METHODS:
+        pred = ablation / "pred" / folder
+        if not (pred / "run.json").is_file():
+            print(f"\ndemo: no {method} predictions ({pred}): left out of the comparison", flush=True)
             continue
-        _stage(f"run {method} on the test split", "chore-eval",
-               ["run", "--method", method, str(data), "-o", str(preds / method), "--seed", str(seed), *jobs])
         protocol = "body-only" if method in HUMAN_ONLY_METHODS else "chore-paper"
         _stage(f"score {method}", "chore-eval",
-               ["score", str(preds / method), "--gt", str(data), "--protocol", protocol, "--method", method,
+               ["score", str(pred), "--gt", str(data), "--protocol", protocol, "--method", method,
                 "-o", str(scores / method), *jobs])
         score_dirs.append(str(scores / method))
     _stage("combine the reports", "chore-eval", ["report", *score_dirs, "-o", str(reports)])
-    print(f"\ndemo: report written to {reports / 'report.md'}")
+    print(f"\ndemo: reports written to {reports / 'report.md'} and {ablation_reports / 'ablation.md'}")
+    return status
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -79,13 +87,15 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="folder for the generated data, items and predictions (default work-data/demo)")
     parser.add_argument("--reports", type=Path, default=Path("reports/demo"),
                         help="folder for the comparison report (default reports/demo)")
+    parser.add_argument("--ablation-reports", type=Path, default=Path("reports/ablation"),
+                        help="folder for the ablation table and Tables 1-2 (default reports/ablation)")
     parser.add_argument("--sequences", type=int, default=8, help="synthetic sequences (default 8)")
     parser.add_argument("--frames", type=int, default=3, help="frames per sequence (default 3)")
     parser.add_argument("--seed", type=int, default=0, help="seed of every stage (default 0)")
     parser.add_argument("--workers", type=int, default=None, help="processes per stage (default: all cores)")
     args = parser.parse_args(argv)
-    run_demo(args.work, args.reports, args.sequences, args.frames, args.seed, args.workers)
-    return 0
+    return run_demo(args.work, args.reports, args.ablation_reports, args.sequences, args.frames, args.seed,
+                    args.workers)
 
 
 if __name__ == "__main__":

@@ -31,6 +31,7 @@ import contextlib
 import hashlib
 import io
 import json
+import os
 import shutil
 import sys
 import time
@@ -93,6 +94,7 @@ class AblationOptions:
     report_dir: Path | None = None
     resamples: int = DEFAULT_RESAMPLES
     dataset_folder: Path = DEFAULT_DATASET  # where the demo-scale dataset is made without BEHAVE_ROOT
+    fit_args: tuple[str, ...] = ()  # more `chore-eval run` options for every fitted row (e.g. step counts)
     progress: bool = True
 
 
@@ -352,7 +354,7 @@ class AblationRun:
         def argv() -> list[str]:
             args = ["run", "--method", row.method, str(self.root), "-o", str(pred), *self._common_run_args()]
             if row.method == "chore":
-                args += ["--chore-profile", self.options.profile]
+                args += ["--chore-profile", self.options.profile, *self.options.fit_args]
             if row.checkpoint_option and row.checkpoint:
                 args += [row.checkpoint_option, str(self._checkpoint(row.checkpoint).path)]
             return args + list(row.args)
@@ -549,16 +551,21 @@ class AblationRun:
             remaining = self._remaining(stages, index + 1)
             print(f"ablation: {index + 1}/{len(stages)} stages, {_duration(time.monotonic() - began)} elapsed"
                   + (f", about {_duration(remaining)} left" if index + 1 < len(stages) else ""), flush=True)
-        write_provenance(self.out, self.record(), {"ablation": o.seed})
+        write_provenance(self.out, self.record(self.out), {"ablation": o.seed})
         return RunSummary(self.out, o.report_dir, {name: {"status": self.status[name],
                                                           "note": self.notes.get(name, "")}
                                                    for name in self.status}, self.failures)
 
-    def record(self) -> dict[str, Any]:
-        """The run's configuration for provenance files (JSON-ready)."""
+    def record(self, base: Path) -> dict[str, Any]:
+        """The run's configuration for a provenance file in ``base`` (JSON-ready; folders relative to
+        ``base``, so a report moved with its inputs or made in another checkout records the same)."""
         o = self.options
-        return {"behave_root": str(self.root), "out": str(self.out),
-                "checkpoints": str(self.checkpoint_folder()),
+
+        def rel(path: Path) -> str:
+            return os.path.relpath(path, base)
+
+        return {"behave_root": rel(self.root), "out": rel(self.out),
+                "checkpoints": rel(self.checkpoint_folder()),
                 "retrain": o.retrain, "rows": "".join(o.rows), "profile": o.profile, "split": o.split,
                 "kinect": o.kinect, "protocol": o.protocol, "min_visibility": o.min_visibility,
                 "seed": o.seed, "baseline_methods": list(o.baselines), "bootstrap_resamples": o.resamples,
@@ -622,9 +629,9 @@ class AblationRun:
         runs = [run for run in rows.values() if run is not None]
         runs += [run for name, run in main.items() if name != "chore" and run is not None]
         if runs:
-            write_comparison(report, [_named(r) for r in runs], {**self.record(), "ablation": True},
+            write_comparison(report, [_named(r) for r in runs], {**self.record(report), "ablation": True},
                              ablation=True)
-        write_provenance(report, self.record(), {"bootstrap": o.seed})
+        write_provenance(report, self.record(report), {"bootstrap": o.seed})
         return f"report written to {report}"
 
     def _method_notes(self, runs: dict[str, Any], folder: str) -> dict[str, str]:

@@ -277,7 +277,8 @@ def cmd_ablation(args: argparse.Namespace) -> int:
         checkpoints=None if args.checkpoints is None else Path(args.checkpoints),
         retrain=args.retrain, rows=rows, profile=args.profile, split=args.split, kinect=args.kinect,
         protocol=args.protocol, min_visibility=args.min_visibility, workers=args.workers, seed=args.seed,
-        overwrite=args.overwrite, resamples=args.resamples)
+        overwrite=args.overwrite, resamples=args.resamples,
+        report_dir=None if args.report_dir is None else Path(args.report_dir))
     if options.checkpoints is not None and not options.checkpoints.is_dir():
         raise UsageError(f"--checkpoints {options.checkpoints}: no such folder")
     summary = run_ablation(options)
@@ -308,6 +309,8 @@ def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
                         help=f"folder for predictions, scores, state and report (default: {DEFAULT_OUT} "
                              f"without BEHAVE_ROOT, else BEHAVE_ROOT{OUT_SUFFIX} beside the dataset, or in "
                              "the working directory when that is not writable; printed)")
+    parser.add_argument("--report-dir", default=None, metavar="DIR",
+                        help="folder for the tables and plots (default OUT/report)")
     parser.add_argument("--checkpoints", default=None, metavar="DIR",
                         help="folder with depth-aware.pt, weak-perspective.pt, direct-perspective.pt (or "
                              "chore-train run folders of those names); default: the committed reference "

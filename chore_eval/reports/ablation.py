@@ -92,7 +92,9 @@ def _intro(unit: str, settings: ReportSettings, protocol: str, alignment: str) -
             "both scored, with a 95 % interval from a bootstrap that resamples whole sequences "
             f"({settings.resamples} resamples, seed {settings.seed}). An ordering *holds* when its "
             "interval excludes zero on the paper's side, is *reversed* when it excludes zero on the other "
-            "side, and is *not resolved* otherwise. Paper: " + PAPER_SOURCE + ".", ""]
+            "side, and is *not resolved* otherwise. Paper: " + PAPER_SOURCE + "."
+            + ("" if unit == "cm" else f" The paper's numbers (cm, 10 000 samples per mesh) are shown in "
+               f"{unit} for orientation only: this protocol samples differently."), ""]
 
 
 # ---- the ablation table --------------------------------------------------------------------------------
