@@ -66,8 +66,11 @@ def test_recipe_commands_are_retargeted(tmp_path):
     with pytest.raises(ckpt.CheckpointSetError, match="no recipe for the depth-aware checkpoint"):
         ckpt.read_recipe(tmp_path, "depth-aware")
     (tmp_path / "depth-aware.json").write_text(json.dumps({"command": record["command"]}))
-    with pytest.raises(ckpt.CheckpointSetError, match="prep_command"):
+    with pytest.raises(ckpt.CheckpointSetError, match="no 'prep_command' and no prep.provenance.json"):
         ckpt.read_recipe(tmp_path, "depth-aware")
+    # the provenance.json files chore-prep and chore-train write, committed as they are
+    (tmp_path / "prep.provenance.json").write_text(json.dumps({"command": record["prep_command"]}))
+    assert ckpt.read_recipe(tmp_path, "depth-aware").prep == tuple(record["prep_command"][1:])
 
 
 def _box(extents, center):

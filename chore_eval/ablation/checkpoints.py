@@ -7,7 +7,10 @@ package in ``chore_eval/model/checkpoints/``.
 
 **Recipe.** Next to each checkpoint, ``<variant>.provenance.json`` (or ``<variant>.json``) records how
 it was made: ``"command"`` is the ``chore-train`` command line (the ``provenance.json`` that
-``chore-train`` writes has exactly this key) and ``"prep_command"`` the ``chore-prep`` one. ``--retrain``
+``chore-train`` writes has exactly this key) and ``"prep_command"`` the ``chore-prep`` one; without
+``"prep_command"``, the ``"command"`` of ``prep.provenance.json`` in the same folder (the
+``provenance.json`` that ``chore-prep`` writes) is used, so the two files the tools write can be
+committed as they are. ``--retrain``
 runs them again with their paths re-targeted: the ``chore-prep`` input becomes the ablation's dataset
 (``--variant all`` enforced, so all three variants come from one set of items) and its output
 ``OUT/items``; the ``chore-train`` input becomes ``OUT/items`` and its output ``OUT/training/<variant>``.
@@ -29,6 +32,7 @@ VARIANTS = (DEPTH_AWARE, WEAK_PERSPECTIVE, DIRECT_PERSPECTIVE)  # the ablation's
 TRAIN_OVERRIDES = ("--batch", "--points", "--lr", "--precision", "--flip", "--checkpoint-every",
                    "--val-every", "--val-items", "--config", "--variant")
 RECIPE_NAMES = ("{variant}.provenance.json", "{variant}.json")
+PREP_RECIPE = "prep.provenance.json"
 
 
 class CheckpointSetError(ValueError):
@@ -121,15 +125,28 @@ def read_recipe(folder: Path, variant: str) -> Recipe:
         names = " or ".join(pattern.format(variant=variant) for pattern in RECIPE_NAMES)
         raise CheckpointSetError(f"{folder}: no recipe for the {variant} checkpoint ({names}), so "
                                  "--retrain does not know how it was trained")
+    record = _read_json(path)
+    if "command" not in record:
+        raise CheckpointSetError(f"{path}: a recipe needs 'command' (the chore-train command line)")
+    if "prep_command" in record:
+        prep, where = record["prep_command"], f"{path} prep_command"
+    else:
+        shared = folder / PREP_RECIPE
+        if not shared.is_file():
+            raise CheckpointSetError(f"{path}: no 'prep_command' and no {shared.name} beside it, so "
+                                     "--retrain does not know how the items were made")
+        prep, where = _read_json(shared).get("command"), f"{shared} command"
+    return Recipe(variant, _argv(prep, where), _argv(record["command"], f"{path} command"), path)
+
+
+def _read_json(path: Path) -> dict[str, Any]:
     try:
         record = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise CheckpointSetError(f"{path}: unreadable recipe ({exc})") from None
-    if not isinstance(record, dict) or "command" not in record or "prep_command" not in record:
-        raise CheckpointSetError(f"{path}: a recipe needs 'command' (chore-train) and 'prep_command' "
-                                 "(chore-prep) command lines")
-    return Recipe(variant, _argv(record["prep_command"], f"{path} prep_command"),
-                  _argv(record["command"], f"{path} command"), path)
+    if not isinstance(record, dict):
+        raise CheckpointSetError(f"{path}: a recipe is a JSON object")
+    return record
 
 
 def _option_values(argv: tuple[str, ...], names: tuple[str, ...]) -> list[int]:
