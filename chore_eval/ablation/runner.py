@@ -235,6 +235,7 @@ class AblationRun:
         self.notes: dict[str, str] = {}
         self.failures: list[dict[str, str]] = []
         self.measured: dict[str, float] = {}
+        self.failed_views: dict[str, int] = {}  # prediction stage → views that failed in its last run
         self.resolved: dict[str, ckpt.Resolved] = {}
 
     # -- planning --------------------------------------------------------------------------------------
@@ -362,7 +363,7 @@ class AblationRun:
         def inputs() -> dict[str, Any]:
             found = self._checkpoint(row.checkpoint) if row.checkpoint else None
             if found is not None and found.path is None:
-                raise StageSkipped(f"not run: {found.reason}; pass --checkpoints DIR or --retrain")
+                raise StageSkipped(f"{found.reason}; pass --checkpoints DIR or --retrain")
             return {"method": row.method, "options": _portable(argv(), self.root, pred),
                     "checkpoint": found.digest if found else None, "dataset": str(self.root)}
 
@@ -391,7 +392,8 @@ class AblationRun:
             return ""
 
         return Stage(f"{folder}/{name}", "score", views,
-                     lambda: {"options": _portable(argv, self.root, out), "pred": self._fp(pred_stage)},
+                     lambda: {"options": _portable(argv, self.root, out), "pred": self._fp(pred_stage),
+                              "predicted": _digest(pred / "run.json")},
                      execute, out, depends=(pred_stage,))
 
     def _neural_stage(self, row: RowSpec, views: int) -> Stage:
@@ -422,7 +424,8 @@ class AblationRun:
 
         return Stage(f"scores/{row.folder}", "score:neural", views,
                      lambda: {"protocol": o.protocol, "seed": o.seed, "split": o.split, "kinect": o.kinect,
-                              "min_visibility": o.min_visibility, "pred": self._fp(f"pred/{g_pred.name}")},
+                              "min_visibility": o.min_visibility, "pred": self._fp(f"pred/{g_pred.name}"),
+                              "predicted": _digest(g_pred / "run.json")},
                      execute, out, depends=(f"pred/{g_pred.name}",))
 
     # -- execution -------------------------------------------------------------------------------------
@@ -442,6 +445,7 @@ class AblationRun:
         stage = f"pred/{pred.name}"
         self.failures = [f for f in self.failures if f["stage"] != stage]
         self.failures += [{"stage": stage, **{k: str(v) for k, v in f.items()}} for f in failures]
+        self.failed_views[stage] = len(failures)
         written = record.get("written", 0)
         if failures:
             first = failures[0].get("reason", "")
@@ -488,7 +492,7 @@ class AblationRun:
     def _run_stage(self, stage: Stage) -> None:
         for dependency in stage.depends:
             if self.status.get(dependency, "done") not in ("done", "skipped"):
-                raise StageSkipped(f"not run: {dependency} {self.status[dependency]}")
+                raise StageSkipped(f"{dependency} {self.status[dependency]}")
         inputs = stage.inputs()
         fingerprint = _fingerprint(inputs)
         entry = self.state["stages"].get(stage.name)
@@ -502,7 +506,7 @@ class AblationRun:
                                     "use another -o")
             shutil.rmtree(stage.output)
         if entry and entry.get("fingerprint") == fingerprint and entry.get("status") == "done" \
-                and stage.name != "report":
+                and not entry.get("failed_views") and stage.name != "report":  # failed views: try again
             self.status[stage.name] = "skipped"
             self.notes[stage.name] = entry.get("note", "")
             return
@@ -519,7 +523,8 @@ class AblationRun:
         seconds = time.monotonic() - started
         self.measured[stage.kind] = seconds * self._parallel(stage) / max(1, stage.units)
         self.state["stages"][stage.name].update(status="done", note=note, seconds=round(seconds, 2),
-                                                units=stage.units)
+                                                units=stage.units,
+                                                failed_views=self.failed_views.get(stage.name, 0))
         self.status[stage.name], self.notes[stage.name] = "done", note
         self._save_state()
 
@@ -581,7 +586,7 @@ class AblationRun:
         for name in stages:
             status = self.status.get(name)
             if status == "not run":
-                return self.notes[name]
+                return f"not run: {self.notes[name]}"
             if status == "failed":
                 return f"failed: {self.notes[name]}"
         if row.key == "a":
@@ -620,11 +625,11 @@ class AblationRun:
         g = rows.get(ABLATION_BY_KEY["g"].folder)
         main = {"chore": g, **{b.name: load(self.out / "scores" / b.name) for b in self.baselines
                                if "table1" in b.tables}}
-        tables.append(write_table1(report, main, settings, self._method_notes(main, "scores")))
+        tables.append(write_table1(report, main, settings, self._method_notes(main)))
         human = {b.name: load(self.out / "human" / b.name) for b in self.baselines if "table2" in b.tables}
         human["chore"] = load(self.out / "human" / ABLATION_BY_KEY["g"].folder)
         human = {name: human[name] for name in ("mocap", "phosa", "chore") if name in human}
-        tables.append(write_table2(report, human, settings, self._method_notes(human, "human")))
+        tables.append(write_table2(report, human, settings, self._method_notes(human)))
         write_orderings(report, tables)
         runs = [run for run in rows.values() if run is not None]
         runs += [run for name, run in main.items() if name != "chore" and run is not None]
@@ -634,7 +639,7 @@ class AblationRun:
         write_provenance(report, self.record(report), {"bootstrap": o.seed})
         return f"report written to {report}"
 
-    def _method_notes(self, runs: dict[str, Any], folder: str) -> dict[str, str]:
+    def _method_notes(self, runs: dict[str, Any]) -> dict[str, str]:
         notes = {}
         for name, run in runs.items():
             stage = f"pred/{ABLATION_BY_KEY['g'].folder if name == 'chore' else name}"
@@ -651,6 +656,11 @@ def _named(run):
     from chore_eval.reports.report import ScoreRun
 
     return ScoreRun(run.method, run.dataset, run.protocol, run.unit, run.frames, run.meta, label=run.method)
+
+
+def _digest(path: Path) -> str | None:
+    """SHA-256 of a small file (a prediction folder's run.json), None when it is not there."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else None
 
 
 def _steps(argv: tuple[str, ...]) -> int:
