@@ -1,6 +1,4 @@
-"""The ablation's pieces: row selection, checkpoint lookup and recipes, row a's point-cloud metric."""
-
-import json
+"""The ablation's pieces: row selection, checkpoint lookup, row a's point-cloud metric."""
 
 import numpy as np
 import pytest
@@ -44,33 +42,6 @@ def test_checkpoint_lookup_file_run_folder_and_missing(tmp_path):
     _save(tmp_path / "direct-perspective.pt", "weak-perspective")
     with pytest.raises(ckpt.CheckpointSetError, match="a weak-perspective checkpoint where"):
         ckpt.resolve(tmp_path, "direct-perspective")
-
-
-def test_recipe_commands_are_retargeted(tmp_path):
-    record = {"command": ["train.py", "/lead/prep", "-o", "/lead/run", "--config", "tiny", "--steps", "1600",
-                          "--seed", "0", "--variant", "weak-perspective", "--batch", "4", "--resume"],
-              "prep_command": ["chore-prep", "/lead/synth", "-o", "/lead/prep", "--variant", "depth-aware",
-                               "--resolution", "256", "--points", "2000,20000,20000", "--seed", "0"]}
-    (tmp_path / "weak-perspective.provenance.json").write_text(json.dumps(record))
-    recipe = ckpt.read_recipe(tmp_path, "weak-perspective")
-    prep = ckpt.prep_command(recipe, tmp_path / "data", tmp_path / "items")
-    assert prep == [str(tmp_path / "data"), "-o", str(tmp_path / "items"), "--variant", "all", "--resolution",
-                    "256", "--points", "2000,20000,20000", "--seed", "0"]
-    fresh = ckpt.train_command(recipe, tmp_path / "items", tmp_path / "run", resume=False)
-    assert fresh[:3] == [str(tmp_path / "items"), "-o", str(tmp_path / "run")]
-    assert "--resume" not in fresh and fresh[fresh.index("--steps") + 1] == "1600"
-    assert fresh[fresh.index("--variant") + 1] == "weak-perspective"
-    resumed = ckpt.train_command(recipe, tmp_path / "items", tmp_path / "run", resume=True)
-    assert resumed[-1] == "--resume" and "--batch" not in resumed and "--config" not in resumed
-    assert resumed[resumed.index("--steps") + 1] == "1600"  # the run's length is kept
-    with pytest.raises(ckpt.CheckpointSetError, match="no recipe for the depth-aware checkpoint"):
-        ckpt.read_recipe(tmp_path, "depth-aware")
-    (tmp_path / "depth-aware.json").write_text(json.dumps({"command": record["command"]}))
-    with pytest.raises(ckpt.CheckpointSetError, match="no 'prep_command' and no prep.provenance.json"):
-        ckpt.read_recipe(tmp_path, "depth-aware")
-    # the provenance.json files chore-prep and chore-train write, committed as they are
-    (tmp_path / "prep.provenance.json").write_text(json.dumps({"command": record["prep_command"]}))
-    assert ckpt.read_recipe(tmp_path, "depth-aware").prep == tuple(record["prep_command"][1:])
 
 
 def _box(extents, center):

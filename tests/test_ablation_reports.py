@@ -31,6 +31,7 @@ def _run(name, human, obj, alignment="body+object", v2v=None, sequences=6, per_s
              "frame": f"t{i % per_sequence:04d}.000", "kinect": 1, "status": "scored", "message": "",
              "category": "box" if (i // per_sequence) % 2 else "chair", "human_only": bool(np.isnan(obj[i])),
              "alignment": alignment, "chamfer_human": human[i], "chamfer_object": obj[i],
+             "chamfer_human_body": human[i] * 0.9,
              "v2v_human": human[i] * 1.1 if v2v is None else v2v} for i in range(n)]
     protocol = protocol or ("body-only" if alignment == "body" else "chore-paper")
     return ScoreRun(name, "synthetic", protocol, "cm", frames_frame(rows), {})
@@ -115,22 +116,22 @@ def test_table1_per_category_and_paper_numbers(tmp_path):
     assert (tmp_path / "table1_categories.png").is_file() and (tmp_path / "table1_cdf.png").is_file()
 
 
-def test_table2_needs_body_only_alignment(tmp_path):
+def test_table2_reads_the_body_aligned_metrics(tmp_path):
     nan = float("nan")
     runs = {"mocap": _run("mocap", 0.065, nan, alignment="body"),
-            "phosa": _run("phosa", 0.064, 0.1, alignment="body"),
-            "chore": _run("chore", 0.055 + _noise(8, scale=0.003), 0.1, alignment="body")}
+            "phosa": _run("phosa", 0.064, 0.1),
+            "chore": _run("chore", 0.055 + _noise(8, scale=0.003), 0.1)}
     orderings = write_table2(tmp_path, runs, SETTINGS)
     table = pd.read_csv(tmp_path / "table2.csv").set_index("name")
     assert table.loc["mocap", "chamfer_paper"] == 6.12 and table.loc["chore", "v2v_paper"] == 5.46
+    # the Chamfer column is the body-aligned one (0.9 × the combined-alignment SMPL Chamfer here)
+    assert table.loc["phosa", "chamfer_mean"] == pytest.approx(0.9 * 6.4)
+    assert table.loc["phosa", "v2v_mean"] == pytest.approx(1.1 * 6.4)
     assert set(orderings["claim"]) == {"chore < mocap", "chore < phosa"}
     assert set(orderings["verdict"]) == {"holds"}
     assert "FrankMocap (simulated)" in (tmp_path / "table2.md").read_text()
     write_orderings(tmp_path, [orderings])
     assert len(pd.read_csv(tmp_path / "orderings.csv")) == 4
-    runs["phosa"] = _run("phosa", 0.064, 0.1)
-    with pytest.raises(ValueError, match="body-only"):
-        write_table2(tmp_path, runs, SETTINGS)
 
 
 def test_method_entries_keep_unknown_methods():

@@ -120,11 +120,8 @@ def test_every_row_gets_a_score_folder_and_resume_skips_finished_work(tree, tmp_
                       baselines=STUB_BASELINES, runner=recorder)
     summary = run.run()
     # every row that can run has a score folder; b and c say why they did not run
-    for folder in ("a_neural_recon", "d_no_rotation_init", "f_no_contact", "g_full", "naive"):
+    for folder in ("a_neural_recon", "d_no_rotation_init", "f_no_contact", "g_full", "naive", "mocap"):
         assert (out / "scores" / folder / "frames.csv").is_file(), folder
-    for folder in ("g_full", "naive", "mocap"):
-        if folder != "naive":
-            assert (out / "human" / folder / "frames.csv").is_file(), folder
     assert summary.stages["pred/b_weak_perspective"]["status"] == "not run"
     assert "no weak-perspective checkpoint" in summary.stages["pred/b_weak_perspective"]["note"]
     table = pd.read_csv(out / "report" / "ablation.csv").set_index("name")
@@ -202,3 +199,30 @@ def test_cli_flag_and_subcommand_are_the_same_command(tree, tmp_path, capsys):
     with pytest.raises(SystemExit):
         eval_main(["--ablation", "--help"])
     assert "neural reconstruction only" in capsys.readouterr().out
+
+
+def test_retrain_runs_the_recipe_and_uses_what_it_exports(tree, tmp_path, oracle_method):
+    # A recipe whose "training" writes a placeholder checkpoint: the runner runs the data commands, then
+    # only the variants the selected rows need, and fits with the checkpoints exported to
+    # OUT/training/checkpoints; a variant the recipe lacks leaves its row not run.
+    source = tmp_path / "reference"
+    source.mkdir()
+    save = ("python -c \"import pathlib, torch; p = pathlib.Path('{work}/checkpoints'); "
+            "p.mkdir(parents=True, exist_ok=True); torch.save({'model': {}, 'config': {}, "
+            "'variant': 'depth-aware'}, p / 'depth-aware.pt')\"")
+    data = "python -c \"import pathlib; pathlib.Path('{work}').mkdir(parents=True, exist_ok=True); " \
+           "pathlib.Path('{work}/data.txt').write_text('made')\""
+    (source / "recipe.json").write_text(json.dumps(
+        {"data": [data], "checkpoints": {"depth-aware": {"train": [save]}}}))
+    out = tmp_path / "out"
+    recorder = Recorder()
+    summary = AblationRun(_options(tree, out, source, rows=("b", "g"), retrain=True, baselines=()),
+                          rows=STUB_ROWS, baselines=(), runner=recorder).run()
+    assert (out / "training" / "data.txt").read_text() == "made"
+    assert [name for name in summary.stages if name.startswith("retrain/")] == ["retrain/data",
+                                                                              "retrain/depth-aware"]
+    assert summary.stages["pred/g_full"]["status"] == "done"
+    note = summary.stages["pred/b_weak_perspective"]["note"]
+    assert f"no weak-perspective checkpoint in {out.resolve() / 'training' / 'checkpoints'}" in note
+    record = json.loads((out / "provenance.json").read_text())["config"]
+    assert record["retrain"] and record["checkpoint_sha256"]["depth-aware"]

@@ -4,11 +4,11 @@ The run is a list of stages, each one documented command of the toolkit (printed
 for row a, one library call:
 
 1. ``dataset``: without a dataset, ``chore-synth`` makes the demo-scale synthetic one (reused when there);
-2. with ``--retrain``: ``items`` (``chore-prep --variant all``) and ``train/<variant>`` (``chore-train``),
-   the recorded commands of :mod:`chore_eval.ablation.checkpoints`;
+2. with ``--retrain``: ``retrain/data`` and ``retrain/<variant>``, the commands of the checkpoints'
+   ``recipe.json`` (:mod:`chore_eval.model.reference`) run into ``OUT/training``;
 3. per row b–g and per baseline: ``pred/<name>`` (``chore-eval run``) then ``scores/<name>``
-   (``chore-eval score``); row a: ``scores/a_neural_recon`` from row g's saved neural points; for Table 2
-   ``human/<name>`` (``chore-eval score --protocol body-only``) of FrankMocap, PHOSA-style and row g;
+   (``chore-eval score``); row a: ``scores/a_neural_recon`` from row g's saved neural points (Table 2
+   reads the body-aligned metrics every score folder has);
 4. ``report``: ``ablation.md``/``.csv``, ``table1.md``, ``table2.md``, ``orderings.csv``, plots and the
    full comparison ``report.md`` (:mod:`chore_eval.reports.ablation`).
 
@@ -145,13 +145,17 @@ class _Tail(io.TextIOBase):
 
 
 def run_console(program: str, argv: Sequence[str]) -> tuple[int, str]:
-    """Run a toolkit console script in this process: (exit status, its error line or '')."""
+    """Run a command: a toolkit console script in this process, anything else (``python -m ...`` from a
+    recipe) as a child process. Returns (exit status, its error line or '')."""
     if program == "chore-eval":
         from chore_eval.cli.eval import main
     else:
         from chore_eval.common.plugins import console_main
 
-        main = console_main(program)
+        try:
+            main = console_main(program)
+        except LookupError:
+            return _run_process(program, argv)
     tail = _Tail(sys.stderr)
     with contextlib.redirect_stderr(tail):
         try:
@@ -162,6 +166,17 @@ def run_console(program: str, argv: Sequence[str]) -> tuple[int, str]:
             print(f"{program}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
             status = 1
     return int(status or 0), (tail.error() if status else "")
+
+
+def _run_process(program: str, argv: Sequence[str]) -> tuple[int, str]:
+    import subprocess
+
+    try:  # output passes through (progress bars stay live); the error is named by its status
+        done = subprocess.run([program, *argv], check=False)
+    except OSError as exc:
+        return 127, f"{program}: {exc}"
+    return done.returncode, (f"{Path(program).name} {' '.join(argv[:2])} exited with status "
+                             f"{done.returncode}" if done.returncode else "")
 
 
 Runner = Callable[[str, Sequence[str]], tuple[int, str]]
@@ -246,8 +261,8 @@ class AblationRun:
 
     def checkpoint_folder(self) -> Path:
         if self.options.retrain:
-            return self.out / "training"
-        return self.options.checkpoints or ckpt.package_checkpoints()
+            return self.out / "training" / "checkpoints"
+        return self.options.checkpoints or ckpt.default_folder()
 
     def views(self) -> int:
         """Views of the split seen by the Kinect (0 before the dataset exists: counted after stage 1)."""
@@ -265,10 +280,10 @@ class AblationRun:
         args = ["--split", o.split, "--kinect", str(o.kinect), "--seed", str(o.seed)]
         return args + (["--workers", str(o.workers)] if o.workers else [])
 
-    def _score_args(self, protocol: str) -> list[str]:
+    def _score_args(self) -> list[str]:
         o = self.options
-        args = ["--gt", str(self.root), "--protocol", protocol, "--split", o.split, "--kinect", str(o.kinect),
-                "--min-visibility", str(o.min_visibility), "--seed", str(o.seed)]
+        args = ["--gt", str(self.root), "--protocol", o.protocol, "--split", o.split, "--kinect",
+                str(o.kinect), "--min-visibility", str(o.min_visibility), "--seed", str(o.seed)]
         return args + (["--workers", str(o.workers)] if o.workers else [])
 
     def plan(self) -> list[Stage]:
@@ -287,17 +302,10 @@ class AblationRun:
                 continue
             stages.append(self._row_prediction_stage(row, views))
             pred = f"pred/{row.folder}"
-            stages.append(self._score_stage(row.folder, o.protocol, "scores", views, pred))
-            if row.key == "g":
-                stages.append(self._score_stage(row.folder, "body-only", "human", views, pred))
+            stages.append(self._score_stage(row.folder, views, pred))
         for baseline in self.baselines:
             stages.append(self._baseline_stage(baseline, views))
-            if "table1" in baseline.tables:
-                stages.append(self._score_stage(baseline.name, o.protocol, "scores", views,
-                                                f"pred/{baseline.name}"))
-            if "table2" in baseline.tables:
-                stages.append(self._score_stage(baseline.name, "body-only", "human", views,
-                                                f"pred/{baseline.name}"))
+            stages.append(self._score_stage(baseline.name, views, f"pred/{baseline.name}"))
         stages.append(Stage("report", "report", 1, lambda: {}, self._report))
         return stages
 
@@ -315,32 +323,32 @@ class AblationRun:
         return Stage("dataset", "synth", DEMO_SEQUENCES * DEMO_FRAMES, lambda: {"argv": argv[1:]}, execute)
 
     def _training_stages(self) -> list[Stage]:
-        source = self.options.checkpoints or ckpt.package_checkpoints()
-        recipes = {variant: ckpt.read_recipe(source, variant) for variant in ckpt.VARIANTS}
-        items = self.out / "items"
-        prep = ckpt.prep_command(recipes["depth-aware"], self.root, items)
-        if self.options.overwrite:
-            prep = [*prep, "--overwrite"]
+        """The recipe next to the checkpoints (``recipe.json``), run into ``OUT/training``: its data
+        commands, then each variant's training and export (to ``OUT/training/checkpoints/``)."""
+        from chore_eval.model.reference import read_recipe, recipe_commands
 
-        def run_prep() -> str:
-            status = self._command("chore-prep", prep, allow=(1,))
-            return "some items failed (see items/manifest.csv)" if status == 1 else ""
+        source = self.options.checkpoints or ckpt.default_folder()
+        recipe = read_recipe(source / "recipe.json")
+        work = self.out / "training"
+        data = recipe_commands(work, (), recipe)
 
-        stages = [Stage("items", "items", self.views() * 4, lambda: {"argv": prep[1:]}, run_prep, items)]
-        for variant, recipe in recipes.items():
-            run_dir = self.out / "training" / variant
-            steps = _steps(recipe.train)
+        def run(commands: list[list[str]]) -> str:
+            for command in commands:
+                self._command(command[0], command[1:])
+            return ""
 
-            def run_train(recipe: ckpt.Recipe = recipe, run_dir: Path = run_dir) -> str:
-                resume = ckpt.newest_run_checkpoint(run_dir) is not None
-                self._command("chore-train", ckpt.train_command(recipe, items, run_dir, resume))
-                return f"trained {run_dir}"
+        stages = [Stage("retrain/data", "items", self.views() * 4, lambda: {"commands": data},
+                        lambda: run(data), work, guarded=True)]
+        needed = {row.checkpoint for row in self.rows if row.checkpoint}
+        for variant in (v for v in ckpt.VARIANTS if v in needed and v in recipe.get("checkpoints", {})):
+            commands = recipe_commands(work, (variant,), recipe)[len(data):]
 
-            def inputs(recipe: ckpt.Recipe = recipe) -> dict[str, Any]:
-                return {"train": list(recipe.train), "items": self._fp("items")}
+            def inputs(commands: list[list[str]] = commands) -> dict[str, Any]:
+                return {"commands": commands, "data": self._fp("retrain/data")}
 
-            stages.append(Stage(f"train/{variant}", "train", steps, inputs, run_train, run_dir,
-                                depends=("items",), guarded=True))
+            # Not guarded: the recipe's commands resume (and chore-train refuses a run of another kind).
+            stages.append(Stage(f"retrain/{variant}", "train", _steps(commands), inputs,
+                                lambda commands=commands: run(commands), depends=("retrain/data",)))
         return stages
 
     def _checkpoint(self, variant: str) -> ckpt.Resolved:
@@ -350,7 +358,7 @@ class AblationRun:
 
     def _row_prediction_stage(self, row: RowSpec, views: int) -> Stage:
         pred = self.out / "pred" / row.folder
-        depends = (f"train/{row.checkpoint}",) if self.options.retrain and row.checkpoint else ()
+        depends = (f"retrain/{row.checkpoint}",) if self.options.retrain and row.checkpoint else ()
 
         def argv() -> list[str]:
             args = ["run", "--method", row.method, str(self.root), "-o", str(pred), *self._common_run_args()]
@@ -382,16 +390,16 @@ class AblationRun:
                      lambda: {"options": _portable(argv, self.root, pred), "dataset": str(self.root)},
                      lambda: self._predict(argv, pred), pred, guarded=True)
 
-    def _score_stage(self, name: str, protocol: str, folder: str, views: int, pred_stage: str) -> Stage:
-        out = self.out / folder / name
+    def _score_stage(self, name: str, views: int, pred_stage: str) -> Stage:
+        out = self.out / "scores" / name
         pred = self.out / "pred" / name
-        argv = ["score", str(pred), *self._score_args(protocol), "--method", name, "-o", str(out)]
+        argv = ["score", str(pred), *self._score_args(), "--method", name, "-o", str(out)]
 
         def execute() -> str:
             self._command("chore-eval", argv)
             return ""
 
-        return Stage(f"{folder}/{name}", "score", views,
+        return Stage(f"scores/{name}", "score", views,
                      lambda: {"options": _portable(argv, self.root, out), "pred": self._fp(pred_stage),
                               "predicted": _digest(pred / "run.json")},
                      execute, out, depends=(pred_stage,))
@@ -626,13 +634,14 @@ class AblationRun:
         main = {"chore": g, **{b.name: load(self.out / "scores" / b.name) for b in self.baselines
                                if "table1" in b.tables}}
         tables.append(write_table1(report, main, settings, self._method_notes(main)))
-        human = {b.name: load(self.out / "human" / b.name) for b in self.baselines if "table2" in b.tables}
-        human["chore"] = load(self.out / "human" / ABLATION_BY_KEY["g"].folder)
+        human = {b.name: load(self.out / "scores" / b.name) for b in self.baselines if "table2" in b.tables}
+        human["chore"] = g
         human = {name: human[name] for name in ("mocap", "phosa", "chore") if name in human}
         tables.append(write_table2(report, human, settings, self._method_notes(human)))
         write_orderings(report, tables)
         runs = [run for run in rows.values() if run is not None]
-        runs += [run for name, run in main.items() if name != "chore" and run is not None]
+        runs += [load(self.out / "scores" / b.name) for b in self.baselines]
+        runs = [run for run in runs if run is not None]
         if runs:
             write_comparison(report, [_named(r) for r in runs], {**self.record(report), "ablation": True},
                              ablation=True)
@@ -663,14 +672,16 @@ def _digest(path: Path) -> str | None:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else None
 
 
-def _steps(argv: tuple[str, ...]) -> int:
-    for flag in ("--steps",):
-        if flag in argv and argv.index(flag) + 1 < len(argv):
+def _steps(commands: list[list[str]]) -> int:
+    """Training steps named by ``--steps`` in ``commands`` (for the ETA; 1000 when none is)."""
+    steps = 0
+    for argv in commands:
+        if "--steps" in argv[:-1]:
             try:
-                return int(argv[argv.index(flag) + 1])
+                steps += int(argv[argv.index("--steps") + 1])
             except ValueError:
                 pass
-    return 1000
+    return steps or 1000
 
 
 def _portable(argv: Sequence[str], root: Path, out: Path) -> list[str]:

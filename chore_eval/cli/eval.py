@@ -316,8 +316,9 @@ def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
                              "chore-train run folders of those names); default: the committed reference "
                              "checkpoints. A missing variant makes its row say so")
     parser.add_argument("--retrain", action="store_true",
-                        help="retrain the three checkpoints first with their recorded commands "
-                             "(chore-prep --variant all into OUT/items, chore-train into OUT/training/)")
+                        help="first train the checkpoints the rows need with the recipe the reference "
+                             "ones were made with (recipe.json beside them or in --checkpoints DIR), into "
+                             "OUT/training, and use those")
     parser.add_argument("--rows", default="abcdefg",
                         help="ablation rows to run, any of abcdefg (g, the reference, always runs); "
                              "default abcdefg")

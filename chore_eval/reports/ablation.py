@@ -53,7 +53,8 @@ from chore_eval.reports.plots import plot_category_bars, plot_error_cdf
 from chore_eval.reports.report import ScoreRun, per_category_table
 
 CHAMFER_METRICS = [Metric("chamfer_human", "smpl", "SMPL"), Metric("chamfer_object", "object", "Object")]
-HUMAN_METRICS = [Metric("v2v_human", "v2v", "v2v"), Metric("chamfer_human", "chamfer", "Chamfer")]
+#: Table 2's metrics, after a Procrustes on the body alone for every method (every score folder has them).
+HUMAN_METRICS = [Metric("v2v_human", "v2v", "v2v"), Metric("chamfer_human_body", "chamfer", "Chamfer")]
 METHOD_LABELS = {"chore": "CHORE (row g)", "phosa": "PHOSA-style", "naive": "naive",
                  "mocap": "FrankMocap (simulated)"}
 
@@ -234,22 +235,12 @@ def _labelled(entry: Entry) -> ScoreRun:
     return ScoreRun(run.method, run.dataset, run.protocol, run.unit, run.frames, run.meta, label=entry.label)
 
 
-def _combined_alignment(run: ScoreRun) -> int:
-    """Scored frames of ``run`` aligned on body + object (not comparable to the paper's Table 2)."""
-    scored = run.frames[run.frames["status"] == "scored"]
-    alignment = scored.get("alignment", pd.Series("", index=scored.index)).astype(str)
-    return int((alignment == "body+object").sum())
-
-
 def write_table2(out_dir: str | Path, runs: dict[str, ScoreRun | None], settings: ReportSettings,
                  notes: dict[str, str] | None = None) -> pd.DataFrame:
-    """table2.md and table2.csv; ``runs`` maps mocap, phosa, chore to score folders made with the
-    body-only protocol (ValueError for a run aligned on body + object). Returns the orderings table."""
+    """table2.md and table2.csv; ``runs`` maps mocap, phosa, chore to score folders (their v2v and
+    body-aligned SMPL Chamfer, after a Procrustes on the body alone whatever the protocol). Returns the
+    orderings table."""
     out = Path(out_dir)
-    for name, run in runs.items():
-        if run is not None and _combined_alignment(run):
-            raise ValueError(f"{name}: {_combined_alignment(run)} frames were aligned on body + object; "
-                             "Table 2 needs scores made with --protocol body-only")
     table = _method_table(runs, TABLE2, HUMAN_METRICS, table2_orderings(), "table2", settings, notes)
     entries, unit, frame, ordering_table, labels = (table.entries, table.unit, table.frame, table.orderings,
                                                     table.labels)

@@ -206,7 +206,8 @@ def markdown_table(frame: pd.DataFrame, metrics: list[Metric], unit: str, refere
 
 def orderings_markdown(frame: pd.DataFrame, labels: dict[str, str], unit: str) -> list[str]:
     """Claim | metric | paper | rhs − lhs here [95 % CI] | pairs (sequences) | verdict."""
-    names = {"chamfer_human": "SMPL Chamfer", "chamfer_object": "Object Chamfer", "v2v_human": "SMPL v2v"}
+    names = {"chamfer_human": "SMPL Chamfer", "chamfer_object": "Object Chamfer", "v2v_human": "SMPL v2v",
+             "chamfer_human_body": "SMPL Chamfer (body-aligned)"}
     lines = [f"| Paper's claim | metric | paper ({unit}) | margin here: rhs − lhs ({unit}) [95 % CI] | "
              "frames (sequences) | verdict |", "| --- | --- | --- | --- | --- | --- |"]
     for r in frame.to_dict("records"):

@@ -88,6 +88,6 @@ def table1_orderings() -> list[Ordering]:
 def table2_orderings() -> list[Ordering]:
     out = []
     for other in ("mocap", "phosa"):
-        for i, metric in enumerate(("v2v_human", "chamfer_human")):
+        for i, metric in enumerate(("v2v_human", "chamfer_human_body")):
             out.append(Ordering("chore", other, metric, TABLE2["chore"][i], TABLE2[other][i]))
     return out
