@@ -47,7 +47,7 @@ from chore_eval.ablation import checkpoints as ckpt
 from chore_eval.ablation.rows import BASELINES, ROWS, BaselineSpec, RowSpec
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
 from chore_eval.common.parallel import ExecutionOptions, default_workers
-from chore_eval.common.provenance import write_provenance
+from chore_eval.common.provenance import file_sha256, write_provenance
 from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
 from chore_eval.reports.paper import ABLATION_BY_KEY
 
@@ -669,7 +669,7 @@ def _named(run):
 
 def _digest(path: Path) -> str | None:
     """SHA-256 of a small file (a prediction folder's run.json), None when it is not there."""
-    return hashlib.sha256(path.read_bytes()).hexdigest()[:16] if path.is_file() else None
+    return file_sha256(path)[:16] if path.is_file() else None
 
 
 def _steps(commands: list[list[str]]) -> int:
