@@ -147,15 +147,20 @@ def test_every_row_gets_a_score_folder_and_resume_skips_finished_work(tree, tmp_
     state = json.loads((out / "state.json").read_text())
     assert state["stages"]["pred/g_full"]["status"] == "done"
 
-    # a second run does no work but the report, and trying the failed view again (the method reads the
-    # other view back; its scores stay, since the predictions did not change)
+    # a second run does no work but trying the failed view again (the method reads the other view back;
+    # its scores and the report stay, since the predictions did not change)
     again = Recorder()
     summary = AblationRun(_options(tree, out, checkpoints, rows=tuple("abcdfg")), rows=STUB_ROWS,
                           baselines=STUB_BASELINES, runner=again).run()
     assert [argv[2] for argv in again.commands("run")] == ["flaky"] and not again.commands("score")
     assert {s["status"] for name, s in summary.stages.items() if name.startswith(("pred/", "scores/"))
             and name != "pred/f_no_contact"} <= {"skipped", "not run"}
-    assert summary.stages["report"]["status"] == "done"
+    assert summary.stages["report"]["status"] == "skipped"
+    # a report removed by hand is made again, from the same scores
+    (out / "report" / "ablation.md").unlink()
+    summary = AblationRun(_options(tree, out, checkpoints, rows=tuple("abcdfg")), rows=STUB_ROWS,
+                          baselines=STUB_BASELINES, runner=Recorder()).run()
+    assert summary.stages["report"]["status"] == "done" and (out / "report" / "ablation.md").is_file()
 
     # another configuration is refused for predictions, then redone with --overwrite
     with pytest.raises(AblationError, match="another configuration.*--overwrite"):

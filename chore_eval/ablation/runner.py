@@ -13,12 +13,13 @@ for row a, one library call:
    full comparison ``report.md`` (:mod:`chore_eval.reports.ablation`).
 
 **Resume.** ``OUT/state.json`` records for each stage a fingerprint of what it depends on (options,
-checkpoint digests, the fingerprints of earlier stages) and whether it finished. A finished stage with
-the same fingerprint is skipped; an unfinished one runs again and the methods resume view by view (a
-view whose prediction files exist is read back). A stage whose recorded fingerprint differs is
-refused (its folder holds outputs of another configuration) unless ``--overwrite`` is given, which
-removes that stage's folder first. Scores and reports are cheap and always redone when their inputs
-changed.
+checkpoint digests, the fingerprints, outcomes and notes of earlier stages) and whether it finished. A
+finished stage with the same fingerprint whose output is still there is skipped (the report too, when
+nothing it is made from changed); an unfinished one runs again and the methods resume view by view (a
+view whose prediction files exist is read back); a prediction stage with failed views runs again to
+retry them. A prediction stage whose recorded fingerprint differs is refused (its folder holds outputs
+of another configuration) unless ``--overwrite`` is given, which removes that folder first; scores and
+reports are cheap and redone whenever their inputs changed.
 
 **Failures.** A view that fails is recorded by its method (``pred/<name>/run.json``), collected in
 ``OUT/failures.csv`` and scored as ``missing``; a stage that fails records its error and the run goes
@@ -306,7 +307,8 @@ class AblationRun:
         for baseline in self.baselines:
             stages.append(self._baseline_stage(baseline, views))
             stages.append(self._score_stage(baseline.name, views, f"pred/{baseline.name}"))
-        stages.append(Stage("report", "report", 1, lambda: {}, self._report))
+        stages.append(Stage("report", "report", 1, self._report_inputs, self._report,
+                            self.options.report_dir / "ablation.md"))
         return stages
 
     def _dataset_stage(self) -> Stage:
@@ -485,7 +487,7 @@ class AblationRun:
         total = 0.0
         for stage in stages[start:]:
             entry = self.state["stages"].get(stage.name, {})
-            if entry.get("status") == "done" and stage.name != "report":
+            if entry.get("status") == "done":
                 continue
             per_unit = self.measured.get(stage.kind, PRIOR_SECONDS.get(stage.kind, 1.0))
             total += per_unit * max(1, stage.units) / self._parallel(stage)
@@ -514,7 +516,8 @@ class AblationRun:
                                     "use another -o")
             shutil.rmtree(stage.output)
         if entry and entry.get("fingerprint") == fingerprint and entry.get("status") == "done" \
-                and not entry.get("failed_views") and stage.name != "report":  # failed views: try again
+                and not entry.get("failed_views") \
+                and (stage.output is None or stage.output.exists()):  # failed views: try again
             self.status[stage.name] = "skipped"
             self.notes[stage.name] = entry.get("note", "")
             return
@@ -600,6 +603,20 @@ class AblationRun:
         if row.key == "a":
             return self.notes.get(stages[0], "")
         return self.notes[stages[0]] if "failed" in self.notes.get(stages[0], "") else ""
+
+    def _report_inputs(self) -> dict[str, Any]:
+        """What the report is made from: each earlier stage's fingerprint, outcome and note, the bootstrap
+        settings and the toolkit's version (a finished report with the same inputs is kept)."""
+        from chore_eval import __version__
+
+        def outcome(name: str) -> str:
+            return "done" if self.status.get(name) in ("done", "skipped") else str(self.status.get(name))
+
+        stages = {name: [self._fp(name), outcome(name), self.notes.get(name, "")] for name in self.status
+                  if name.startswith(("pred/", "scores/"))}
+        o = self.options
+        return {"stages": stages, "seed": o.seed, "resamples": o.resamples, "profile": o.profile,
+                "report_dir": str(o.report_dir), "version": __version__}
 
     def _report(self) -> str:
         from chore_eval.reports.ablation import (
