@@ -231,3 +231,35 @@ def test_retrain_runs_the_recipe_and_uses_what_it_exports(tree, tmp_path, oracle
     assert f"no weak-perspective checkpoint in {out.resolve() / 'training' / 'checkpoints'}" in note
     record = json.loads((out / "provenance.json").read_text())["config"]
     assert record["retrain"] and record["checkpoint_sha256"]["depth-aware"]
+
+
+def test_without_a_dataset_the_demo_default_is_made_once_and_named(tree, tmp_path, monkeypatch, capsys,
+                                                                   oracle_method):
+    # No BEHAVE_ROOT: the run makes the demo-scale dataset with chore-synth (here a copy of the session
+    # tree stands in for it), prints where it is and where the outputs go (default folders under the
+    # working directory), fits the views that dataset has, and reuses the dataset on a re-run.
+    import shutil
+
+    monkeypatch.chdir(tmp_path)
+    made = []
+
+    def runner(program, argv):
+        if program == "chore-synth":
+            made.append(list(argv))
+            shutil.copytree(tree, argv[0])
+            return 0, ""
+        return run_console(program, argv)
+
+    options = AblationOptions(checkpoints=_checkpoints(tmp_path / "ckpt"), rows=("g",), baselines=(),
+                              workers=1, resamples=200)
+    summary = AblationRun(options, rows=STUB_ROWS, baselines=(), runner=runner).run()
+    dataset = tmp_path / "work-data" / "demo" / "behave"
+    assert made == [[str(dataset), "--sequences", "8", "--frames", "3", "--seed", "0", "--workers", "1"]]
+    printed = capsys.readouterr().out
+    assert f"dataset {dataset} (the demo-scale synthetic default" in printed
+    assert f"report {tmp_path / 'work-data' / 'ablation' / 'report'}" in printed
+    assert summary.report_dir == tmp_path / "work-data" / "ablation" / "report"
+    frames = pd.read_csv(summary.out / "scores" / "g_full" / "frames.csv")
+    assert (frames["status"] == "scored").sum() == 2  # the views of the dataset it made
+    again = AblationRun(options, rows=STUB_ROWS, baselines=(), runner=runner).run()
+    assert len(made) == 1 and again.stages["dataset"]["status"] == "skipped"
