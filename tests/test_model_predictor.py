@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from chore_eval.geometry.camera import kinect_color_intrinsics, project
+from chore_eval.behave.demo_layout import mask_union_center
+from chore_eval.geometry.camera import (
+    behave_resize_scale,
+    chore_image_intrinsics,
+    kinect_color_intrinsics,
+    project,
+)
 from chore_eval.geometry.rotations import random_rotations
 from chore_eval.model.checkpoint import CheckpointError, save_checkpoint
 from chore_eval.model.inputs import InputError, crop_side_at_test_time, prepare_test_view
@@ -94,6 +100,25 @@ def test_prepare_test_view_centres_on_the_masks() -> None:
     assert image[3].any() and image[4].any()
     with pytest.raises(InputError, match="empty"):
         prepare_test_view(color, person & False, obj & False, K, openpose, joints, joints, resolution=64)
+
+
+@pytest.mark.parametrize("size", [(2048, 1536), (1024, 768), (1920, 1080), (223, 616), (1080, 1920),
+                                  (600, 600)])
+def test_a_photo_of_any_shape_shows_the_person_as_the_training_crop_does(size) -> None:
+    """Under CHORE's camera of a photo (any size or shape), a body at z0 fills the test crop as it fills
+    the 1200-pixel crop of BEHAVE's 2048 × 1536 colour space (portrait photos: by their height)."""
+    w, h = size
+    rng = np.random.default_rng(3)
+    joints = rng.uniform([-0.3, -0.8, 2.1], [0.3, 0.8, 2.3], size=(25, 3))
+    person = np.zeros((h, w), bool)
+    person[h // 4: 3 * h // 4, w // 3: 2 * w // 3] = True
+    K = chore_image_intrinsics(size, mask_union_center(person, person))
+    openpose = np.concatenate([project(joints, K), np.ones((25, 1))], axis=1)
+    view = prepare_test_view(np.zeros((h, w, 3), np.uint8), person, person, K, openpose, joints, joints,
+                             resolution=64)
+    in_behave = np.ptp(project(joints, kinect_color_intrinsics())[:, 1]) / 1200
+    assert np.ptp(openpose[:, 1]) / view.crop[2] == pytest.approx(in_behave, rel=0.05)
+    assert view.base_side == pytest.approx(1200 / behave_resize_scale(size))
 
 
 def _sphere(center: np.ndarray, radius: float, clamp: float = 0.1):

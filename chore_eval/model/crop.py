@@ -1,5 +1,5 @@
 """The CHORE crop rule and its 5-channel network input, as the CHORE release trains: a square of
-1200 pixels at BEHAVE's 2048-pixel width around the centre of the union of the two mask boxes,
+1200 pixels of BEHAVE's 2048 × 1536 colour space around the centre of the union of the two mask boxes,
 resized to R×R. ``chore-prep`` makes training crops with it; :mod:`chore_eval.model.inputs` makes the
 test-time crop from the same centre rule.
 
@@ -13,16 +13,24 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from chore_eval.geometry.camera import behave_resize_scale
 from chore_eval.geometry.masks import mask_box
 
-#: CHORE's crop side at BEHAVE's 2048-pixel image width; scaled with the width for other sizes.
+#: CHORE's crop side in BEHAVE's 2048 × 1536 colour space; scaled to other image sizes.
 CROP_SIDE_AT_2048 = 1200.0
 REFERENCE_WIDTH = 2048
 
 
-def base_crop_side(image_width: int, side_at_2048: float = CROP_SIDE_AT_2048) -> float:
-    """Crop side in pixels: ``side_at_2048`` (1200 px) scaled to an image ``image_width`` wide."""
-    return side_at_2048 * image_width / REFERENCE_WIDTH
+def base_crop_side(image_width: int, side_at_2048: float = CROP_SIDE_AT_2048,
+                   image_height: int | None = None) -> float:
+    """Crop side in pixels: ``side_at_2048`` (1200 px of BEHAVE's colour space) in the pixels of an
+    image ``image_width`` wide, i.e. divided by CHORE's resize scale (``data/test_data.py``). Given
+    ``image_height``, that is the scale of :func:`behave_resize_scale` (2048/W when W > H, else 1536/H:
+    a portrait photo is brought to BEHAVE's space by its height); without it, 2048/W (the same for
+    every landscape image, e.g. BEHAVE's and ``chore-synth``'s views)."""
+    if image_height is None:
+        return side_at_2048 * image_width / REFERENCE_WIDTH
+    return side_at_2048 / behave_resize_scale((image_width, image_height))
 
 
 def training_crop(
@@ -42,7 +50,8 @@ def training_crop(
         raise ValueError("person and object masks are both empty")
     x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
     x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
-    side = base_crop_side(np.shape(person_mask)[1], side_at_2048)
+    height, width = np.shape(person_mask)[:2]
+    side = base_crop_side(width, side_at_2048, image_height=height)
     return np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0, side])
 
 

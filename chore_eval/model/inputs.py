@@ -40,6 +40,7 @@ def crop_side_at_test_time(
     z0: float = DEFAULT_Z0,
     min_confidence: float = 0.3,
     enlarge: float = 1.1,
+    image_height: int | None = None,
 ) -> float:
     """Crop side (pixels) that makes the person appear as at depth z0 (the release's test crop).
 
@@ -47,6 +48,7 @@ def crop_side_at_test_time(
     (25, 3) the initial body mesh and its BODY_25 joints in the camera frame (metres). The mesh is
     translated so its vertex mean sits at (0, 0, z0), its joints projected with ``K``; the crop scales
     with the ratio of the detected to the projected box widths (heights when the detected box is tall).
+    The base side is :func:`base_crop_side` of the image's size (``image_height``: portrait photos).
     """
     openpose = np.asarray(openpose, dtype=np.float64)
     confident = openpose[:, 2] > min_confidence
@@ -59,7 +61,7 @@ def crop_side_at_test_time(
     ratio = det_h / proj_h if det_h > det_w else det_w / proj_w
     if not np.isfinite(ratio) or ratio <= 0:
         raise InputError("degenerate keypoint boxes: cannot scale the crop")
-    return base_crop_side(image_width) * ratio
+    return base_crop_side(image_width, image_height=image_height) * ratio
 
 
 @dataclass(frozen=True)
@@ -106,8 +108,10 @@ def prepare_test_view(
         raise ValueError(f"unknown variant {variant!r}")
     try:
         crop = training_crop(person_mask, obj_mask)  # the centre rule is the training one
-        base = base_crop_side(color.shape[1])
-        side = crop_side_at_test_time(openpose, mocap_vertices, mocap_body25, K, color.shape[1], z0)
+        height, width = color.shape[:2]
+        base = base_crop_side(width, image_height=height)
+        side = crop_side_at_test_time(openpose, mocap_vertices, mocap_body25, K, width, z0,
+                                      image_height=height)
         ratio = side / base
         K = np.asarray(K, dtype=np.float64)
         if variant == DEPTH_AWARE:
