@@ -8,24 +8,11 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 
 from chore_eval.cli.eval import main as eval_main
 from chore_eval.fitting.config import FitQuirks, fit_profile
 from chore_eval.fitting.method import ChoreOptions, load_pose_prior
-from chore_eval.model.checkpoint import save_checkpoint
-from chore_eval.model.network import ChoreNet
 from chore_eval.reports.methods import available_methods
-from tests.fixtures.model_items import micro_config
-
-
-@pytest.fixture(scope="module")
-def tiny_checkpoint(tmp_path_factory):
-    torch.manual_seed(0)
-    config = micro_config()
-    path = tmp_path_factory.mktemp("ckpt") / "micro.pt"
-    return save_checkpoint(path, {"model": ChoreNet(config.model).state_dict(), "config": config.to_dict(),
-                                  "variant": "depth-aware"})
 
 
 def test_chore_is_registered_and_its_options_override_the_profile(tmp_path) -> None:

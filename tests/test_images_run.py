@@ -8,12 +8,15 @@ import shutil
 import numpy as np
 import pytest
 
-from chore_eval.behave import read_mask
-from chore_eval.behave.demo_layout import find_demo_images
+from chore_eval.behave import BehaveRoot, ViewCalibration, read_mask
+from chore_eval.behave.demo_layout import PhotoSet, find_demo_images
 from chore_eval.behave.predictions import read_prediction
+from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.cli.eval import main
+from chore_eval.fitting.method import ChoreOptions, run_chore
 from chore_eval.geometry.camera import chore_image_intrinsics, project
 from chore_eval.render.gltf import read_scene_glb
+from chore_eval.reports.methods import RunContext
 
 pytestmark = pytest.mark.slow
 
@@ -105,6 +108,47 @@ def test_chore_camera_rule_and_pictures_of_a_photo_run(synth_root, exported, beh
     entry = next(v for v in exported[1] if v["folder"] == image.name)
     tree = read_prediction(behave_runs["mocap"], entry["sequence"], entry["frame"], 1)
     assert np.array_equal(read_prediction(mocap, "", image.name, 1).person.vertices, tree.person.vertices)
+
+
+def test_chore_on_photos_is_the_fit_of_the_behave_view_and_draws_its_pictures(synth_root, exported,
+                                                                                tiny_checkpoint, tmp_path):
+    """--method chore on photos: with the photo's true camera and the same generator, the fit of the
+    photo is the fit of its BEHAVE view (same inputs, crop, camera, template); through the command line
+    (CHORE's camera rule) it writes the prediction, the fit record and the pictures."""
+    folder = next(iter(_groups(exported, tmp_path)))
+    image = find_demo_images(folder)[0]
+    view = next(v for v in exported[1] if v["folder"] == image.name)
+    options = ChoreOptions(checkpoint=str(tiny_checkpoint), human_steps=(2, 2, 2), object_steps=(2, 2, 2))
+    photos = PhotoSet(images=folder, category=view["category"], templates=synth_root / "objects",
+                      intrinsics=tuple(view["intrinsics"]), gender=view["gender"])
+    frame, camera = photos.open(image)
+    photo = run_chore(frame, 1, RunContext(root=TemplateLibrary(synth_root / "objects"),
+                                           calibration=ViewCalibration.color_only(camera.K, camera.size),
+                                           options=options, rng=np.random.default_rng(5)))
+    tree = BehaveRoot(synth_root)
+    sequence = tree.sequence(view["sequence"])
+    behave = run_chore(sequence.frame(view["frame"]), 1,
+                       RunContext(root=tree, calibration=tree.calibration(sequence, 1), options=options,
+                                  rng=np.random.default_rng(5)))
+    assert np.allclose(photo.person.vertices, behave.person.vertices, atol=1e-5)
+    assert np.allclose(photo.obj.vertices, behave.obj.vertices, atol=1e-5)
+
+    out = tmp_path / "chore"
+    assert main(["run", "--method", "chore", "--images", str(folder), "--object", view["category"],
+                 "--gender", view["gender"], "-o", str(out), "--workers", "1", "--chore-checkpoint",
+                 str(tiny_checkpoint), "--chore-human-steps", "2,2,2", "--chore-object-steps", "2,2,2"]) == 0
+    record = json.loads((out / "run.json").read_text())
+    assert record["failures"] == [] and record["written"] == len(find_demo_images(folder))
+    fit = json.loads((out / image.name / "k1.chore.json").read_text())
+    assert fit["view"] == {"sequence": "", "frame": image.name, "kinect": 1}
+    camera = json.loads((out / image.name / "k1.camera.json").read_text())
+    assert camera["rule"] == "chore"
+    pred = read_prediction(out, "", image.name, 1)
+    nodes = read_scene_glb(out / image.name / "k1.scene.glb")
+    assert len(nodes["prediction/human"][0]) == len(pred.person.vertices)
+    assert len(nodes["prediction/object"][0]) == len(pred.obj.vertices)
+    for name in ("overlay.png", "side.png", "panel.png"):
+        assert (out / image.name / f"k1.{name}").is_file(), name
 
 
 def test_photos_of_other_sizes_through_phosa(synth_root, tmp_path):

@@ -34,6 +34,7 @@ from chore_eval.behave import (
     read_color,
 )
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction, prediction_paths
+from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.behave.views import read_view_inputs
 from chore_eval.common.atomic import save_npz_atomic, write_json_atomic
 from chore_eval.fitting.camera import camera_from_view
@@ -168,10 +169,10 @@ def _network(path: str, device: str, precision: str) -> _Network:
 
 
 @functools.lru_cache(maxsize=32)
-def _template(root: str, name: str) -> FitTemplate:
-    from chore_eval.behave import BehaveRoot
-
-    return fit_template(BehaveRoot(root).template(name))
+def _template(source: BehaveRoot | TemplateLibrary, name: str) -> FitTemplate:
+    """The fit template of ``name`` from a run's template source (``context.root``: the dataset, or the
+    photos' :class:`TemplateLibrary`), prepared once per source and process."""
+    return fit_template(source.template(name))
 
 
 @functools.lru_cache(maxsize=4)
@@ -244,8 +245,8 @@ class ViewProblem:
                         self.network.rotation_target, self.pose_prior)
 
 
-def view_problem(root: BehaveRoot, frame: FrameRef, kinect: int, calibration: ViewCalibration,
-                 options: ChoreOptions) -> ViewProblem:
+def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: int,
+                 calibration: ViewCalibration, options: ChoreOptions) -> ViewProblem:
     """Read one view's inputs, cut its test-time crop (the checkpoint variant's rule), build its fit
     camera and encode it (FITTER.md §3.3–3.4, steps 1 and 2)."""
     if options.checkpoint is None:
@@ -266,7 +267,7 @@ def view_problem(root: BehaveRoot, frame: FrameRef, kinect: int, calibration: Vi
     encoded = net.predictor.encode_prepared(view)
     fields = predictor_fields(net.predictor, encoded, all_heads=config.quirks.all_heads)
     prior = _pose_prior(config.pose_prior_file) if config.pose_prior_file else None
-    template = _template(str(root.path), frame.sequence.object)
+    template = _template(root, frame.sequence.object)
     return ViewProblem(fields, camera, model, template, inputs, config, net, prior)
 
 
