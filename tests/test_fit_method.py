@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+import torch
 
 from chore_eval.cli.eval import main as eval_main
 from chore_eval.fitting.config import FitQuirks, fit_profile
