@@ -25,9 +25,9 @@ def test_rows_are_the_paper_rows_and_g_is_always_run():
     assert (by_key["b"].checkpoint, by_key["c"].checkpoint) == ("weak-perspective", "direct-perspective")
 
 
-def _save(path, variant):
+def _save(path, variant, **extra):
     path.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({"model": {}, "config": {}, "variant": variant}, path)
+    torch.save({"model": {}, "config": {}, "variant": variant, **extra}, path)
 
 
 def test_checkpoint_lookup_file_run_folder_and_missing(tmp_path):
@@ -42,6 +42,20 @@ def test_checkpoint_lookup_file_run_folder_and_missing(tmp_path):
     _save(tmp_path / "direct-perspective.pt", "weak-perspective")
     with pytest.raises(ckpt.CheckpointSetError, match="a weak-perspective checkpoint where"):
         ckpt.resolve(tmp_path, "direct-perspective")
+
+
+def test_a_shorter_trained_variant_checkpoint_is_said_to_favour_g(tmp_path):
+    _save(tmp_path / "depth-aware.pt", "depth-aware", step=10000)
+    _save(tmp_path / "direct-perspective.pt", "direct-perspective", step=4000)
+    _save(tmp_path / "weak-perspective.pt", "weak-perspective")  # records no step
+    g = ckpt.resolve(tmp_path, "depth-aware")
+    c = ckpt.resolve(tmp_path, "direct-perspective")
+    assert (g.steps, c.steps) == (10000, 4000)
+    note = ckpt.training_note(c, g)
+    assert "trained 4000 steps" in note and "10000" in note and "favours g" in note
+    assert ckpt.training_note(g, c) == ""  # longer than the reference: nothing to say
+    assert ckpt.training_note(ckpt.resolve(tmp_path, "weak-perspective"), g) == ""
+    assert ckpt.training_note(c, None) == ""
 
 
 def _box(extents, center):

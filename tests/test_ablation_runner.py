@@ -80,10 +80,10 @@ STUB_ROWS = (
 STUB_BASELINES = (BaselineSpec("naive", ("table1",)), BaselineSpec("mocap", ("table2",)))
 
 
-def _checkpoints(folder: Path, variants=("depth-aware",)) -> Path:
+def _checkpoints(folder: Path, variants=("depth-aware",), step: int = 10) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     for variant in variants:
-        torch.save({"model": {}, "config": {}, "variant": variant}, folder / f"{variant}.pt")
+        torch.save({"model": {}, "config": {}, "variant": variant, "step": step}, folder / f"{variant}.pt")
     return folder
 
 
@@ -178,13 +178,16 @@ def test_added_checkpoint_runs_only_its_row(tree, tmp_path, oracle_method):
     rows = tuple("bg")
     AblationRun(_options(tree, out, checkpoints, rows=rows, baselines=()), rows=STUB_ROWS, baselines=(),
                 runner=Recorder()).run()
-    _checkpoints(checkpoints, ("weak-perspective",))
+    _checkpoints(checkpoints, ("weak-perspective",), step=4)
     recorder = Recorder()
     summary = AblationRun(_options(tree, out, checkpoints, rows=rows, baselines=()), rows=STUB_ROWS,
                           baselines=(), runner=recorder).run()
     assert [argv[argv.index("-o") + 1] for argv in recorder.commands("run")] == \
         [str(out.resolve() / "pred" / "b_weak_perspective")]
     assert summary.stages["pred/b_weak_perspective"]["status"] == "done"
+    # its checkpoint trained fewer steps than g's: the table says so
+    table = pd.read_csv(out / "report" / "ablation.csv").set_index("name")
+    assert "trained 4 steps, row g's depth-aware one 10" in table.loc["b", "note"]
 
 
 def test_a_checkpoint_of_the_wrong_variant_is_refused(tree, tmp_path, oracle_method):

@@ -41,36 +41,45 @@ def find_checkpoint(folder: Path, variant: str) -> Path | None:
     return newest_run_checkpoint(run_dir) if run_dir.is_dir() else None
 
 
-def checkpoint_variant(path: Path) -> str:
-    """The preprocessing variant a checkpoint was trained on (its ``variant`` entry)."""
-    from chore_eval.model.checkpoint import load_checkpoint
-
-    variant = load_checkpoint(path).get("variant")
-    if variant not in VARIANTS:
-        raise CheckpointSetError(f"{path}: the checkpoint names no known variant ({variant!r})")
-    return str(variant)
-
-
 @dataclass(frozen=True)
 class Resolved:
-    """Where one variant's checkpoint is (None with the reason when it is not there)."""
+    """Where one variant's checkpoint is (None with the reason when it is not there), its SHA-256 and
+    the training steps it records (None when it records none)."""
 
     variant: str
     path: Path | None
     reason: str = ""
     digest: str = ""
+    steps: int | None = None
 
 
 def resolve(folder: Path, variant: str) -> Resolved:
     """The checkpoint of ``variant`` in ``folder``; a file of another variant is a CheckpointSetError."""
+    from chore_eval.model.checkpoint import load_checkpoint
+
     path = find_checkpoint(folder, variant)
     if path is None:
         return Resolved(variant, None, f"no {variant} checkpoint in {folder} (looked for {variant}.pt and "
                                        f"{variant}/checkpoints/step_*.pt)")
-    found = checkpoint_variant(path)
+    state = load_checkpoint(path)
+    found = state.get("variant")
+    if found not in VARIANTS:
+        raise CheckpointSetError(f"{path}: the checkpoint names no known variant ({found!r})")
     if found != variant:
         raise CheckpointSetError(f"{path}: a {found} checkpoint where the {variant} one was expected")
-    return Resolved(variant, path, digest=file_sha256(path))
+    steps = state.get("step")
+    return Resolved(variant, path, digest=file_sha256(path), steps=steps if isinstance(steps, int) else None)
+
+
+def training_note(resolved: Resolved, reference: Resolved | None) -> str:
+    """A sentence for a row whose checkpoint trained fewer steps than the reference (row g's) one: its
+    differences to g then mix the variant's effect with the shorter training. '' otherwise."""
+    if reference is None or resolved.steps is None or reference.steps is None \
+            or resolved.steps >= reference.steps:
+        return ""
+    return (f"its {resolved.variant} checkpoint trained {resolved.steps} steps, row g's {reference.variant} "
+            f"one {reference.steps}: the difference to g mixes the variant with the shorter training and "
+            "favours g")
 
 
 def default_folder() -> Path:

@@ -49,6 +49,7 @@ from chore_eval.ablation.rows import BASELINES, ROWS, BaselineSpec, RowSpec
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
 from chore_eval.common.parallel import ExecutionOptions, default_workers
 from chore_eval.common.provenance import file_sha256, write_provenance
+from chore_eval.model.variants import DEPTH_AWARE
 from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
 from chore_eval.reports.paper import ABLATION_BY_KEY
 
@@ -585,7 +586,8 @@ class AblationRun:
                 "retrain": o.retrain, "rows": "".join(o.rows), "profile": o.profile, "split": o.split,
                 "kinect": o.kinect, "protocol": o.protocol, "min_visibility": o.min_visibility,
                 "seed": o.seed, "baseline_methods": list(o.baselines), "bootstrap_resamples": o.resamples,
-                "checkpoint_sha256": {v: r.digest for v, r in self.resolved.items() if r.digest}}
+                "checkpoint_sha256": {v: r.digest for v, r in self.resolved.items() if r.digest},
+                "checkpoint_steps": {v: r.steps for v, r in self.resolved.items() if r.steps is not None}}
 
     # -- report ----------------------------------------------------------------------------------------
 
@@ -602,7 +604,11 @@ class AblationRun:
                 return f"failed: {self.notes[name]}"
         if row.key == "a":
             return self.notes.get(stages[0], "")
-        return self.notes[stages[0]] if "failed" in self.notes.get(stages[0], "") else ""
+        parts = [self.notes[stages[0]]] if "failed" in self.notes.get(stages[0], "") else []
+        if row.checkpoint and row.checkpoint != DEPTH_AWARE and row.checkpoint in self.resolved:
+            reference = self.resolved.get(DEPTH_AWARE)
+            parts.append(ckpt.training_note(self.resolved[row.checkpoint], reference))
+        return "; ".join(p for p in parts if p)
 
     def _report_inputs(self) -> dict[str, Any]:
         """What the report is made from: each earlier stage's fingerprint, outcome and note, the bootstrap
