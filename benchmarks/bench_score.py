@@ -97,7 +97,7 @@ def memory_run(root: Path, predictions: Path, count: int) -> None:
     config = _config(root, predictions)
     tasks = scoring.select_frames(shared_root(str(root)), config)
     for i in range(count):
-        scoring.score_frame((tasks[i % len(tasks)], config))
+        scoring.score_frame(tasks[i % len(tasks)], config)
     print(json.dumps({"frames": count, "peak_rss_mib": peak_rss_mib()}))
 
 
@@ -126,7 +126,7 @@ def main() -> None:
         ours_s = {"wall": np.inf, "cpu": np.inf}
         ref_s = dict(ours_s)
         for task in tasks[:1]:  # warm-up: caches, first imports
-            scoring.score_frame((task, config))
+            scoring.score_frame(task, config)
         for _ in range(args.repeats):
             totals = {"ours": [0.0, 0.0], "ref": [0.0, 0.0]}
             for task in tasks:
@@ -134,9 +134,9 @@ def main() -> None:
                     start, start_cpu = time.perf_counter(), time.process_time()
                     if name == "ref":
                         with previous_implementation():
-                            row = scoring.score_frame((task, config))
+                            row = scoring.score_frame(task, config)
                     else:
-                        row = scoring.score_frame((task, config))
+                        row = scoring.score_frame(task, config)
                     totals[name][0] += time.perf_counter() - start
                     totals[name][1] += time.process_time() - start_cpu
                     if name == "ours":

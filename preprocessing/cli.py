@@ -3,6 +3,7 @@
     chore-prep BEHAVE_ROOT --dry-run [--json] [--split train|test|all] [--kinects 0,1,2,3]
     chore-prep BEHAVE_ROOT [-o OUT] [--split ...] [--kinects ...] [--variant ...] [--z0 2.2]
                [--points 10000,49000,50000] [--resolution 512] [--workers N] [--seed S] [--overwrite]
+               [--executor local|ray] [--ray-address ADDR]
 
 Without ``-o`` the items go to ``<BEHAVE_ROOT>-chore-prep`` beside the dataset, or to
 ``./<name>-chore-prep`` in the working directory when the dataset's folder is not writable; the folder
@@ -20,7 +21,7 @@ from typing import NoReturn
 
 from chore_eval.behave import BehaveFormatError, NotBehaveRootError
 from chore_eval.common import paths
-from chore_eval.common.parallel import ExecutionOptions
+from chore_eval.common.parallel import add_execution_arguments, execution_from_args
 from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE, VARIANTS
 
 VARIANT_CHOICES = (*VARIANTS, "all")
@@ -107,9 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
                              "(default 10000,49000,50000)")
     parser.add_argument("--resolution", type=_positive(int), default=512, metavar="PX",
                         help="side of the stored square image crop in pixels (default 512)")
-    parser.add_argument("--workers", type=_positive(int), default=None, metavar="N",
-                        help="worker processes (default: all cores; the dry run only uses them for trees "
-                             "of 4000 frames or more)")
+    add_execution_arguments(parser, task="item",
+                            note="the dry run runs here, and uses processes only for trees of 4000 frames "
+                                 "or more")
     parser.add_argument("--seed", type=int, default=0, metavar="S",
                         help="random seed; the same seed writes the same bytes (default 0)")
     parser.add_argument("--part-labels", default=None, metavar="FILE",
@@ -153,7 +154,7 @@ def run_items(args: argparse.Namespace) -> int:
     from preprocessing.pipeline import prepare_dataset  # heavy imports only for the real run
 
     summary = prepare_dataset(args.root, args.out, prep_config(args), split=args.split, kinects=args.kinects,
-                              execution=ExecutionOptions(workers=args.workers), overwrite=args.overwrite)
+                              execution=execution_from_args(args), overwrite=args.overwrite)
     print(summary.describe())
     return 1 if summary.failed else 0
 
@@ -163,7 +164,7 @@ def run_dry_run(args: argparse.Namespace) -> int:
     from preprocessing.inventory import build_inventory, format_table
 
     inventory = build_inventory(args.root, split=args.split, kinects=args.kinects,
-                                workers=ExecutionOptions(workers=args.workers).worker_count)
+                                workers=execution_from_args(args).worker_count)
     if args.json:
         sys.stdout.write(json.dumps(inventory, indent=2) + "\n")
     else:

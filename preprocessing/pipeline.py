@@ -178,6 +178,7 @@ def prepare_dataset(
             "kinects": kinects,
             "variants": list(config.variants),
             "workers": workers,
+            "execution": execution.record(),
             "overwrite": overwrite,
             "content": config.content_settings(),
         },
@@ -217,6 +218,7 @@ def prepare_dataset(
             last_write = time.monotonic()
             write_cost = last_write - started
     write_manifest(manifest_path, carried + current)
+    _remove_stray_temporaries(out, config.variants)  # of attempts whose worker died (Ray retries them)
 
     summary = PrepSummary(manifest=manifest_path)
     for row in current:

@@ -1,15 +1,25 @@
-"""Atomic writes, provenance and the parallel runner."""
+"""Atomic writes, provenance, the parallel runner and the executor options."""
 
+import argparse
 import json
 import os
+import sys
 import zipfile
 
 import numpy as np
 import pytest
 
 from chore_eval.common.atomic import atomic_path, save_npz_atomic, write_json_atomic
-from chore_eval.common.parallel import default_workers, parallel_map, thread_budget
+from chore_eval.common.parallel import (
+    ExecutionOptions,
+    add_execution_arguments,
+    default_workers,
+    execution_from_args,
+    parallel_map,
+    thread_budget,
+)
 from chore_eval.common.provenance import write_provenance
+from chore_eval.common.ray_executor import RayUnavailableError
 
 
 def test_failed_write_leaves_old_file_and_no_temporary(tmp_path):
@@ -98,3 +108,62 @@ def test_keyed_rng_streams():
         keyed_rng(0, -1)
     with pytest.raises(TypeError, match="text or non-negative integers"):
         keyed_rng(0, 1.5)
+
+
+def _offset(x, shared):
+    return x + shared["offset"]
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_parallel_map_hands_the_shared_record_to_every_task(workers):
+    out = dict(parallel_map(_offset, list(range(5)), workers=workers, disable_progress=True,
+                            shared={"offset": 10}))
+    assert out == {i: i + 10 for i in range(5)}
+
+
+def test_execution_options_refuse_bad_values():
+    with pytest.raises(ValueError, match="unknown executor 'dask'"):
+        ExecutionOptions(executor="dask")
+    with pytest.raises(ValueError, match="--workers must be at least 1"):
+        ExecutionOptions(workers=0)
+    local = ExecutionOptions(workers=2)
+    assert local.worker_count == 2 and local.record() == {"executor": "local", "workers": 2}
+    assert ExecutionOptions(executor="ray").record()["ray_address"] == "auto"
+
+
+def _execution_args(*argv: str) -> ExecutionOptions:
+    parser = argparse.ArgumentParser()
+    add_execution_arguments(parser, task="frame")
+    return execution_from_args(parser.parse_args(list(argv)))
+
+
+def test_execution_arguments(monkeypatch):
+    assert _execution_args() == ExecutionOptions()
+    assert _execution_args("--workers", "3") == ExecutionOptions(workers=3)
+    with pytest.raises(ValueError, match="--ray-address only applies to --executor ray"):
+        _execution_args("--ray-address", "head:6379")
+    monkeypatch.setitem(sys.modules, "ray", None)  # as if Ray were not installed
+    with pytest.raises(RayUnavailableError, match=r"pip install 'chore-toolkit\[ray\]'"):
+        _execution_args("--executor", "ray")
+
+
+def test_every_cluster_command_without_ray_exits_2_with_one_line(monkeypatch, tmp_path, capsys):
+    from chore_eval.cli.eval import main as eval_main
+    from chore_eval.cli.synth import main as synth_main
+    from preprocessing.cli import main as prep_main
+
+    monkeypatch.setitem(sys.modules, "ray", None)
+    ray = ["--executor", "ray"]
+    commands = {
+        "chore-synth": lambda: synth_main([str(tmp_path / "synth"), *ray]),
+        "chore-prep": lambda: prep_main([str(tmp_path), "-o", str(tmp_path / "prep"), *ray]),
+        "chore-eval run": lambda: eval_main(["run", "--method", "mocap", str(tmp_path), "-o",
+                                             str(tmp_path / "pred"), *ray]),
+        "chore-eval score": lambda: eval_main(["score", str(tmp_path), "--gt", str(tmp_path), "-o",
+                                               str(tmp_path / "score"), *ray]),
+    }
+    for name, command in commands.items():
+        assert command() == 2, name
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and "pip install 'chore-toolkit[ray]'" in err, (name, err)
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing was written

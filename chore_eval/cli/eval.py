@@ -80,6 +80,7 @@ def cmd_score(args: argparse.Namespace) -> int:
     from chore_eval.reports.report import write_score_dir
     from chore_eval.reports.scoring import ScoreConfig, score_dataset
 
+    execution = execution_from_args(args)  # first: a missing Ray is one line, before anything is read
     pred_root = Path(args.pred_root)
     root = BehaveRoot(args.gt)
     rhobin = None
@@ -99,7 +100,7 @@ def cmd_score(args: argparse.Namespace) -> int:
         joints=not args.no_joints, contacts=not args.no_contacts, body_model_dir=args.model_dir,
         seed=args.seed, symmetries=_load_symmetries(args.symmetries),
     )
-    rows = score_dataset(config, execution=execution_from_args(args), rhobin=rhobin)
+    rows = score_dataset(config, execution=execution, rhobin=rhobin)
     if rhobin is not None:
         selected = {(r["sequence"], r["frame"], int(r["kinect"])) for r in rows}
         unused = sorted(set(rhobin) - selected)
@@ -420,7 +421,7 @@ def build_parser() -> argparse.ArgumentParser:
     score.add_argument("--symmetries", default=None,
                        help='JSON {"category": [{"R": [9], "t": [3]}]} of object symmetries for MSSD/MSPD/RE')
     score.add_argument("--seed", type=int, default=0, help="seed of the surface samples (default 0)")
-    add_execution_arguments(score)
+    add_execution_arguments(score, task="frame")
     score.set_defaults(func=cmd_score)
 
     report = sub.add_parser("report", help="combine several score folders into one comparison",
@@ -457,7 +458,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="sequences to run on, from split.json (default test)")
     run.add_argument("--kinect", type=int, default=1, help="view to predict (default 1)")
     run.add_argument("--seed", type=int, default=0, help="seed handed to the method (default 0)")
-    add_execution_arguments(run)
+    add_execution_arguments(run, task="view")
     photos = run.add_argument_group(
         "photos outside a BEHAVE tree",
         "DIR holds one folder per photo in CHORE's demo layout (k1.color.jpg of any size, "
@@ -524,7 +525,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"longer side of the pictures in pixels; larger inputs are shrunk (default "
                              f"{DEFAULT_MAX_SIDE}; 0 = the input's size)")
     render.add_argument("--seed", type=int, default=0, help="seed of the contact point samples (default 0)")
-    add_execution_arguments(render)
+    add_execution_arguments(render, task="view")
     render.set_defaults(func=cmd_render)
 
     export = sub.add_parser(

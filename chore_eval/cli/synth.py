@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
+from chore_eval.common.ray_executor import RayUnavailableError
 from chore_eval.synth.generate import DEFAULT_IMAGE_SCALE, SynthConfig, generate
 from chore_eval.synth.templates import CATEGORIES
 
@@ -32,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="image size relative to BEHAVE's 2048x1536 Kinect colour images, intrinsics "
                              f"scaled to match (default {DEFAULT_IMAGE_SCALE} = 512x384; 1 = full size)")
     parser.add_argument("--seed", type=int, default=0, help="random seed; same seed, same bytes (default 0)")
-    add_execution_arguments(parser)
+    add_execution_arguments(parser, task="frame")
     parser.add_argument("--overwrite", action="store_true",
                         help="allow writing into a folder that already holds a sequences/ tree")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -41,13 +42,11 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    config = SynthConfig(out_root=args.out_root, sequences=args.sequences, frames=args.frames,
-                         categories=tuple(args.categories), image_scale=args.image_scale, seed=args.seed,
-                         execution=execution_from_args(args))
     try:
+        config = SynthConfig(out_root=args.out_root, sequences=args.sequences, frames=args.frames,
+                             categories=tuple(args.categories), image_scale=args.image_scale, seed=args.seed,
+                             execution=execution_from_args(args))
         config.validate()
-        if args.workers is not None and args.workers < 1:
-            raise ValueError(f"--workers must be at least 1, got {args.workers}")
         if (args.out_root / "sequences").exists() and not args.overwrite:
             raise ValueError(f"{args.out_root} already holds a sequences/ folder; pass --overwrite or choose "
                              "another folder")
@@ -56,6 +55,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     try:
         results = generate(config, progress=not args.quiet)
+    except RayUnavailableError as exc:  # a cluster that cannot be reached or used
+        print(f"chore-synth: error: {exc}", file=sys.stderr)
+        return 2
     except RuntimeError as exc:
         print(f"chore-synth: error: {exc}", file=sys.stderr)
         return 1

@@ -1,8 +1,18 @@
-"""The one parallel runner: map a picklable function over tasks in a process pool, with a progress bar.
+"""The one parallel runner: map a picklable function over tasks, with a progress bar on the driver.
 
 Results come back in completion order as (task index, result); a task that raises is reported as an
-exception object so the caller can record it and go on. ``workers=1`` runs in-process (easy to debug,
-and what tests use to stay deterministic and quick).
+exception object so the caller can record it and go on. :func:`parallel_map` runs the tasks in a
+local process pool (``workers=1``: in-process, easy to debug, and what tests use to stay
+deterministic and quick); :func:`chore_eval.common.ray_executor.ray_map` runs them on a Ray cluster
+with the same contract. :class:`ExecutionOptions` is the seam between the two: a console script builds
+it once from ``--workers``, ``--executor`` and ``--ray-address`` and the library's loops call its
+:meth:`~ExecutionOptions.map`.
+
+A run-wide record that every task needs (a method's options, a scoring configuration) goes in
+``shared``: it is sent to each worker once (the pool's initializer; Ray's object store), not with every
+task, and tasks then get it as a second argument, ``fn(task, shared)``. Workers never see the driver's
+memory otherwise (a Ray worker may be on another machine), so whatever a task needs must be in the task
+or in ``shared``.
 """
 
 from __future__ import annotations
@@ -35,14 +45,27 @@ def thread_budget() -> int:
         return default_workers()
 
 
-def _single_thread_initializer() -> None:
-    # Each worker gets one core; nested BLAS/torch threads would oversubscribe.
+def single_thread() -> None:
+    """Make this worker process use one core (nested BLAS/torch threads would oversubscribe)."""
     os.environ["OMP_NUM_THREADS"] = "1"
     # Only when torch is already loaded (inherited through fork): importing it here would cost every
     # worker seconds, and a later import reads OMP_NUM_THREADS above anyway.
     torch = sys.modules.get("torch")
-    if torch is not None:
+    if torch is not None and torch.get_num_threads() != 1:
         torch.set_num_threads(1)
+
+
+_WORKER_SHARED: Any = None
+
+
+def _pool_initializer(shared: Any) -> None:
+    global _WORKER_SHARED
+    single_thread()
+    _WORKER_SHARED = shared
+
+
+def _with_shared(fn: Callable[[Any, Any], Any], task: Any) -> Any:
+    return fn(task, _WORKER_SHARED)
 
 
 def parallel_map(
@@ -53,10 +76,12 @@ def parallel_map(
     unit: str = "item",
     disable_progress: bool | None = None,
     max_pending: int | None = None,
+    shared: Any = None,
 ) -> Iterator[tuple[int, Any]]:
     """Yield (index, fn(tasks[index]) or the exception it raised), with a tqdm bar (rate and ETA).
 
-    At most ``max_pending`` tasks (default 4 per worker) are in flight, so memory stays bounded.
+    ``fn(task, shared)`` instead when ``shared`` is given (handed to each worker process once). At most
+    ``max_pending`` tasks (default 4 per worker) are in flight, so memory stays bounded.
     """
     workers = default_workers() if workers is None else max(1, workers)
     bar = tqdm(total=len(tasks), desc=desc, unit=unit, disable=disable_progress, dynamic_ncols=True)
@@ -64,19 +89,22 @@ def parallel_map(
         if workers == 1 or len(tasks) <= 1:
             for index, task in enumerate(tasks):
                 try:
-                    result = fn(task)
+                    result = fn(task) if shared is None else fn(task, shared)
                 except Exception as exc:  # recorded by the caller, the run goes on
                     result = exc
                 bar.update(1)
                 yield index, result
             return
         max_pending = max_pending or 4 * workers
-        with ProcessPoolExecutor(max_workers=workers, initializer=_single_thread_initializer) as pool:
+        with ProcessPoolExecutor(max_workers=workers, initializer=_pool_initializer,
+                                 initargs=(shared,)) as pool:
             pending: dict[Any, int] = {}
             next_index = 0
             while next_index < len(tasks) or pending:
                 while next_index < len(tasks) and len(pending) < max_pending:
-                    pending[pool.submit(fn, tasks[next_index])] = next_index
+                    task = tasks[next_index]
+                    future = pool.submit(fn, task) if shared is None else pool.submit(_with_shared, fn, task)
+                    pending[future] = next_index
                     next_index += 1
                 done, _ = wait(pending, return_when=FIRST_COMPLETED)
                 for future in done:
@@ -88,36 +116,94 @@ def parallel_map(
         bar.close()
 
 
+EXECUTORS = ("local", "ray")
+
+
 @dataclass(frozen=True)
 class ExecutionOptions:
-    """How a command spreads its tasks: ``workers`` processes (None: all cores, 1: in this process).
+    """How a command spreads its tasks.
+
+    ``executor`` "local": ``workers`` processes on this machine (None: all cores, 1: in this process).
+    "ray": tasks on the Ray cluster at ``ray_address`` (see :func:`~chore_eval.common.ray_executor.connect`;
+    "auto" starts a local Ray when none is running), at most ``workers`` at once (None: every CPU of
+    the cluster); a task whose worker dies is run again up to ``max_retries`` times.
 
     The one place where the execution choice of every command lives: a console script builds it once
-    with :func:`execution_from_args` and hands it to the library, whose loops call :meth:`map`. A
-    further executor (e.g. a cluster) is a field here, an option in :func:`add_execution_arguments`
-    and a branch in :meth:`map`.
+    with :func:`execution_from_args` and hands it to the library, whose loops call :meth:`map`.
     """
 
     workers: int | None = None
+    executor: str = "local"
+    ray_address: str = "auto"
+    max_retries: int = 3
+
+    def __post_init__(self) -> None:
+        if self.executor not in EXECUTORS:
+            raise ValueError(f"unknown executor {self.executor!r}; expected one of {', '.join(EXECUTORS)}")
+        if self.workers is not None and self.workers < 1:
+            raise ValueError(f"--workers must be at least 1, got {self.workers}")
+        if self.max_retries < 0:
+            raise ValueError(f"max_retries must be 0 or more, got {self.max_retries}")
 
     @property
     def worker_count(self) -> int:
-        """The number of processes :meth:`map` runs (all cores when ``workers`` is None)."""
+        """Processes of the local pool (all cores when ``workers`` is None): what work that stays on
+        this machine (a dataset scan) uses."""
         return default_workers() if self.workers is None else max(1, int(self.workers))
 
-    def map(self, fn: Callable[[Any], Any], tasks: Sequence[Any], desc: str = "", unit: str = "item",
-            disable_progress: bool | None = None,
-            max_pending: int | None = None) -> Iterator[tuple[int, Any]]:
-        """:func:`parallel_map` of ``fn`` over ``tasks`` with these options."""
+    def map(self, fn: Callable[..., Any], tasks: Sequence[Any], desc: str = "", unit: str = "item",
+            disable_progress: bool | None = None, max_pending: int | None = None,
+            shared: Any = None) -> Iterator[tuple[int, Any]]:
+        """(index, ``fn(task)`` or ``fn(task, shared)``, or the exception raised) of every task, in
+        completion order: :func:`parallel_map`, or for Ray
+        :func:`~chore_eval.common.ray_executor.ray_map`."""
+        if self.executor == "ray":
+            from chore_eval.common.ray_executor import ray_map
+
+            return ray_map(fn, tasks, shared=shared, workers=self.workers, address=self.ray_address,
+                           max_retries=self.max_retries, desc=desc, unit=unit,
+                           disable_progress=disable_progress, max_pending=max_pending)
         return parallel_map(fn, tasks, workers=self.workers, desc=desc, unit=unit,
-                            disable_progress=disable_progress, max_pending=max_pending)
+                            disable_progress=disable_progress, max_pending=max_pending, shared=shared)
+
+    def record(self) -> dict[str, Any]:
+        """The JSON-ready record of these options for provenance files (no outputs depend on them)."""
+        record: dict[str, Any] = {"executor": self.executor, "workers": self.workers}
+        if self.executor == "ray":
+            record.update(ray_address=self.ray_address, max_retries=self.max_retries)
+        return record
 
 
-def add_execution_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup) -> None:
-    """The command-line options of :class:`ExecutionOptions` (``--workers``)."""
-    parser.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+def add_execution_arguments(parser: argparse.ArgumentParser | argparse._ArgumentGroup,
+                            task: str = "task", note: str = "") -> None:
+    """``--workers``, ``--executor`` and ``--ray-address`` (:class:`ExecutionOptions`); ``task`` names
+    what one task is in the help ("frame", "item", "view"), ``note`` is added to ``--workers``' help."""
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help=f"processes, one {task} per task (default: all cores); with --executor ray, "
+                             "the most tasks run at once (default: every CPU of the cluster)"
+                             + (f"; {note}" if note else ""))
+    parser.add_argument("--executor", choices=EXECUTORS, default="local",
+                        help=f"where the {task}s run: local (a process pool on this machine, the default) "
+                             "or ray (the workers of a Ray cluster, reading and writing the same paths "
+                             "through shared storage; needs pip install 'chore-toolkit[ray]'). Outputs are "
+                             "the same bytes either way")
+    parser.add_argument("--ray-address", default=None, metavar="ADDR",
+                        help="with --executor ray: the cluster to join, HOST:PORT of its head node (or "
+                             "ray://HOST:10001); 'auto' (default) joins the cluster of RAY_ADDRESS or the "
+                             "one 'ray start' runs on this machine, else starts a local Ray for this run; "
+                             "'local' always starts one")
 
 
 def execution_from_args(args: argparse.Namespace) -> ExecutionOptions:
-    """:class:`ExecutionOptions` from options added by :func:`add_execution_arguments`."""
-    return ExecutionOptions(workers=args.workers)
+    """:class:`ExecutionOptions` from the options of :func:`add_execution_arguments`. ValueError (a
+    one-line message) for bad values, ``--ray-address`` without ``--executor ray``, or ``--executor
+    ray`` without Ray installed."""
+    executor = getattr(args, "executor", "local")
+    address = getattr(args, "ray_address", None)
+    if executor != "ray" and address is not None:
+        raise ValueError("--ray-address only applies to --executor ray")
+    if executor == "ray":
+        from chore_eval.common.ray_executor import import_ray
+
+        import_ray()
+    return ExecutionOptions(workers=args.workers, executor=executor, ray_address=address or "auto")

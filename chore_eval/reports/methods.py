@@ -250,21 +250,19 @@ def _templates(folder: Path | None) -> TemplateLibrary:
 
 @dataclass(frozen=True)
 class _ViewTask:
-    """One view to predict (picklable, sent to a worker): a frame of a sequence, or a photo (``sequence``
-    empty, ``frame`` the image's name, ``path`` its folder)."""
+    """One view to predict (picklable, sent to a worker; the run's options go once per worker): a frame
+    of a sequence, or a photo (``sequence`` empty, ``frame`` the image's name, ``path`` its folder)."""
 
-    run: RunOptions
-    method_options: Any
     sequence: str
     frame: str
     path: str | None = None
 
 
-def _open_view(task: _ViewTask) -> tuple[FrameRef, ViewCalibration, BehaveRoot | TemplateLibrary]:
+def _open_view(task: _ViewTask, run: RunOptions
+               ) -> tuple[FrameRef, ViewCalibration, BehaveRoot | TemplateLibrary]:
     """(frame, calibration, template source) of a task's view. A photo is checked whole first (every
     file, mask sizes, keypoint counts; BehaveFormatError names the file) and its camera is written beside
     its prediction (``k1.camera.json``: the intrinsics and the rule that gave them)."""
-    run = task.run
     if run.photos is not None:
         frame, camera = run.photos.open(DemoImage(task.frame, Path(task.path)))
         folder = prediction_paths(run.output, frame.sequence, frame, DEMO_KINECT)["person_pkl"].parent
@@ -275,11 +273,11 @@ def _open_view(task: _ViewTask) -> tuple[FrameRef, ViewCalibration, BehaveRoot |
     return seq.frame(task.frame), root.calibration(seq, run.kinect), root
 
 
-def _run_task(task: _ViewTask) -> int:
-    run = task.run
-    frame, calibration, root = _open_view(task)
+def _run_task(task: _ViewTask, shared: tuple[RunOptions, Any]) -> int:
+    run, method_options = shared
+    frame, calibration, root = _open_view(task, run)
     rng = keyed_rng(run.seed, f"{task.sequence}/{task.frame}/k{run.kinect}")
-    context = RunContext(root=root, calibration=calibration, options=task.method_options, rng=rng,
+    context = RunContext(root=root, calibration=calibration, options=method_options, rng=rng,
                          output=run.output)
     prediction = available_methods()[run.method].run(frame, run.kinect, context)
     write_prediction(run.output, frame.sequence, frame, run.kinect, person=prediction.person,
@@ -287,17 +285,26 @@ def _run_task(task: _ViewTask) -> int:
     return 1
 
 
-def _tasks(run: RunOptions, method_options: Any) -> tuple[list[_ViewTask], Path]:
+def _absolute(run: RunOptions) -> RunOptions:
+    """``run`` with absolute paths: the views may run in workers on other machines, in other folders."""
+    def resolve(path: Path | None) -> Path | None:
+        return None if path is None else Path(path).expanduser().resolve()
+
+    photos = run.photos if run.photos is None else dataclasses.replace(
+        run.photos, images=resolve(run.photos.images), templates=resolve(run.photos.templates))
+    return dataclasses.replace(run, gt_root=resolve(run.gt_root), output=resolve(run.output), photos=photos)
+
+
+def _tasks(run: RunOptions) -> tuple[list[_ViewTask], Path]:
     """The views of a run and the folder failure reasons are shown relative to."""
     if run.photos is not None:
         images = run.photos.image_folders()
         _templates(run.photos.templates).template(run.photos.category)  # an unknown category stops here
-        return ([_ViewTask(run, method_options, "", image.name, str(image.path)) for image in images],
-                Path(run.photos.images).resolve())
+        return [_ViewTask("", image.name, str(image.path)) for image in images], Path(run.photos.images)
     root = BehaveRoot(run.gt_root)
     if run.split != "all" and not root.split():
         raise ValueError(f"{root.path}: no split.json, so no '{run.split}' split; use --split all")
-    return ([_ViewTask(run, method_options, seq.name, frame.name)
+    return ([_ViewTask(seq.name, frame.name)
              for seq in root.sequences() if (run.split == "all" or seq.split == run.split)
              and run.kinect in seq.kinects for frame in seq.frames()], root.path)
 
@@ -311,9 +318,12 @@ def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
     methods = available_methods()
     if run.method not in methods:
         raise ValueError(f"unknown method {run.method!r}; available: {', '.join(sorted(methods))}")
-    tasks, where = _tasks(run, method_options)
+    run = _absolute(run)
+    tasks, where = _tasks(run)
     result = RunResult()
-    for index, outcome in run.execution.map(_run_task, tasks, desc=f"running {run.method}", unit="view"):
+    # The method's options may be large (a fitter's): they go to each worker once, not with every view.
+    for index, outcome in run.execution.map(_run_task, tasks, shared=(run, method_options),
+                                            desc=f"running {run.method}", unit="view"):
         if isinstance(outcome, Exception):
             reason = outcome.reason(where) if isinstance(outcome, BehaveFormatError) else \
                 f"{type(outcome).__name__}: {outcome}"

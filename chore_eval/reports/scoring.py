@@ -186,12 +186,9 @@ def mesh_scorer(recon: Reconstruction, gt: GroundTruth, protocol, rng: np.random
                                 symmetries=config.symmetries.get(task.category), contacts=config.contacts)
 
 
-def score_frame(args: tuple[FrameTask, ScoreConfig] | tuple[FrameTask, ScoreConfig, FrameScorer]
-                ) -> dict[str, Any]:
-    """One row of the per-frame table (see the module docstring for ``status``). Runs in a worker.
-    ``args`` may carry a third element, the metric step (default :func:`mesh_scorer`)."""
-    task, config = args[0], args[1]
-    scorer = args[2] if len(args) > 2 else mesh_scorer
+def score_frame(task: FrameTask, config: ScoreConfig, scorer: FrameScorer = mesh_scorer) -> dict[str, Any]:
+    """One row of the per-frame table (see the module docstring for ``status``) with the metric step
+    ``scorer``. Runs in a worker."""
     row: dict[str, Any] = {"sequence": task.sequence, "frame": task.frame, "kinect": task.kinect,
                            "category": task.category, "status": "", "message": "", "visibility": np.nan,
                            "human_only": False, "alignment": ""}
@@ -253,6 +250,11 @@ def score_frame(args: tuple[FrameTask, ScoreConfig] | tuple[FrameTask, ScoreConf
     return row
 
 
+def _score_task(task: FrameTask, run: tuple[ScoreConfig, FrameScorer]) -> dict[str, Any]:
+    """:func:`score_frame` of a task with the run's (configuration, metric step), sent once per worker."""
+    return score_frame(task, *run)
+
+
 def score_dataset(config: ScoreConfig, execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008
                   rhobin: dict[tuple[str, str, int], Prediction] | None = None,
                   progress: bool | None = None, scorer: FrameScorer = mesh_scorer) -> list[dict[str, Any]]:
@@ -261,7 +263,7 @@ def score_dataset(config: ScoreConfig, execution: ExecutionOptions = ExecutionOp
     root = shared_root(config.gt_root)
     tasks = select_frames(root, config, rhobin)
     rows: list[dict[str, Any] | None] = [None] * len(tasks)
-    for index, result in execution.map(score_frame, [(t, config, scorer) for t in tasks], desc="scoring",
+    for index, result in execution.map(_score_task, tasks, shared=(config, scorer), desc="scoring",
                                        unit="frame", disable_progress=progress is False):
         if isinstance(result, Exception):  # a bug, not bad input: keep the frame, say what happened
             task = tasks[index]

@@ -376,7 +376,7 @@ def generate(config: SynthConfig, progress: bool | None = None) -> list[FrameRes
     """
     config.validate()
     plan = plan_dataset(config)
-    root = Path(config.out_root)
+    root = Path(config.out_root).expanduser().resolve()  # absolute: workers may run on other machines
     root.mkdir(parents=True, exist_ok=True)
     _remove_stale_sequences(root, {s.name for s in plan.sequences})
     write_static(config, plan)
@@ -397,7 +397,7 @@ def generate(config: SynthConfig, progress: bool | None = None) -> list[FrameRes
         "generator": "chore-synth", "sequences": config.sequences, "frames": config.frames,
         "categories": list(config.categories), "image_scale": config.image_scale,
         "body_model": "free", "simulated": ["k*.color.json (OpenPose)", "k*.mocap.json/.ply (FrankMocap)"],
-        "sequence_names": [s.name for s in plan.sequences],
+        "sequence_names": [s.name for s in plan.sequences], "execution": config.execution.record(),
     }, {"seed": config.seed})
     if failures:
         raise RuntimeError(f"{len(failures)} frame(s) failed: " + "; ".join(failures[:5]))

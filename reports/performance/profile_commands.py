@@ -84,7 +84,7 @@ def profile_score(root: Path, predictions: Path, previous: bool) -> str:
     config = bench_score._config(root, predictions)
     tasks = scoring.select_frames(scoring._root(str(root)), config)
     with bench_score.previous_implementation() if previous else nullcontext():
-        profile, wall, cpu = _run(lambda: [scoring.score_frame((t, config)) for t in tasks], 1)
+        profile, wall, cpu = _run(lambda: [scoring.score_frame(t, config) for t in tasks], 1)
     which = "previous implementation" if previous else "this implementation"
     return _summary(profile, len(tasks), "frame", f"chore-eval score per frame, all metrics on ({which})",
                     wall, cpu)
