@@ -8,6 +8,7 @@ The whole module is skipped when Ray is not installed (``pip install 'chore-tool
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import signal
 import subprocess
@@ -121,6 +122,31 @@ def test_run_and_score_on_ray_write_the_local_bytes(cluster, synth_root, tmp_pat
     frames = pd.read_csv(tmp_path / "ray" / "score" / "frames.csv")
     assert len(frames) == 6 and (frames["status"] != "failed").all()
     assert sum(k.endswith("object.pkl") for k in outputs["ray"]) == 6
+
+
+def _without_timings(record):
+    """A JSON record without its wall-clock fields (the only part of a fit record that varies)."""
+    if isinstance(record, dict):
+        return {k: _without_timings(v) for k, v in record.items() if k not in ("timings", "seconds")}
+    if isinstance(record, list):
+        return [_without_timings(v) for v in record]
+    return record
+
+
+def test_the_chore_fitter_on_ray_writes_the_local_predictions(cluster, synth_root, tiny_checkpoint, tmp_path):
+    outputs = {}
+    for name, execution in {"local": ["--workers", "1"],
+                            "ray": ["--executor", "ray", "--ray-address", cluster]}.items():
+        pred = tmp_path / name
+        assert eval_main(["run", "--method", "chore", str(synth_root), "-o", str(pred),
+                          "--chore-checkpoint", str(tiny_checkpoint), "--chore-human-steps", "1,1,1",
+                          "--chore-object-steps", "1,1,1", "--chore-save-neural", *execution]) == 0
+        outputs[name] = {k: json.loads(v) if k.endswith(".json") else v for k, v in _files(pred).items()}
+        for key in [k for k in outputs[name] if k.endswith(".json")]:
+            outputs[name][key] = _without_timings(outputs[name][key])
+    assert sum(k.endswith("k1.chore.json") for k in outputs["ray"]) >= 2
+    assert sum(k.endswith("k1.neural.npz") for k in outputs["ray"]) >= 2
+    assert outputs["ray"] == outputs["local"]
 
 
 # ---- faults ----------------------------------------------------------------------------------------

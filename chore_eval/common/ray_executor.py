@@ -7,7 +7,8 @@ the task raised) in completion order, the progress bar on the driver. What diffe
   carry (the task, and the run's ``shared`` record sent once to the object store), never the driver's
   memory; they read inputs from and write outputs to the paths those name, so every node must see
   the same paths (a shared file system) and have the same toolkit installed (checked once, at
-  connection).
+  connection). A task runs in the driver's working directory when its node has that folder, so a
+  relative path means there what it means on the driver.
 - A task whose worker dies (killed, out of memory, node lost) is run again by Ray, up to
   ``max_retries`` times; when it keeps dying it comes back as :class:`WorkerLostError`. An exception
   raised by the task itself is not retried (it would fail again) and comes back as it is.
@@ -21,6 +22,7 @@ called.
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -170,12 +172,15 @@ def _shared_value(ref) -> Any:
     return _SHARED[key]
 
 
-def _run_task(fn: Callable[..., Any], task: Any, shared: list | None) -> tuple[bool, Any]:
-    """Run one task in a worker: (True, result) or (False, the exception it raised). ``shared`` is
-    None or [ObjectRef] (in a list, so that Ray hands over the reference, not a copy per task)."""
+def _run_task(fn: Callable[..., Any], task: Any, shared: list | None, cwd: str) -> tuple[bool, Any]:
+    """Run one task in a worker, in the driver's working directory ``cwd`` when this node has it:
+    (True, result) or (False, the exception it raised). ``shared`` is None or [ObjectRef] (in a list,
+    so that Ray hands over the reference, not a copy per task)."""
     from chore_eval.common.parallel import single_thread
 
     single_thread()
+    if os.getcwd() != cwd and os.path.isdir(cwd):
+        os.chdir(cwd)
     try:
         if shared is None:
             return True, fn(task)
@@ -236,12 +241,13 @@ def ray_map(
     remote = _remote(max(0, int(max_retries)))
     bar = tqdm(total=len(tasks), desc=desc, unit=unit, disable=disable_progress, dynamic_ncols=True)
     box = None if shared is None else [ray.put(shared)]
+    cwd = os.getcwd()
     pending: dict[Any, int] = {}
     try:
         next_index = 0
         while next_index < len(tasks) or pending:
             while next_index < len(tasks) and len(pending) < max(1, max_pending):
-                pending[remote.remote(fn, tasks[next_index], box)] = next_index
+                pending[remote.remote(fn, tasks[next_index], box, cwd)] = next_index
                 next_index += 1
             done, _ = ray.wait(list(pending), num_returns=1)
             for ref in done:
