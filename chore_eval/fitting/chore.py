@@ -2,7 +2,7 @@
 object init → object stage → the rigid map back to the real camera; and the outputs it writes.
 
 :func:`fit_view` is pure computation on arrays (the fields, the camera, the masks, OpenPose and the
-FrankMocap estimate); :func:`to_prediction` turns its :class:`ViewFit` into the prediction layout
+FrankMocap estimate); :func:`to_prediction` turns its :class:`ViewFit` into the prediction record
 ``chore-eval score`` reads (real camera frame, metres); :func:`fit_record` into the
 ``k<view>.chore.json`` record; :func:`neural_points` into the ``k<view>.neural.npz`` arrays.
 """
@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
 from chore_eval.fitting.camera import FitCamera, map_back
 from chore_eval.fitting.config import FitConfig
 from chore_eval.fitting.fields import CountingFields, FieldQuery
@@ -100,24 +101,24 @@ def fit_view(fields: FieldQuery, camera: FitCamera, model, template: FitTemplate
                    timings=timings, queries=queries)
 
 
-def to_prediction(fit: ViewFit, faces: np.ndarray, template: FitTemplate | None) -> dict[str, Any]:
-    """The prediction (``write_prediction``'s person/obj dicts) in the real camera frame.
+def to_prediction(fit: ViewFit, faces: np.ndarray, template: FitTemplate | None) -> Prediction:
+    """The fit as a :class:`~chore_eval.behave.predictions.Prediction` in the real camera frame.
 
     Person: the fitted pose and betas, ``trans + t_fix``, the posed vertices moved by ``t_fix``.
     Object (BEHAVE's convention v' = scale·R·(v − c) + translation): ``rotation = R``,
     ``translation = s·t + t_fix``, ``scale = s`` (CHORE poses s·(R·v + t)).
     """
     h = fit.human
-    person = {"pose": h.pose, "betas": h.betas, "trans": h.trans + fit.t_fix,
-              "vertices": h.vertices + fit.t_fix, "faces": np.asarray(faces, dtype=np.int64)}
+    person = PersonPrediction(pose=h.pose, betas=h.betas, trans=h.trans + fit.t_fix,
+                              vertices=h.vertices + fit.t_fix, faces=np.asarray(faces, dtype=np.int64))
     obj = None
     if fit.obj is not None and template is not None:
         o = fit.obj
         translation = o.s * o.t + fit.t_fix
-        obj = {"rotation": o.R, "translation": translation, "scale": float(o.s),
-               "vertices": o.s * template.vertices @ o.R.T + translation,
-               "faces": np.asarray(template.faces, dtype=np.int64)}
-    return {"person": person, "obj": obj}
+        obj = ObjectPrediction(rotation=o.R, translation=translation, scale=float(o.s),
+                               vertices=o.s * template.vertices @ o.R.T + translation,
+                               faces=np.asarray(template.faces, dtype=np.int64))
+    return Prediction(person=person, obj=obj)
 
 
 def _phases(phases: dict) -> dict[str, Any]:

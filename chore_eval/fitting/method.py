@@ -33,7 +33,7 @@ from chore_eval.behave import (
     load_pickle,
     read_color,
 )
-from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction, prediction_paths
+from chore_eval.behave.predictions import Prediction, prediction_paths
 from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.behave.views import read_view_inputs
 from chore_eval.common.atomic import save_npz_atomic, write_json_atomic
@@ -293,9 +293,7 @@ def run_chore(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
         if options.save_neural:
             save_npz_atomic(record_path(context.output, frame, kinect, "neural.npz"), **neural_points(fit))
         write_json_atomic(record_path(context.output, frame, kinect), record)
-    person, obj = prediction["person"], prediction["obj"]
-    return Prediction(person=PersonPrediction(**person),
-                      obj=None if obj is None else ObjectPrediction(**obj))
+    return prediction
 
 
 # ---- command line ------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ import numpy as np
 
 from chore_eval.behave import BehaveRoot
 from chore_eval.behave.groundtruth import load_view_ground_truth
+from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
 from chore_eval.behave.views import read_view_inputs
 from chore_eval.body import body_center
 from chore_eval.fitting.camera import FitCamera, fit_camera, map_back, map_to_fit
@@ -117,17 +118,17 @@ def oracle_view(root: BehaveRoot | str, sequence: str, frame: str, kinect: int =
                       template=fit_template(template_raw), gt=gt, category=seq.object)
 
 
-def score_against_gt(view: OracleView, prediction: dict[str, Any], seed: int = 0) -> dict[str, float]:
-    """The toolkit's metrics of a prediction (``to_prediction``'s dict, real camera frame) against the
+def score_against_gt(view: OracleView, prediction: Prediction, seed: int = 0) -> dict[str, float]:
+    """The toolkit's metrics of a prediction with meshes (``to_prediction``, real camera frame) against the
     view's GT under the ``chore-paper`` protocol (combined Procrustes on body + object vertices, 10 000
     samples): Chamfer and v2v in metres, the rotation error in degrees; plus ``chamfer_object_body`` the
     object Chamfer after the body-only Procrustes. (For a symmetric object, e.g. a ball, the combined
     Procrustes pairs vertices of a rotation the data cannot tell, so it can move a well placed object.)"""
-    person, obj = prediction["person"], prediction.get("obj")
-    pred = Reconstruction(body_vertices=person["vertices"], body_faces=person["faces"])
+    person, obj = prediction.person, prediction.obj
+    pred = Reconstruction(body_vertices=person.vertices, body_faces=person.faces)
     if obj is not None:
-        pred.object_vertices, pred.object_faces = obj["vertices"], obj["faces"]
-        pred.object_rotation, pred.object_translation = obj["rotation"], obj["translation"]
+        pred.object_vertices, pred.object_faces = obj.vertices, obj.faces
+        pred.object_rotation, pred.object_translation = obj.rotation, obj.translation
     scores: dict[str, float] = {}
     for protocol in ("body-only", "chore-paper"):
         out = score_reconstruction(pred, view.gt, get_protocol(protocol, seed), np.random.default_rng(seed),
@@ -153,20 +154,20 @@ class OracleFit:
     seconds: float
 
 
-def start_prediction(fit, model, template: FitTemplate) -> dict[str, Any]:
+def start_prediction(fit, model, template: FitTemplate) -> Prediction:
     """The fit's starting point as a prediction (real camera frame): the initial body moved by the map
     back of its own centre, the object at its initial pose (first candidate) moved the same way."""
     h = fit.human_init
     vertices, joints = model.pose_arrays(h.pose, h.betas, h.trans)
     t_fix = map_back(fit.camera, body_center(joints))
-    person = {"vertices": vertices + t_fix, "faces": np.asarray(model.faces)}
+    person = PersonPrediction(vertices=vertices + t_fix, faces=np.asarray(model.faces))
     obj = None
     if fit.object_init is not None:
         o = fit.object_init
         translation = o.s * o.t + t_fix
-        obj = {"vertices": o.s * template.vertices @ o.R.T + translation, "faces": template.faces,
-               "rotation": o.R, "translation": translation}
-    return {"person": person, "obj": obj}
+        obj = ObjectPrediction(rotation=o.R, translation=translation, scale=float(o.s),
+                               vertices=o.s * template.vertices @ o.R.T + translation, faces=template.faces)
+    return Prediction(person=person, obj=obj)
 
 
 def oracle_fit(view: OracleView, config, rng: np.random.Generator, seed: int = 0) -> OracleFit:
