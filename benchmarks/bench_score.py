@@ -1,8 +1,10 @@
 """``chore-eval score`` per frame, all metrics on (joints, contacts), against the previous implementation.
 
-The reference is the same ``score_frame`` with the three pieces this toolkit made faster swapped back in
-the same process: joints from the full body-model forward (vertices skinned too), Chamfer from plain
-``cKDTree`` queries, and contacts from the plain rule (signed distance of every candidate point, 5 rays).
+The reference is the same ``score_frame`` with the pieces this toolkit made faster swapped back in the
+same process: joints from the full body-model forward (vertices skinned too), Chamfer from plain
+``cKDTree`` queries, contacts from the plain rule (signed distance of every candidate point, 5 rays), and
+surface sampling that recomputes the face areas at every draw through ``rng.choice`` (the contact points
+carried to the prediction by trimesh's barycentric coordinates).
 Both run in one process with one thread, as a pool worker does, taking turns frame by frame; the rows
 must be identical. Then the whole ``score_dataset`` on all cores (frames/s), and peak resident memory
 per worker for N and 4N frames in fresh processes (bounded: no growth with the frame count).
@@ -10,7 +12,7 @@ per worker for N and 4N frames in fresh processes (bounded: no growth with the f
 The data: a synthetic BEHAVE-format tree (``chore-synth``, 512x384, free body model) and the ``naive``
 method's predictions, made in a temporary folder unless ``--root``/``--predictions`` name existing ones.
 
-Run: .venv/bin/python benchmarks/bench_score.py [--sequences 2] [--frames 4] [--repeats 2]
+Run: .venv/bin/python benchmarks/bench_score.py [--sequences 2] [--frames 4] [--repeats 5]
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from chore_eval.body.model import BodyModel  # noqa: E402
 from chore_eval.common.machine import fresh_process_records, machine_line, peak_rss_mib  # noqa: E402
 from chore_eval.common.parallel import ExecutionOptions, default_workers  # noqa: E402
 from chore_eval.geometry.distances import MeshQuery  # noqa: E402
+from chore_eval.geometry.sampling import SurfaceSamples  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
 from bench_chamfer import previous_chamfer  # noqa: E402
@@ -60,17 +63,40 @@ def plain_contact_mask(body_vertices, body_faces, points, threshold=contacts.CON
     return mask
 
 
+class PreviousSampler:
+    """The previous sampling: face areas (``np.cross``) and ``rng.choice``'s checks at every draw, the
+    barycentric weights recovered from the points (trimesh), as the previous contact code did."""
+
+    def __init__(self, vertices, faces, areas=None):
+        self.vertices, self.faces = np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64)
+
+    def sample(self, count, rng):
+        from trimesh.triangles import points_to_barycentric
+
+        tri = self.vertices[self.faces]
+        areas = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+        face_ids = rng.choice(len(self.faces), size=count, p=areas / areas.sum())
+        r1, r2 = np.sqrt(rng.random(count)), rng.random(count)
+        weights = np.stack([1 - r1, r1 * (1 - r2), r1 * r2], axis=1)
+        points = np.einsum("nk,nkd->nd", weights, tri[face_ids])
+        return SurfaceSamples(points, face_ids, points_to_barycentric(tri[face_ids], points))
+
+
 @contextmanager
 def previous_implementation():
-    """Swap the previous joints, Chamfer and contact code into the scoring modules (this process)."""
-    saved = (BodyModel.joints, reconstruction.chamfer_distance, contacts.contact_mask)
+    """Swap the previous joints, Chamfer, contact and sampling code into the scoring modules (this
+    process)."""
+    saved = (BodyModel.joints, reconstruction.chamfer_distance, contacts.contact_mask,
+             reconstruction.MeshSampler, contacts.MeshSampler)
     BodyModel.joints = lambda self, pose=None, betas=None, trans=None: self(pose, betas, trans).joints
     reconstruction.chamfer_distance = previous_chamfer
     contacts.contact_mask = plain_contact_mask
+    reconstruction.MeshSampler = contacts.MeshSampler = PreviousSampler
     try:
         yield
     finally:
-        BodyModel.joints, reconstruction.chamfer_distance, contacts.contact_mask = saved
+        (BodyModel.joints, reconstruction.chamfer_distance, contacts.contact_mask, reconstruction.MeshSampler,
+         contacts.MeshSampler) = saved
 
 
 def make_data(folder: Path, sequences: int, frames: int) -> tuple[Path, Path]:
@@ -108,7 +134,7 @@ def main() -> None:
     parser.add_argument("--predictions", type=Path, help="predictions for --root in the layout format")
     parser.add_argument("--sequences", type=int, default=2, help="synthetic sequences (default 2)")
     parser.add_argument("--frames", type=int, default=4, help="frames per synthetic sequence (default 4)")
-    parser.add_argument("--repeats", type=int, default=2, help="timed passes over the frames (default 2)")
+    parser.add_argument("--repeats", type=int, default=5, help="timed passes over the frames (default 5)")
     parser.add_argument("--memory-run", type=int, help=argparse.SUPPRESS)
     args = parser.parse_args()
     import torch
@@ -123,8 +149,7 @@ def main() -> None:
             return
         config = _config(root, predictions)
         tasks = scoring.select_frames(shared_root(str(root)), config)
-        ours_s = {"wall": np.inf, "cpu": np.inf}
-        ref_s = dict(ours_s)
+        passes: dict[str, list[tuple[float, float]]] = {"ours": [], "ref": []}  # (wall, cpu) per frame
         for task in tasks[:1]:  # warm-up: caches, first imports
             scoring.score_frame(task, config)
         for _ in range(args.repeats):
@@ -145,18 +170,21 @@ def main() -> None:
                         raise SystemExit(f"rows differ for {task.sequence}/{task.frame}: {row} vs {ours_row}")
                     if row["status"] != "scored":
                         raise SystemExit(f"{task.sequence}/{task.frame}: {row['status']} {row['message']}")
-            n = len(tasks)
-            for best, (wall, cpu) in ((ours_s, totals["ours"]), (ref_s, totals["ref"])):
-                best["wall"], best["cpu"] = min(best["wall"], wall / n), min(best["cpu"], cpu / n)
+            for name, (wall, cpu) in totals.items():
+                passes[name].append((wall / len(tasks), cpu / len(tasks)))
         print(machine_line())
         print(f"{len(tasks)} frames (free body model, naive predictions), chore-paper protocol, joints and "
-              "contacts on, one thread; rows identical to the previous implementation's")
-        print(f"per frame, ours        wall {ours_s['wall'] * 1e3:7.1f} ms  "
-              f"cpu {ours_s['cpu'] * 1e3:7.1f} ms")
-        print(f"per frame, previous    wall {ref_s['wall'] * 1e3:7.1f} ms  "
-              f"cpu {ref_s['cpu'] * 1e3:7.1f} ms   "
-              f"ratio wall {ref_s['wall'] / ours_s['wall']:5.2f}x  "
-              f"cpu {ref_s['cpu'] / ours_s['cpu']:5.2f}x")
+              f"contacts on, one thread, {args.repeats} passes (median [min-max]); rows identical to the "
+              "previous implementation's")
+        ours, ref = np.array(passes["ours"]) * 1e3, np.array(passes["ref"]) * 1e3
+        ratios = ref / ours  # per pass: both ran under the same load
+
+        def spread(values: np.ndarray, unit: str) -> str:
+            return f"{np.median(values):7.1f}{unit} [{values.min():.1f}-{values.max():.1f}]"
+
+        print(f"per frame, ours        wall {spread(ours[:, 0], ' ms')}  cpu {spread(ours[:, 1], ' ms')}")
+        print(f"per frame, previous    wall {spread(ref[:, 0], ' ms')}  cpu {spread(ref[:, 1], ' ms')}")
+        print(f"ratio previous / ours  wall {spread(ratios[:, 0], 'x')}  cpu {spread(ratios[:, 1], 'x')}")
 
         workers = default_workers()
         start = time.perf_counter()

@@ -38,3 +38,10 @@ def morton_codes(points: np.ndarray) -> np.ndarray:
 def spatial_order(points: np.ndarray) -> np.ndarray:
     """(N,) permutation that sorts (N, 3) points into Z-order (the same for the same input)."""
     return np.argsort(morton_codes(points))
+
+
+def z_ordered(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 3) ``points`` in Z-order and the (N,) permutation that put them there
+    (``points[order]``); scatter per-point results back with ``out[order] = results``."""
+    order = spatial_order(points)
+    return points[order], order

@@ -15,11 +15,11 @@ not). The same rule runs on the predicted and the GT side.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
-from trimesh.triangles import points_to_barycentric
 
 from chore_eval.geometry.distances import MeshQuery
-from chore_eval.geometry.sampling import sample_surface
+from chore_eval.geometry.ordering import z_ordered
+from chore_eval.geometry.sampling import MeshSampler
+from chore_eval.metrics.surfaces import point_tree
 
 CONTACT_THRESHOLD = 0.02  # metres
 CONTACT_SAMPLES = 10_000
@@ -36,6 +36,14 @@ def within_box(points: np.ndarray, vertices: np.ndarray, margin: float) -> np.nd
     return np.all((points >= low) & (points <= high), axis=1)
 
 
+def longest_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Length of the longest edge of a (V, 3) / (F, 3) triangle mesh, in the units of the vertices."""
+    tri = vertices[faces]
+    squared = max(float(np.einsum("ij,ij->i", d, d).max())
+                  for d in (tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 0] - tri[:, 2]))
+    return float(np.sqrt(squared))
+
+
 def contact_mask(body_vertices: np.ndarray, body_faces: np.ndarray, points: np.ndarray,
                  threshold: float = CONTACT_THRESHOLD, rays: int = INSIDE_RAYS) -> np.ndarray:
     """(N,) bool: which of the (N, 3) points have signed distance to the body mesh below ``threshold``.
@@ -43,11 +51,13 @@ def contact_mask(body_vertices: np.ndarray, body_faces: np.ndarray, points: np.n
     Same answer as ``signed_distance < threshold``, cheaper: points outside the body's bounding box grown
     by ``threshold`` are not in contact; of the rest, the distance to the nearest body *vertex* d_v
     (a KD-tree query, float64) decides most: d_v < threshold means the surface is closer still, and the
-    surface is no closer than d_v − (longest edge), so d_v ≥ threshold + longest edge means it is not
-    within the threshold. Only the points in between need the exact point-to-triangle distance, and the
-    points not within the threshold only the ray-cast inside test (the sign, not the distance). A margin
-    of ``BOUND_MARGIN`` around both bounds leaves the cases where float32 rounding of the exact distance
-    could matter to the exact query.
+    surface is no closer than d_v − L/√3 (L the longest edge: every point of a triangle lies within
+    L/√3 of one of its corners, the circumradius bound of a non-obtuse triangle; an obtuse one keeps
+    every point within L/2 of a corner), so d_v ≥ threshold + L/√3 means it is not within the threshold.
+    Only the points in between need the exact point-to-triangle distance, and the points not within the
+    threshold only the ray-cast inside test (the sign, not the distance). A margin of ``BOUND_MARGIN``
+    around both bounds leaves the cases where float32 rounding of the exact distance could matter to the
+    exact query. All queries run in Z-order (each answer is per point, so the order changes no value).
     """
     points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
     body_vertices = np.asarray(body_vertices, dtype=np.float64)
@@ -55,33 +65,31 @@ def contact_mask(body_vertices: np.ndarray, body_faces: np.ndarray, points: np.n
     mask = np.zeros(len(points), dtype=bool)
     if near.any():
         faces = np.asarray(body_faces, dtype=np.int64)
-        corners = body_vertices[faces]
-        longest_edge = float(np.linalg.norm(corners - np.roll(corners, 1, axis=1), axis=2).max())
-        candidates = points[near]
-        vertex_distance = cKDTree(body_vertices).query(candidates, k=1)[0]
+        reach = longest_edge(body_vertices, faces) / np.sqrt(3.0)
+        candidates, order = z_ordered(points[near])
+        vertex_distance = point_tree(z_ordered(body_vertices)[0]).query(candidates, k=1)[0]
         contact = vertex_distance < threshold - BOUND_MARGIN
-        band = ~contact & (vertex_distance - longest_edge < threshold + BOUND_MARGIN)
+        band = ~contact & (vertex_distance - reach < threshold + BOUND_MARGIN)
         query = MeshQuery(body_vertices, faces)
         if band.any():
             contact[band] = query.unsigned_distance(candidates[band]) < threshold
         undecided = ~contact
         if undecided.any():
             contact[undecided] = query.inside(candidates[undecided], nsamples=rays)
-        mask[near] = contact
+        in_order = np.empty_like(contact)
+        in_order[order] = contact
+        mask[near] = in_order
     return mask
 
 
 def corresponding_samples(vertices_a: np.ndarray, vertices_b: np.ndarray, faces: np.ndarray, count: int,
-                          rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+                          rng: np.random.Generator,
+                          sampler: MeshSampler | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``count`` area-weighted samples on mesh A and the points with the same faces and barycentric
-    coordinates on mesh B (same topology): two (count, 3) arrays."""
-    faces = np.asarray(faces, dtype=np.int64)
-    vertices_b = np.asarray(vertices_b, dtype=np.float64)
-    points_a, face_ids = sample_surface(vertices_a, faces, count, rng)
-    tri_a = np.asarray(vertices_a, dtype=np.float64)[faces[face_ids]]
-    bary = points_to_barycentric(tri_a, points_a)
-    points_b = np.einsum("nk,nkd->nd", bary, vertices_b[faces[face_ids]])
-    return points_a, points_b
+    coordinates on mesh B (same topology): two (count, 3) arrays. ``sampler``: mesh A's
+    :class:`~chore_eval.geometry.sampling.MeshSampler`, when the caller has one."""
+    samples = (MeshSampler(vertices_a, faces) if sampler is None else sampler).sample(count, rng)
+    return samples.points, samples.on(vertices_b, faces)
 
 
 def contact_scores(pred_contacts: np.ndarray, gt_contacts: np.ndarray) -> dict[str, float]:
@@ -108,16 +116,17 @@ def contact_scores(pred_contacts: np.ndarray, gt_contacts: np.ndarray) -> dict[s
 def reconstruction_contacts(pred_body: tuple[np.ndarray, np.ndarray], pred_object_vertices: np.ndarray,
                             gt_body: tuple[np.ndarray, np.ndarray], gt_object_vertices: np.ndarray,
                             object_faces: np.ndarray, rng: np.random.Generator,
-                            count: int = CONTACT_SAMPLES,
-                            threshold: float = CONTACT_THRESHOLD) -> dict[str, float]:
+                            count: int = CONTACT_SAMPLES, threshold: float = CONTACT_THRESHOLD,
+                            gt_object_sampler: MeshSampler | None = None) -> dict[str, float]:
     """Contact precision / recall / F1 of a predicted (body, object) pair against the GT pair.
 
     ``pred_body`` and ``gt_body`` are (vertices, faces) of each body mesh (topologies may differ); the two
     objects share ``object_faces``. Both in the same frame (metres); no alignment is needed because each
-    side's contacts are computed within its own reconstruction.
+    side's contacts are computed within its own reconstruction. ``gt_object_sampler``: the GT object's
+    :class:`~chore_eval.geometry.sampling.MeshSampler`, when the caller has one.
     """
     gt_points, pred_points = corresponding_samples(gt_object_vertices, pred_object_vertices, object_faces,
-                                                   count, rng)
+                                                   count, rng, gt_object_sampler)
     gt_contacts = contact_mask(*gt_body, gt_points, threshold)
     pred_contacts = contact_mask(*pred_body, pred_points, threshold)
     return contact_scores(pred_contacts, gt_contacts)

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from chore_eval.geometry.procrustes import SimilarityTransform, similarity_transform
-from chore_eval.geometry.sampling import sample_surface
+from chore_eval.geometry.sampling import MeshSampler, sample_surface
 from chore_eval.metrics.contacts import reconstruction_contacts
 from chore_eval.metrics.joints import auc, mpjpe, pa_mpjpe, pck
 from chore_eval.metrics.object_pose import (
@@ -61,10 +61,9 @@ class Reconstruction:
         return self.object_vertices is not None
 
 
-def _surface_chamfer(pred_v: np.ndarray, pred_f: np.ndarray, gt_v: np.ndarray, gt_f: np.ndarray, count: int,
-                     rng: np.random.Generator) -> float:
-    pred_pts, _ = sample_surface(pred_v, pred_f, count, rng)
-    gt_pts, _ = sample_surface(gt_v, gt_f, count, rng)
+def _surface_chamfer(pred: MeshSampler, gt: MeshSampler, count: int, rng: np.random.Generator) -> float:
+    pred_pts = pred.sample(count, rng).points
+    gt_pts = gt.sample(count, rng).points
     return chamfer_distance(pred_pts, gt_pts)
 
 
@@ -123,15 +122,19 @@ def score_reconstruction(pred: Reconstruction, gt: Reconstruction, protocol: Pro
     out["procrustes_scale"] = align.scale
     use_object = out["alignment"] == "body+object"
 
-    body_aligned = align(pred.body_vertices)
-    out["chamfer_human"] = _surface_chamfer(body_aligned, pred.body_faces, gt.body_vertices, gt.body_faces,
+    # One sampler per mesh, shared by the metrics that sample it (the draws, and so the points, are those
+    # of separate sample_surface calls in this order).
+    gt_body = MeshSampler(gt.body_vertices, gt.body_faces)
+    gt_object = MeshSampler(gt.object_vertices, gt.object_faces) if pred.has_object else None
+    out["chamfer_human"] = _surface_chamfer(MeshSampler(align(pred.body_vertices), pred.body_faces), gt_body,
                                             protocol.samples, rng)
     body_only = similarity_transform(pred.body_vertices, gt.body_vertices) if use_object else align
-    out["v2v_human"] = v2v_error(body_only(pred.body_vertices), gt.body_vertices)
+    body_only_vertices = body_only(pred.body_vertices)
+    out["v2v_human"] = v2v_error(body_only_vertices, gt.body_vertices)
     if pred.has_object:
         obj_faces = pred.object_faces if pred.object_faces is not None else gt.object_faces
-        out["chamfer_object"] = _surface_chamfer(align(pred.object_vertices), obj_faces, gt.object_vertices,
-                                                 gt.object_faces, protocol.samples, rng)
+        out["chamfer_object"] = _surface_chamfer(MeshSampler(align(pred.object_vertices), obj_faces),
+                                                 gt_object, protocol.samples, rng)
 
     if pred.joints is not None and gt.joints is not None:
         out.update(_joint_metrics(pred.joints, gt.joints))
@@ -142,13 +145,13 @@ def score_reconstruction(pred: Reconstruction, gt: Reconstruction, protocol: Pro
     if contacts and pred.has_object:
         scores = reconstruction_contacts((pred.body_vertices, pred.body_faces), pred.object_vertices,
                                          (gt.body_vertices, gt.body_faces), gt.object_vertices,
-                                         gt.object_faces, rng)
+                                         gt.object_faces, rng, gt_object_sampler=gt_object)
         out["contact_precision"] = scores["precision"]
         out["contact_recall"] = scores["recall"]
         out["contact_f1"] = scores["f1"]
     if use_object:  # drawn last, so the samples of every other metric do not depend on it
-        out["chamfer_human_body"] = _surface_chamfer(body_only(pred.body_vertices), pred.body_faces,
-                                                     gt.body_vertices, gt.body_faces, protocol.samples, rng)
+        out["chamfer_human_body"] = _surface_chamfer(MeshSampler(body_only_vertices, pred.body_faces),
+                                                     gt_body, protocol.samples, rng)
     else:
         out["chamfer_human_body"] = out["chamfer_human"]
     return out

@@ -1,8 +1,8 @@
 """Point-set and surface metrics: Chamfer distance, F-score, per-vertex error (metres in, metres out).
 
 Nearest neighbours come from scipy's ``cKDTree``; distances are Euclidean, never squared (pytorch3d's
-chamfer returns squared distances: not comparable). Queries run in Z-order (see :func:`_nearest`), and
-:func:`chamfer_distance` runs its two directions on two threads.
+chamfer returns squared distances: not comparable). Queries run in Z-order (see
+:func:`_nearest_ordered`), and :func:`chamfer_distance` runs its two directions on two threads.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from chore_eval.common.parallel import thread_budget
-from chore_eval.geometry.ordering import spatial_order
+from chore_eval.geometry.ordering import z_ordered
 
 _SECOND_THREAD: ThreadPoolExecutor | None = None
 
@@ -27,25 +27,31 @@ def _points(x: np.ndarray, name: str) -> np.ndarray:
     return x
 
 
-def _tree(points: np.ndarray) -> cKDTree:
+def point_tree(points: np.ndarray) -> cKDTree:
+    """The KD-tree of this module's nearest-neighbour queries over (N, 3) ``points`` (best in Z-order)."""
     # Unbalanced trees build about twice as fast and query as fast on surface samples; leaves of 32
     # Z-ordered points were the fastest of 4-32 on 10 000 surface samples near (body to body) and far
     # (an object 0.5 m off its GT) from each other. Compact nodes cost up to 3x on the far sets.
     return cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
 
 
-def _nearest(x: np.ndarray, y: np.ndarray, workers: int) -> np.ndarray:
-    """(N,) exact nearest distances from checked (N, 3) ``x`` to checked (M, 3) ``y``, in x's order.
+def _nearest_ordered(x_sorted: np.ndarray, x_order: np.ndarray, y_sorted: np.ndarray,
+                     workers: int) -> np.ndarray:
+    """(N,) exact nearest distances from Z-ordered ``x_sorted`` to Z-ordered ``y_sorted``, given back in
+    x's original order (``x_order``: the permutation of :func:`z_ordered`).
 
-    The tree is built on ``y`` in Z-order and queried with ``x`` in Z-order (consecutive queries visit
-    the same nodes, which stay in cache): the distances a plain query returns, 1.2-1.6x cheaper.
+    The tree is built on y in Z-order and queried with x in Z-order (consecutive queries visit the same
+    nodes, which stay in cache): the distances a plain query returns, 1.2-1.6x cheaper.
     """
-    tree = _tree(y[spatial_order(y)])
-    order = spatial_order(x)
-    distances = tree.query(x[order], k=1, workers=workers)[0]
+    distances = point_tree(y_sorted).query(x_sorted, k=1, workers=workers)[0]
     out = np.empty_like(distances)
-    out[order] = distances
+    out[x_order] = distances
     return out
+
+
+def _nearest(x: np.ndarray, y: np.ndarray, workers: int) -> np.ndarray:
+    """(N,) exact nearest distances from checked (N, 3) ``x`` to checked (M, 3) ``y``, in x's order."""
+    return _nearest_ordered(*z_ordered(x), z_ordered(y)[0], workers)
 
 
 def nearest_distances(x: np.ndarray, y: np.ndarray, workers: int = -1) -> np.ndarray:
@@ -67,12 +73,14 @@ def chamfer_distance(x: np.ndarray, y: np.ndarray, workers: int = -1) -> float:
     global _SECOND_THREAD
     x, y = _points(x, "x"), _points(y, "y")
     threads = thread_budget() if workers == -1 else max(1, workers)
+    (x_sorted, x_order), (y_sorted, y_order) = z_ordered(x), z_ordered(y)  # each set ordered once
     if threads < 2:
-        return float(_nearest(x, y, 1).mean() + _nearest(y, x, 1).mean())
+        return float(_nearest_ordered(x_sorted, x_order, y_sorted, 1).mean()
+                     + _nearest_ordered(y_sorted, y_order, x_sorted, 1).mean())
     if _SECOND_THREAD is None:
         _SECOND_THREAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="chamfer")
-    other = _SECOND_THREAD.submit(_nearest, y, x, threads // 2)
-    forward = _nearest(x, y, threads - threads // 2)
+    other = _SECOND_THREAD.submit(_nearest_ordered, y_sorted, y_order, x_sorted, threads // 2)
+    forward = _nearest_ordered(x_sorted, x_order, y_sorted, threads - threads // 2)
     return float(forward.mean() + other.result().mean())
 
 
