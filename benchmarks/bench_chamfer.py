@@ -41,19 +41,25 @@ def previous_chamfer(x: np.ndarray, y: np.ndarray) -> float:
     return float(one_way(x, y) + one_way(y, x))
 
 
-def _best_seconds(fns: dict, repeats: int) -> tuple[dict[str, float], dict[str, float], dict[str, float]]:
-    """Best-of-``repeats`` wall and CPU time and the value of each function; the functions take turns
+def _timed(fns: dict, repeats: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, float]]:
+    """Wall and CPU seconds of every repeat, and the value, of each function; the functions take turns
     within every repeat, so a change in machine load hits all of them alike (the machine is shared)."""
     values = {name: fn() for name, fn in fns.items()}  # warm-up
-    wall = dict.fromkeys(fns, float("inf"))
-    cpu = dict.fromkeys(fns, float("inf"))
+    wall: dict[str, list[float]] = {name: [] for name in fns}
+    cpu: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
             start, start_cpu = time.perf_counter(), time.process_time()
             fn()
-            wall[name] = min(wall[name], time.perf_counter() - start)
-            cpu[name] = min(cpu[name], time.process_time() - start_cpu)
-    return wall, cpu, values
+            wall[name].append(time.perf_counter() - start)
+            cpu[name].append(time.process_time() - start_cpu)
+    return ({k: np.array(v) for k, v in wall.items()}, {k: np.array(v) for k, v in cpu.items()}, values)
+
+
+def _spread(values: np.ndarray, scale: float = 1.0, unit: str = "") -> str:
+    """``median [min-max]`` of ``values`` × ``scale``."""
+    v = values * scale
+    return f"{np.median(v):6.2f}{unit} [{v.min():.2f}-{v.max():.2f}]"
 
 
 def _frames(count: int, seed: int) -> list[tuple[Reconstruction, Reconstruction, str]]:
@@ -115,7 +121,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--points", type=int, default=10_000, help="points per set (default 10000)")
-    parser.add_argument("--repeats", type=int, default=20, help="timed repetitions, best reported")
+    parser.add_argument("--repeats", type=int, default=20,
+                        help="timed repetitions (default 20); median and range reported")
     parser.add_argument("--seed", type=int, default=0, help="seed of the point sets")
     parser.add_argument("--frames", type=int, default=0,
                         help="also time per-frame scoring of this many in-memory frames (default 0: skip)")
@@ -135,14 +142,14 @@ def main() -> None:
         "leaf1": lambda: sklearn_chamfer(x, y, leaf_size=1),
         "leaf30": lambda: sklearn_chamfer(x, y, leaf_size=30),
     }
-    wall, cpu, values = _best_seconds(variants, args.repeats)
+    wall, cpu, values = _timed(variants, args.repeats)
     ours = values["ours"]
     for name, value in values.items():
         if abs(value - ours) > 1e-9:
             raise SystemExit(f"value mismatch against {name}: {ours!r} vs {value!r}")
     print(machine_line())
-    print(f"chamfer of two {args.points}-point sets = {ours:.12f} m (all variants agree to 1e-9), "
-          f"best of {args.repeats}")
+    print(f"chamfer of two {args.points}-point sets = {ours:.12f} m (all variants agree to 1e-9); "
+          f"median [min-max] of {args.repeats} repeats; ratios taken repeat by repeat")
     labels = {
         "ours": f"ours ({default_workers()} threads)",
         "ours1": "ours, 1 thread",
@@ -151,12 +158,12 @@ def main() -> None:
         "leaf30": "sklearn NearestNeighbors leaf=30",
     }
     for name, label in labels.items():
-        line = f"{label:<34} wall {wall[name] * 1e3:7.2f} ms  cpu {cpu[name] * 1e3:7.2f} ms"
-        if name not in ("ours", "ours1"):
-            line += (f"   ratio to ours: wall {wall[name] / wall['ours']:5.2f}x  "
-                     f"cpu {cpu[name] / cpu['ours']:5.2f}x "
-                     f"(1 thread: wall {wall[name] / wall['ours1']:5.2f}x)")
-        print(line)
+        print(f"{label:<34} wall {_spread(wall[name], 1e3, ' ms')}  cpu {_spread(cpu[name], 1e3, ' ms')}")
+    for name in ("previous", "leaf1", "leaf30"):
+        print(f"ratio {labels[name]:<34} to ours: wall {_spread(wall[name] / wall['ours'], unit='x')}  "
+              f"cpu {_spread(cpu[name] / cpu['ours'], unit='x')}  1 thread: wall "
+              f"{_spread(wall[name] / wall['ours1'], unit='x')}  "
+              f"cpu {_spread(cpu[name] / cpu['ours1'], unit='x')}")
     if args.frames > 0:
         bench_scoring(args.frames, args.seed)
 

@@ -80,9 +80,10 @@ def profile_score(root: Path, predictions: Path, previous: bool) -> str:
     import bench_score
 
     import chore_eval.reports.scoring as scoring
+    from chore_eval.behave.layout import shared_root
 
     config = bench_score._config(root, predictions)
-    tasks = scoring.select_frames(scoring._root(str(root)), config)
+    tasks = scoring.select_frames(shared_root(str(root)), config)
     with bench_score.previous_implementation() if previous else nullcontext():
         profile, wall, cpu = _run(lambda: [scoring.score_frame(t, config) for t in tasks], 1)
     which = "previous implementation" if previous else "this implementation"
