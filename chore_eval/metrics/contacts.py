@@ -38,10 +38,8 @@ def within_box(points: np.ndarray, vertices: np.ndarray, margin: float) -> np.nd
 
 def longest_edge(vertices: np.ndarray, faces: np.ndarray) -> float:
     """Length of the longest edge of a (V, 3) / (F, 3) triangle mesh, in the units of the vertices."""
-    tri = vertices[faces]
-    squared = max(float(np.einsum("ij,ij->i", d, d).max())
-                  for d in (tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 1], tri[:, 0] - tri[:, 2]))
-    return float(np.sqrt(squared))
+    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]  # contiguous corners
+    return float(np.sqrt(max(float(np.einsum("ij,ij->i", d, d).max()) for d in (b - a, c - b, a - c))))
 
 
 def contact_mask(body_vertices: np.ndarray, body_faces: np.ndarray, points: np.ndarray,
