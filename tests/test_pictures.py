@@ -186,3 +186,28 @@ def test_cdf_draws_each_method_in_its_colour_in_both_panels(monkeypatch, tmp_pat
             if hasattr(container, "patches") and container.get_label() in colors:
                 assert np.allclose(container.patches[0].get_facecolor()[:3], colors[container.get_label()],
                                    atol=1e-3)
+
+
+def test_ablation_differences_draw_each_row_in_its_methods_colour(monkeypatch, tmp_path):
+    import pandas as pd
+    from matplotlib.colors import to_rgb
+
+    from chore_eval.reports import interval_plot
+    from chore_eval.reports.comparison import Metric
+
+    figures = []
+    monkeypatch.setattr(interval_plot, "_save", lambda fig, path: figures.append(fig) or path)
+    metric = Metric("chamfer_object", "object", "Object")
+    frame = pd.DataFrame({"name": ["chore", "phosa", "b"], "label": ["CHORE (row g)", "PHOSA-style", "row b"],
+                          "object_diff": [0.0, 2.0, 1.0], "object_diff_low": [0.0, 1.5, 0.5],
+                          "object_diff_high": [0.0, 2.5, 1.5], "object_paper": [5.0, 8.0, 6.0]})
+    colors = method_colors(frame["label"])
+    interval_plot.plot_differences(frame, [metric], "chore", "CHORE", "cm", tmp_path / "d.png", colors)
+    ax = figures[0].axes[0]
+    bars = ax.collections[0].get_colors()
+    dots = ax.collections[1].get_facecolors()
+    for drawn in (bars, dots):  # rows top to bottom: PHOSA-style, row b
+        assert np.allclose(drawn[:, :3], [colors["PHOSA-style"], colors["row b"]], atol=1e-3)
+    assert not np.allclose(colors["PHOSA-style"], method_colors(["chore"])["chore"])
+    paper = [line for line in ax.get_lines() if line.get_label() == "paper"][0]
+    assert to_rgb(paper.get_color()) == (0.0, 0.0, 0.0)

@@ -27,6 +27,7 @@ from typing import Any
 import pandas as pd
 
 from chore_eval.common.atomic import write_text_atomic
+from chore_eval.render.colors import method_colors
 from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
 from chore_eval.reports.comparison import (
     Comparison,
@@ -150,9 +151,11 @@ def write_ablation(out_dir: str | Path, entries: list[Entry], settings: ReportSe
               "![Chamfer per category and row](ablation_categories.png)", "",
               "![Difference to the full method](ablation_differences.png)", ""]
     scored = {e.label: e.run.frames for e in entries if e.run is not None}
-    plot_error_cdf(scored, unit, out / "ablation_cdf.png")
-    plot_category_bars(scored, unit, out / "ablation_categories.png")
-    plot_differences(frame, CHAMFER_METRICS, reference, ref_label, unit, out / "ablation_differences.png")
+    colors = method_colors(e.label for e in entries)  # one colour per row in the three plots
+    plot_error_cdf(scored, unit, out / "ablation_cdf.png", colors)
+    plot_category_bars(scored, unit, out / "ablation_categories.png", colors)
+    plot_differences(frame, CHAMFER_METRICS, reference, ref_label, unit, out / "ablation_differences.png",
+                     colors)
     write_text_atomic(out / "ablation.csv", _csv(frame))
     write_text_atomic(out / "ablation.md", "\n".join(lines))
     return ordering_table
