@@ -31,6 +31,7 @@ from chore_eval.behave import BehaveRoot, FrameRef
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
 from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.behave.views import ViewInputs, read_view_inputs
+from chore_eval.common.argtypes import count, positive
 from chore_eval.fitting.silhouette import RenderBox
 from chore_eval.geometry.masks import mask_bbox
 from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
@@ -182,30 +183,16 @@ def run_phosa(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
                       obj=template.prediction(result.rotation, result.translation, result.obj_scale))
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text}")
-    return value
-
-
-def _count(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 0, got {text}")
-    return value
-
-
 def add_phosa_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of --method phosa / naive (the body model options are shared with --method mocap)."""
-    parser.add_argument("--phosa-hypotheses", type=_positive_int, default=InitConfig.hypotheses,
+    parser.add_argument("--phosa-hypotheses", type=positive(int), default=InitConfig.hypotheses,
                         help="rotation hypotheses per view, uniform on SO(3) "
                              f"(default {InitConfig.hypotheses})")
-    parser.add_argument("--phosa-refine", type=_positive_int, default=InitConfig.refine,
+    parser.add_argument("--phosa-refine", type=positive(int), default=InitConfig.refine,
                         help=f"best hypotheses refined by the silhouette loss (default {InitConfig.refine})")
-    parser.add_argument("--phosa-init-steps", type=_count, default=InitConfig.steps,
+    parser.add_argument("--phosa-init-steps", type=count, default=InitConfig.steps,
                         help=f"Adam steps refining each kept hypothesis (default {InitConfig.steps})")
-    parser.add_argument("--phosa-steps", type=_count, default=JointConfig.steps,
+    parser.add_argument("--phosa-steps", type=count, default=JointConfig.steps,
                         help=f"Adam steps of the joint optimisation (default {JointConfig.steps}; 0 = "
                              "initialisation only)")
     parser.add_argument("--phosa-heuristics", default=None,

@@ -16,11 +16,12 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import NoReturn
 
 from chore_eval.behave import BehaveFormatError, NotBehaveRootError
 from chore_eval.common import paths
+from chore_eval.common.argtypes import counts, positive
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
 from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE, VARIANTS
 
@@ -47,28 +48,6 @@ def _kinect_list(text: str) -> list[int]:
     return values
 
 
-def _point_counts(text: str) -> tuple[int, int, int]:
-    try:
-        values = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected three comma-separated counts, got {text!r}") from None
-    if len(values) != 3 or min(values) < 0:
-        raise argparse.ArgumentTypeError(f"expected three non-negative counts, got {text!r}")
-    return values  # type: ignore[return-value]
-
-
-def _positive(kind: type) -> Callable[[str], float | int]:
-    def parse(text: str) -> float | int:
-        try:
-            value = kind(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected a {kind.__name__}, got {text!r}") from None
-        if value <= 0:
-            raise argparse.ArgumentTypeError(f"expected a positive value, got {text!r}")
-        return value
-
-    parse.__name__ = kind.__name__
-    return parse
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -100,13 +79,14 @@ def build_parser() -> argparse.ArgumentParser:
                         help="how GT meshes are placed: depth-aware scaling to --z0 (the paper's), "
                              "direct-perspective (unchanged), weak-perspective (translated to --z0), or "
                              "all three (default: depth-aware)")
-    parser.add_argument("--z0", type=_positive(float), default=DEFAULT_Z0, metavar="METRES",
+    parser.add_argument("--z0", type=positive(float), default=DEFAULT_Z0, metavar="METRES",
                         help="depth of the body centre after depth-aware scaling, in metres "
                              f"(default {DEFAULT_Z0:g})")
-    parser.add_argument("--points", type=_point_counts, default=(10000, 49000, 50000), metavar="N1,N2,N3",
+    parser.add_argument("--points", type=counts(3, "point counts"), default=(10000, 49000, 50000),
+                        metavar="N1,N2,N3",
                         help="query points per item for the noise sigmas 0.08, 0.02, 0.003 m "
                              "(default 10000,49000,50000)")
-    parser.add_argument("--resolution", type=_positive(int), default=512, metavar="PX",
+    parser.add_argument("--resolution", type=positive(int), default=512, metavar="PX",
                         help="side of the stored square image crop in pixels (default 512)")
     add_execution_arguments(parser, task="item",
                             note="the dry run runs here, and uses processes only for trees of 4000 frames "

@@ -36,6 +36,7 @@ from chore_eval.behave import (
 from chore_eval.behave.predictions import Prediction, prediction_paths
 from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.behave.views import read_view_inputs
+from chore_eval.common.argtypes import count, counts
 from chore_eval.common.atomic import save_npz_atomic, write_json_atomic
 from chore_eval.fitting.camera import camera_from_view
 from chore_eval.fitting.chore import ViewFit, fit_record, fit_view, neural_points, to_prediction
@@ -298,27 +299,13 @@ def run_chore(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
 
 # ---- command line ------------------------------------------------------------------------------------
 
-def _triple(text: str) -> tuple[int, int, int]:
-    try:
-        values = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 3 or min(values) < 0:
-        raise argparse.ArgumentTypeError(f"expected three step counts A,B,C (>= 0), got {text!r}")
-    return values  # type: ignore[return-value]
+_triple = counts(3, "step counts")
 
 
 def _human_steps(text: str) -> tuple[int, int, int]:
     if "," not in text:  # one number: H3's steps, H1 and H2 as the release (10 each)
         return _triple(f"10,10,{text}")
     return _triple(text)
-
-
-def _count(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected a count >= 0, got {text}")
-    return value
 
 
 def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
@@ -352,12 +339,12 @@ def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
     add("--chore-object-steps", type=_triple, default=None, metavar="O1,O2,O3",
         help=f"steps of the object phases (default fast {fast.obj.udf_steps},{fast.obj.sil_steps},"
              f"{fast.obj.contact_steps})")
-    add("--chore-body-points", type=_count, default=None, metavar="N",
+    add("--chore-body-points", type=count, default=None, metavar="N",
         help=f"body vertices queried per human step, stratified per part (0 = all; default fast "
              f"{fast.human.body_points})")
-    add("--chore-object-points", type=_count, default=None, metavar="N",
+    add("--chore-object-points", type=count, default=None, metavar="N",
         help=f"template surface samples of the object terms (default fast {fast.obj.object_points})")
-    add("--chore-sil-resolution", type=_count, default=None, metavar="R",
+    add("--chore-sil-resolution", type=count, default=None, metavar="R",
         help=f"silhouette render side in pixels (default fast {fast.obj.sil_resolution}, "
              f"{fast.obj.sil_resolution_large} for large open templates)")
     add("--chore-pose-prior", default=None, metavar="FILE",
