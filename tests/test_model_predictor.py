@@ -17,7 +17,13 @@ from chore_eval.geometry.camera import (
 )
 from chore_eval.geometry.rotations import random_rotations
 from chore_eval.model.checkpoint import CheckpointError, save_checkpoint
-from chore_eval.model.inputs import InputError, crop_side_at_test_time, prepare_test_view
+from chore_eval.model.inputs import (
+    InputError,
+    base_crop_side,
+    camera_crop_side,
+    crop_side_at_test_time,
+    prepare_test_view,
+)
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.predictor import ChorePredictor, PointFields
 from chore_eval.model.reconstruction import neural_reconstruction, project_to_zero_level, surface_points
@@ -75,12 +81,12 @@ def test_test_time_crop_scales_with_apparent_size() -> None:
     for depth in (1.1, 2.2, 4.4):
         seen = joints + np.array([0.0, 0.0, depth])
         openpose = np.concatenate([project(seen, K), np.ones((25, 1))], axis=1)
-        side = crop_side_at_test_time(openpose, seen, seen, K, image_width=2048)
+        side = crop_side_at_test_time(openpose, seen, seen, K)
         assert side == pytest.approx(1200 * 2.2 / depth, rel=0.03)
     low = openpose.copy()
     low[:, 2] = 0.1
     with pytest.raises(InputError, match="OpenPose joints above confidence"):
-        crop_side_at_test_time(low, seen, seen, K, image_width=2048)
+        crop_side_at_test_time(low, seen, seen, K)
 
 
 def test_prepare_test_view_centres_on_the_masks() -> None:
@@ -104,21 +110,29 @@ def test_prepare_test_view_centres_on_the_masks() -> None:
 
 @pytest.mark.parametrize("size", [(2048, 1536), (1024, 768), (1920, 1080), (223, 616), (1080, 1920),
                                   (600, 600)])
-def test_a_photo_of_any_shape_shows_the_person_as_the_training_crop_does(size) -> None:
-    """Under CHORE's camera of a photo (any size or shape), a body at z0 fills the test crop as it fills
-    the 1200-pixel crop of BEHAVE's 2048 × 1536 colour space (portrait photos: by their height)."""
+@pytest.mark.parametrize("camera", ["chore-rule", "user"])
+def test_a_photo_of_any_shape_shows_the_person_as_the_training_crop_does(size, camera) -> None:
+    """Under CHORE's camera of a photo (any size or shape) or the user's intrinsics, a body at z0 fills
+    the test crop as it fills the 1200-pixel crop of BEHAVE's 2048 × 1536 colour space; under the rule
+    the crop is the release's 1200/s (portrait photos: s by their height)."""
     w, h = size
     rng = np.random.default_rng(3)
     joints = rng.uniform([-0.3, -0.8, 2.1], [0.3, 0.8, 2.3], size=(25, 3))
     person = np.zeros((h, w), bool)
     person[h // 4: 3 * h // 4, w // 3: 2 * w // 3] = True
-    K = chore_image_intrinsics(size, mask_union_center(person, person))
+    if camera == "chore-rule":
+        K = chore_image_intrinsics(size, mask_union_center(person, person))
+    else:  # a phone-like camera: focal length 0.8 of the longer side
+        K = np.array([[0.8 * max(size), 0, w / 2], [0, 0.8 * max(size), h / 2], [0, 0, 1.0]])
     openpose = np.concatenate([project(joints, K), np.ones((25, 1))], axis=1)
     view = prepare_test_view(np.zeros((h, w, 3), np.uint8), person, person, K, openpose, joints, joints,
                              resolution=64)
     in_behave = np.ptp(project(joints, kinect_color_intrinsics())[:, 1]) / 1200
     assert np.ptp(openpose[:, 1]) / view.crop[2] == pytest.approx(in_behave, rel=0.05)
-    assert view.base_side == pytest.approx(1200 / behave_resize_scale(size))
+    if camera == "chore-rule":
+        assert view.base_side == pytest.approx(1200 / behave_resize_scale(size))
+    if size[0] * 3 == size[1] * 4:  # BEHAVE-shaped Kinect 1 views: the training crop's side
+        assert camera_crop_side(kinect_color_intrinsics(w / 2048)) == pytest.approx(base_crop_side(w))
 
 
 def _sphere(center: np.ndarray, radius: float, clamp: float = 0.1):

@@ -33,7 +33,7 @@ from chore_eval.geometry.camera import backproject, project
 from chore_eval.geometry.pca import pca_axes
 from chore_eval.metrics.protocols import get_protocol
 from chore_eval.metrics.reconstruction import Reconstruction, score_reconstruction
-from chore_eval.model.crop import base_crop_side, training_crop
+from chore_eval.model.crop import camera_crop_side, training_crop
 from chore_eval.model.inputs import crop_side_at_test_time
 from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE
 
@@ -93,13 +93,12 @@ def oracle_view(root: BehaveRoot | str, sequence: str, frame: str, kinect: int =
     obj_real = template_raw.centred @ R_obj.T + gt_view.obj.translation
 
     crop = training_crop(person_mask, obj_mask)
-    S = base_crop_side(person_mask.shape[1])
+    S = camera_crop_side(K)
     if ratio == "exact":
         r = z0 / center_real[2]
     elif ratio == "crop-rule":
         verts, joints = model.pose_arrays(inputs.pose, inputs.betas)
-        width = person_mask.shape[1]
-        side = crop_side_at_test_time(openpose, verts, model.body25(verts, joints), K, width, z0)
+        side = crop_side_at_test_time(openpose, verts, model.body25(verts, joints), K, z0)
         r = side / S
     else:
         raise ValueError(f"unknown ratio {ratio!r}; choose exact or crop-rule")

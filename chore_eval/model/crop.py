@@ -13,7 +13,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from chore_eval.geometry.camera import behave_resize_scale
+from chore_eval.geometry.camera import KINECT_COLOR_FX
 from chore_eval.geometry.masks import mask_box
 
 #: CHORE's crop side in BEHAVE's 2048 × 1536 colour space; scaled to other image sizes.
@@ -21,16 +21,20 @@ CROP_SIDE_AT_2048 = 1200.0
 REFERENCE_WIDTH = 2048
 
 
-def base_crop_side(image_width: int, side_at_2048: float = CROP_SIDE_AT_2048,
-                   image_height: int | None = None) -> float:
-    """Crop side in pixels: ``side_at_2048`` (1200 px of BEHAVE's colour space) in the pixels of an
-    image ``image_width`` wide, i.e. divided by CHORE's resize scale (``data/test_data.py``). Given
-    ``image_height``, that is the scale of :func:`behave_resize_scale` (2048/W when W > H, else 1536/H:
-    a portrait photo is brought to BEHAVE's space by its height); without it, 2048/W (the same for
-    every landscape image, e.g. BEHAVE's and ``chore-synth``'s views)."""
-    if image_height is None:
-        return side_at_2048 * image_width / REFERENCE_WIDTH
-    return side_at_2048 / behave_resize_scale((image_width, image_height))
+def base_crop_side(image_width: int, side_at_2048: float = CROP_SIDE_AT_2048) -> float:
+    """Crop side in pixels: ``side_at_2048`` (1200 px) scaled to a BEHAVE-shaped image ``image_width``
+    wide (the training crops)."""
+    return side_at_2048 * image_width / REFERENCE_WIDTH
+
+
+def camera_crop_side(K: np.ndarray, side_at_2048: float = CROP_SIDE_AT_2048) -> float:
+    """The training crop's side for a camera of intrinsics ``K`` (3, 3): ``side_at_2048`` pixels of Kinect
+    1's 2048-pixel colour view at the focal length of ``K`` (side · fx / 979.784), so that a body at a
+    given depth fills the crop as it fills the training crops. The same as :func:`base_crop_side` for
+    Kinect 1's views and every ``chore-synth`` view; for a photo under CHORE's camera rule (fx =
+    979.784 / s) the release's 1200 / s of ``data/test_data.py``, whatever the photo's shape; with a
+    user's intrinsics it follows their focal length."""
+    return side_at_2048 * float(np.asarray(K)[0, 0]) / KINECT_COLOR_FX
 
 
 def training_crop(
@@ -50,8 +54,7 @@ def training_crop(
         raise ValueError("person and object masks are both empty")
     x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
     x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
-    height, width = np.shape(person_mask)[:2]
-    side = base_crop_side(width, side_at_2048, image_height=height)
+    side = base_crop_side(np.shape(person_mask)[1], side_at_2048)
     return np.array([(x0 + x1) / 2.0, (y0 + y1) / 2.0, side])
 
 

@@ -14,11 +14,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from chore_eval.geometry.camera import project
-from chore_eval.model.crop import base_crop_side, network_input, training_crop
+from chore_eval.model.crop import base_crop_side, camera_crop_side, network_input, training_crop
 from chore_eval.model.sampling import virtual_intrinsics
 from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE, VARIANTS
 
-__all__ = ["InputError", "PreparedView", "base_crop_side", "crop_side_at_test_time", "prepare_test_view"]
+__all__ = ["InputError", "PreparedView", "base_crop_side", "camera_crop_side", "crop_side_at_test_time",
+           "prepare_test_view"]
 
 
 class InputError(ValueError):
@@ -36,11 +37,9 @@ def crop_side_at_test_time(
     mocap_vertices: np.ndarray,
     mocap_body25: np.ndarray,
     K: np.ndarray,
-    image_width: int,
     z0: float = DEFAULT_Z0,
     min_confidence: float = 0.3,
     enlarge: float = 1.1,
-    image_height: int | None = None,
 ) -> float:
     """Crop side (pixels) that makes the person appear as at depth z0 (the release's test crop).
 
@@ -48,7 +47,7 @@ def crop_side_at_test_time(
     (25, 3) the initial body mesh and its BODY_25 joints in the camera frame (metres). The mesh is
     translated so its vertex mean sits at (0, 0, z0), its joints projected with ``K``; the crop scales
     with the ratio of the detected to the projected box widths (heights when the detected box is tall).
-    The base side is :func:`base_crop_side` of the image's size (``image_height``: portrait photos).
+    The base side is :func:`camera_crop_side` of ``K`` (1200 px of Kinect 1's view at K's focal length).
     """
     openpose = np.asarray(openpose, dtype=np.float64)
     confident = openpose[:, 2] > min_confidence
@@ -61,7 +60,7 @@ def crop_side_at_test_time(
     ratio = det_h / proj_h if det_h > det_w else det_w / proj_w
     if not np.isfinite(ratio) or ratio <= 0:
         raise InputError("degenerate keypoint boxes: cannot scale the crop")
-    return base_crop_side(image_width, image_height=image_height) * ratio
+    return camera_crop_side(K) * ratio
 
 
 @dataclass(frozen=True)
@@ -108,16 +107,15 @@ def prepare_test_view(
         raise ValueError(f"unknown variant {variant!r}")
     try:
         crop = training_crop(person_mask, obj_mask)  # the centre rule is the training one
-        height, width = color.shape[:2]
-        base = base_crop_side(width, image_height=height)
-        side = crop_side_at_test_time(openpose, mocap_vertices, mocap_body25, K, width, z0,
-                                      image_height=height)
-        ratio = side / base
         K = np.asarray(K, dtype=np.float64)
+        base = camera_crop_side(K)
+        side = crop_side_at_test_time(openpose, mocap_vertices, mocap_body25, K, z0)
+        ratio = side / base
         if variant == DEPTH_AWARE:
             crop[2] = side
             K_eff = virtual_intrinsics(K, crop[:2], ratio)
         else:
+            crop[2] = base
             K_eff = K.copy()
         image = network_input(color, person_mask, obj_mask, crop, resolution)
     except InputError:
