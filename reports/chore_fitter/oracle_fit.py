@@ -7,10 +7,11 @@ the GT meshes, moved into the depth-aware virtual frame pixel-exactly), the view
 simulated FrankMocap as the start, the profile's schedule; scored with the toolkit's ``chore-paper``
 metrics against the GT in the real camera frame. Writes ``oracle_<profile>.csv`` (one row per view:
 start and fit Chamfer, v2v, rotation and centre errors, steps, seconds) and ``oracle_<profile>.md``
-beside this script (or in ``--out``).
+beside this script (or in ``--out``), both rewritten after every finished view; a second run keeps the
+views already in the CSV and fits only the others (``--overwrite`` starts afresh).
 
   python reports/chore_fitter/oracle_fit.py BEHAVE_ROOT [--profile fast] [--views-per-category 1]
-      [--categories a,b] [--workers 2] [--out DIR]
+      [--categories a,b] [--workers 2] [--out DIR] [--overwrite]
 """
 
 from __future__ import annotations
@@ -54,6 +55,35 @@ def fit_one(task: tuple[str, str, str, str]) -> dict:
             "seconds": result.seconds}
 
 
+def read_rows(path: Path) -> list[dict]:
+    """The rows of an earlier run's CSV (numbers as floats, counts as ints), [] when there is none."""
+    if not path.is_file():
+        return []
+    rows = []
+    with path.open(newline="") as f:
+        for row in csv.DictReader(f):
+            rows.append({k: v if k in ("category", "sequence", "frame") else
+                         (int(v) if k.endswith("_steps") else float(v)) for k, v in row.items()})
+    return rows
+
+
+def write_outputs(out: Path, profile: str, rows: list[dict], failures: list[str], pending: int,
+                  command: str) -> str:
+    """Rewrite ``oracle_<profile>.csv`` and ``.md`` with the rows so far; the markdown text."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=COLUMNS)
+    writer.writeheader()
+    writer.writerows(sorted(rows, key=lambda r: (r["category"], r["sequence"], r["frame"])))
+    write_text_atomic(out / f"oracle_{profile}.csv", buffer.getvalue())
+    text = markdown(rows, profile, command) if rows else f"# Oracle-field fits, profile `{profile}`\n"
+    if pending:
+        text += f"\n{pending} views not fitted yet (the run was stopped or is still going).\n"
+    if failures:
+        text += "\nFailed views:\n" + "".join(f"- {f}\n" for f in failures)
+    write_text_atomic(out / f"oracle_{profile}.md", text)
+    return text
+
+
 def markdown(rows: list[dict], profile: str, command: str) -> str:
     lines = [f"# Oracle-field fits, profile `{profile}`", "",
              f"{machine_line()}; the machine was shared with other jobs, so the seconds are noisy.", "",
@@ -94,9 +124,14 @@ def main() -> None:
     parser.add_argument("--split", default="test")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parent)
+    parser.add_argument("--overwrite", action="store_true", help="fit every view again (default: keep the "
+                        "views already in oracle_<profile>.csv)")
     args = parser.parse_args()
     root = BehaveRoot(args.root)
     wanted = set(args.categories.split(",")) if args.categories else None
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = [] if args.overwrite else read_rows(args.out / f"oracle_{args.profile}.csv")
+    done = {(r["sequence"], r["frame"]) for r in rows}
     counts: dict[str, int] = {}
     tasks = []
     for seq in root.sequences():
@@ -105,24 +140,22 @@ def main() -> None:
         for frame in seq.frames():
             if counts.get(seq.object, 0) < args.views_per_category:
                 counts[seq.object] = counts.get(seq.object, 0) + 1
-                tasks.append((str(root.path), seq.name, frame.name, args.profile))
-    rows, failures = [], []
-    for index, outcome in parallel_map(fit_one, tasks, workers=args.workers, desc="oracle fits", unit="view"):
-        (failures if isinstance(outcome, Exception) else rows).append(
-            f"{tasks[index][1]}: {outcome}" if isinstance(outcome, Exception) else outcome)
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=COLUMNS)
-    writer.writeheader()
-    writer.writerows(sorted(rows, key=lambda r: (r["category"], r["sequence"], r["frame"])))
-    args.out.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(args.out / f"oracle_{args.profile}.csv", buffer.getvalue())
+                if (seq.name, frame.name) not in done:
+                    tasks.append((str(root.path), seq.name, frame.name, args.profile))
     command = (f"python reports/chore_fitter/oracle_fit.py {args.root} --profile {args.profile} "
                f"--views-per-category {args.views_per_category} --workers {args.workers}")
-    text = markdown(rows, args.profile, command)
-    if failures:
-        text += "\nFailed views:\n" + "".join(f"- {f}\n" for f in failures)
-    write_text_atomic(args.out / f"oracle_{args.profile}.md", text)
-    print(text)
+    failures: list[str] = []
+    pending = len(tasks)
+    for index, outcome in parallel_map(fit_one, tasks, workers=args.workers, desc="oracle fits", unit="view"):
+        pending -= 1
+        if isinstance(outcome, Exception):
+            failures.append(f"{tasks[index][1]}: {type(outcome).__name__}: {outcome}")
+        else:
+            rows.append(outcome)
+            print(f"{outcome['category']}: SMPL {outcome['smpl_fit_cm']:.2f} cm, object "
+                  f"{outcome['object_fit_cm']:.2f} cm ({outcome['seconds']:.0f} s)", flush=True)
+        write_outputs(args.out, args.profile, rows, failures, pending, command)
+    print(write_outputs(args.out, args.profile, rows, failures, pending, command))
 
 
 if __name__ == "__main__":
