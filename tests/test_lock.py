@@ -3,6 +3,7 @@ pyproject.toml."""
 
 from __future__ import annotations
 
+import importlib.metadata as md
 import tomllib
 
 import pytest
@@ -36,6 +37,17 @@ LOCK_ENVIRONMENT = {
 def test_installed_distributions_are_the_locked_ones():
     problems = lock_mismatches(read_lock(), installed_distributions())
     assert not problems, f"the environment differs from {LOCK_FILE}:\n" + "\n".join(problems)
+
+
+def test_vendored_copies_on_sys_path_are_not_installed_distributions(tmp_path, monkeypatch):
+    # As `import ray` puts ray/thirdparty_files (colorama, psutil with their .dist-info) on sys.path.
+    vendored = tmp_path / "thirdparty_files" / "leftpad-1.0.dist-info"
+    vendored.mkdir(parents=True)
+    (vendored / "METADATA").write_text("Metadata-Version: 2.1\nName: leftpad\nVersion: 1.0\n")
+    monkeypatch.syspath_prepend(str(vendored.parent))
+    assert "leftpad" in {canonicalize_name(d.metadata["Name"]) for d in md.distributions()}
+    assert "leftpad" not in installed_distributions()
+    assert installed_distributions()["numpy"] == read_lock()["numpy"]
 
 
 def test_a_hand_edited_pin_is_named(tmp_path, capsys):

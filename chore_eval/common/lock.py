@@ -19,6 +19,7 @@ import importlib.metadata as md
 import re
 import subprocess
 import sys
+import sysconfig
 from pathlib import Path
 
 from packaging.utils import canonicalize_name
@@ -74,12 +75,23 @@ def read_lock(path: str | Path = LOCK_FILE) -> dict[str, str]:
     return pins
 
 
+def environment_paths() -> list[str]:
+    """The entries of ``sys.path`` that are this environment's site directories, in import order.
+
+    Only these hold what pip installed. Packages may put their vendored copies on ``sys.path`` at
+    import time: ``import ray`` adds ``ray/thirdparty_files`` (colorama and psutil with their
+    ``.dist-info``), which would otherwise count as installed distributions missing from the lock.
+    """
+    site_dirs = {Path(sysconfig.get_path(key)).resolve() for key in ("purelib", "platlib")}
+    return [entry for entry in sys.path if entry and Path(entry).resolve() in site_dirs]
+
+
 def installed_distributions(exclude: tuple[str, ...] = (PROJECT,)) -> dict[str, str]:
-    """``{canonical name: version}`` of the distributions the running interpreter sees (first on sys.path
-    wins, as for imports), without ``exclude``."""
+    """``{canonical name: version}`` of the distributions installed in the running environment's site
+    directories (first on sys.path wins, as for imports), without ``exclude``."""
     found: dict[str, str] = {}
     skip = {canonicalize_name(n) for n in exclude}
-    for dist in md.distributions():
+    for dist in md.distributions(path=environment_paths()):
         name = dist.metadata["Name"]
         if not name:
             continue
