@@ -95,6 +95,29 @@ def test_reported_interval_matches_the_ordering_direction(tmp_path):
     assert claim["margin_low"] == pytest.approx(-table.loc["f", "smpl_diff_high"])
 
 
+def test_two_sequences_are_warned_about_and_the_interval_is_their_span(tmp_path):
+    # Two sequences: resamples AA, AB, BB only, so the 95 % interval is [mean of A, mean of B] and the
+    # report says so; at six sequences the warning is milder, at ten there is none.
+    diff = np.array([0.01, 0.01, 0.01, 0.03, 0.03, 0.03])  # m: sequence A +1 cm, sequence B +3 cm
+    base = np.full(6, 0.1)
+    entries = ablation_entries({"d_no_rotation_init": _run("d", base, base + diff, sequences=2),
+                                "g_full": _run("g", base, base, sequences=2)})
+    write_ablation(tmp_path, entries, SETTINGS)
+    table = pd.read_csv(tmp_path / "ablation.csv").set_index("name")
+    assert (table.loc["d", "object_diff_low"], table.loc["d", "object_diff_high"]) == \
+        (pytest.approx(1.0), pytest.approx(3.0))
+    md = (tmp_path / "ablation.md").read_text()
+    assert "Only 2 sequences were scored" in md and "3 distinct resamples" in md and "span" in md
+    for sequences in (6, 10):
+        folder = tmp_path / str(sequences)
+        folder.mkdir()
+        g = _run("g", 0.1, 0.1, sequences=sequences)
+        write_ablation(folder, ablation_entries({"g_full": g}), SETTINGS)
+        md = (folder / "ablation.md").read_text()
+        assert ("Only 6 sequences were scored" in md and "span" not in md) if sequences == 6 else \
+            "sequences were scored" not in md
+
+
 def test_ablation_needs_its_reference(tmp_path):
     with pytest.raises(ValueError, match="reference row 'g'"):
         write_ablation(tmp_path, ablation_entries({"a_neural_recon": _run("a", 0.1, 0.2)}), SETTINGS)

@@ -19,6 +19,7 @@ run) is listed with the reason. Differences pair the views both entries scored a
 
 from __future__ import annotations
 
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,7 +89,8 @@ def _notes(entries: list[Entry]) -> list[str]:
     return [f"- **{e.label}**: {e.note}" for e in entries if e.note]
 
 
-def _intro(unit: str, settings: ReportSettings, protocol: str, alignment: str) -> list[str]:
+def _intro(unit: str, settings: ReportSettings, entries: list[Entry], alignment: str) -> list[str]:
+    protocol = _protocols(entries)
     return [f"Protocol {protocol}: distances in {unit} after Procrustes alignment on {alignment}, mean ± "
             "std over the scored frames. Δ: the mean paired difference to the reference over the views "
             "both scored, with a 95 % interval from a bootstrap that resamples whole sequences "
@@ -96,7 +98,30 @@ def _intro(unit: str, settings: ReportSettings, protocol: str, alignment: str) -
             "interval excludes zero on the paper's side, is *reversed* when it excludes zero on the other "
             "side, and is *not resolved* otherwise. Paper: " + PAPER_SOURCE + "."
             + ("" if unit == "cm" else f" The paper's numbers (cm, 10 000 samples per mesh) are shown in "
-               f"{unit} for orientation only: this protocol samples differently."), ""]
+               f"{unit} for orientation only: this protocol samples differently.")
+            + _few_sequences(entries), ""]
+
+
+#: Below this many scored sequences the report warns that its intervals are rough.
+FEW_SEQUENCES = 10
+
+
+def _few_sequences(entries: list[Entry]) -> str:
+    """A warning when few sequences were scored: a sequence bootstrap of n sequences has only
+    C(2n − 1, n) distinct resamples, and with two its interval is the span of their mean differences."""
+    counts = [e.run.frames.loc[e.run.frames["status"] == "scored", "sequence"].nunique() for e in entries
+              if e.run is not None and "sequence" in e.run.frames]
+    n = max(counts, default=0)
+    if not 2 <= n < FEW_SEQUENCES:
+        return ""
+    resamples = math.comb(2 * n - 1, n)
+    if n == 2:
+        return (f" **Only 2 sequences were scored:** the bootstrap has only {resamples} distinct resamples "
+                "and each interval is the span between the two sequences' mean differences, so read "
+                "*holds* as both sequences agreeing with the paper, not as 95 % confidence.")
+    return (f" **Only {n} sequences were scored:** the bootstrap has {resamples} distinct resamples and "
+            "percentile intervals cover less than their nominal rate at this size; read the verdicts as "
+            "indicative.")
 
 
 # ---- the ablation table --------------------------------------------------------------------------------
@@ -138,7 +163,7 @@ def write_ablation(out_dir: str | Path, entries: list[Entry], settings: ReportSe
     ordering_table = orderings_frame(comparison, orderings, "ablation")
     labels = {e.name: e.label for e in entries}
     ref_label = labels[reference].split(".")[0] if reference in ABLATION_BY_KEY else labels[reference]
-    lines = ["# Ablation", "", *_intro(unit, settings, _protocols(entries), "body + object vertices"),
+    lines = ["# Ablation", "", *_intro(unit, settings, entries, "body + object vertices"),
              *markdown_table(frame, CHAMFER_METRICS, unit, reference, ref_label, first="Row"), ""]
     if len(ordering_table):
         lines += ["## The paper's orderings", "", *orderings_markdown(ordering_table, labels, unit), ""]
@@ -214,7 +239,7 @@ def write_table1(out_dir: str | Path, runs: dict[str, ScoreRun | None], settings
                                                     table.labels)
     scored_runs = [_labelled(e) for e in entries if e.run is not None]
     lines = ["# Table 1: CHORE against the PHOSA-style baseline and the naive floor", "",
-             *_intro(unit, settings, _protocols(entries), "body + object vertices"),
+             *_intro(unit, settings, entries, "body + object vertices"),
              *markdown_table(frame, CHAMFER_METRICS, unit, "chore", "CHORE"), ""]
     if len(ordering_table):
         lines += ["## The paper's orderings", "", *orderings_markdown(ordering_table, labels, unit), ""]
@@ -248,7 +273,7 @@ def write_table2(out_dir: str | Path, runs: dict[str, ScoreRun | None], settings
     entries, unit, frame, ordering_table, labels = (table.entries, table.unit, table.frame, table.orderings,
                                                     table.labels)
     lines = ["# Table 2: the human alone", "",
-             *_intro(unit, settings, _protocols(entries), "the body vertices alone (every method)"),
+             *_intro(unit, settings, entries, "the body vertices alone (every method)"),
              *markdown_table(frame, HUMAN_METRICS, unit, "chore", "CHORE"), ""]
     if len(ordering_table):
         lines += ["## The paper's orderings", "", *orderings_markdown(ordering_table, labels, unit), ""]
