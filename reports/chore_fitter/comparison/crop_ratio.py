@@ -21,7 +21,7 @@ from chore_eval.behave import BehaveRoot
 from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.behave.views import read_view_inputs
 from chore_eval.body import load_body_model
-from chore_eval.model.inputs import base_crop_side, crop_side_at_test_time
+from chore_eval.model.inputs import camera_crop_side, crop_side_at_test_time
 from chore_eval.model.variants import DEFAULT_Z0
 
 
@@ -39,10 +39,9 @@ def main(argv: list[str] | None = None) -> int:
         inputs = read_view_inputs(frame, 1, root.calibration(seq, 1))
         model = load_body_model("free", seq.gender)
         mocap = model.pose_arrays(inputs.pose, inputs.betas)
-        width = inputs.person_mask.shape[1]
         body25 = model.body25(mocap.vertices, mocap.joints)
-        side = crop_side_at_test_time(inputs.openpose, mocap.vertices, body25, inputs.K, width)
-        r = side / base_crop_side(width)
+        side = crop_side_at_test_time(inputs.openpose, mocap.vertices, body25, inputs.K)
+        r = side / camera_crop_side(inputs.K)
         gt = load_view_ground_truth(root, name, frame.name, 1, body="required")
         ratios.append((r * gt.body_center[2] / DEFAULT_Z0, r * gt.body_vertices.mean(0)[2] / DEFAULT_Z0))
     a = np.asarray(ratios)
