@@ -94,3 +94,19 @@ def test_early_stops() -> None:
     none = run_phase("H3", opt, 40, flat)
     assert not none.early_stop and none.steps == 40 and none.losses == {"c": 1.0}
     assert run_phase("O3", opt, 10, lambda k: {}).steps == 0
+
+
+def test_each_stage_reads_its_own_early_stop_settings() -> None:
+    from chore_eval.fitting.human import _early_stop as human_rule
+    from chore_eval.fitting.object import _early_stop as object_rule
+
+    release = fit_profile("release")
+    assert human_rule(release) == EarlyStop("release", tol=1e-3, start=380)
+    assert object_rule(release.obj) == EarlyStop("release", tol=1e-4, start=0)
+    plateau = release.replace(human={"early_stop": "plateau", "kpt_steps": 101},
+                              obj={"early_stop": "plateau", "contact_steps": 101})
+    # H3 rounds its minimum up, O3 down (as each stage was written).
+    assert human_rule(plateau) == EarlyStop("plateau", tol=1e-3, patience=2, min_steps=41)
+    assert object_rule(plateau.obj) == EarlyStop("plateau", tol=1e-3, patience=2, min_steps=40)
+    none = release.replace(human={"early_stop": "none"}, obj={"early_stop": "none"})
+    assert human_rule(none) == EarlyStop("none") and object_rule(none.obj) == EarlyStop("none")

@@ -32,7 +32,7 @@ from chore_eval.fitting.losses import (
     part_term,
     pose_init_term,
 )
-from chore_eval.fitting.optim import EarlyStop, PhaseResult, release_decay, run_phase
+from chore_eval.fitting.optim import EarlyStop, PhaseResult, early_stop_rule, release_decay, run_phase
 from chore_eval.geometry.sampling import face_areas
 
 
@@ -95,13 +95,11 @@ def stratified_vertices(part_labels: np.ndarray, areas: np.ndarray, count: int |
 
 
 def _early_stop(config: FitConfig) -> EarlyStop:
+    """H3's rule (H1 and H2 never stop early in the release)."""
     h = config.human
-    if h.early_stop == "release":
-        return EarlyStop("release", tol=h.release_tol, start=h.release_start)
-    if h.early_stop == "plateau":
-        return EarlyStop("plateau", tol=h.plateau_tol, patience=h.plateau_patience,
-                         min_steps=math.ceil(h.plateau_min_fraction * h.kpt_steps))
-    return EarlyStop("none")
+    return early_stop_rule(h.early_stop, release_tol=h.release_tol, release_start=h.release_start,
+                           plateau_tol=h.plateau_tol, plateau_patience=h.plateau_patience,
+                           plateau_min_steps=math.ceil(h.plateau_min_fraction * h.kpt_steps))
 
 
 def _height(vertices: torch.Tensor) -> float:

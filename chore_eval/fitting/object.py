@@ -43,7 +43,7 @@ from chore_eval.fitting.losses import (
     scale_prior,
     translation_anchor,
 )
-from chore_eval.fitting.optim import EarlyStop, PhaseResult, release_decay, run_phase
+from chore_eval.fitting.optim import EarlyStop, PhaseResult, early_stop_rule, release_decay, run_phase
 from chore_eval.fitting.silhouette import RenderBox, occlusion_aware_loss, render_silhouette
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.masks import mask_bbox
@@ -190,12 +190,9 @@ class ObjectFit:
 
 def _early_stop(schedule: ObjectSchedule) -> EarlyStop:
     """O3's rule (O1 and O2 never stop early in the release)."""
-    if schedule.early_stop == "release":
-        return EarlyStop("release", tol=schedule.release_tol)
-    if schedule.early_stop == "plateau":
-        return EarlyStop("plateau", tol=schedule.plateau_tol, patience=schedule.plateau_patience,
-                         min_steps=int(schedule.plateau_min_fraction * schedule.contact_steps))
-    return EarlyStop("none")
+    return early_stop_rule(schedule.early_stop, release_tol=schedule.release_tol,
+                           plateau_tol=schedule.plateau_tol, plateau_patience=schedule.plateau_patience,
+                           plateau_min_steps=int(schedule.plateau_min_fraction * schedule.contact_steps))
 
 
 def _silhouette_target(template: FitTemplate, obj_mask: np.ndarray | None, person_mask: np.ndarray | None,

@@ -64,6 +64,16 @@ class EarlyStop:
     block: int = STEPS_PER_ITERATION
 
 
+def early_stop_rule(rule: str, *, release_tol: float, plateau_tol: float, plateau_patience: int,
+                    plateau_min_steps: int, release_start: int = 0) -> EarlyStop:
+    """The :class:`EarlyStop` of a stage's ``early_stop`` setting (``release``, ``plateau`` or ``none``)."""
+    if rule == "release":
+        return EarlyStop("release", tol=release_tol, start=release_start)
+    if rule == "plateau":
+        return EarlyStop("plateau", tol=plateau_tol, patience=plateau_patience, min_steps=plateau_min_steps)
+    return EarlyStop("none")
+
+
 @dataclass
 class PhaseResult:
     """What one phase did: ``losses`` the weighted, undecayed terms at its last step (and ``total`` their
