@@ -81,8 +81,10 @@ def test_test_time_crop_scales_with_apparent_size() -> None:
     for depth in (1.1, 2.2, 4.4):
         seen = joints + np.array([0.0, 0.0, depth])
         openpose = np.concatenate([project(seen, K), np.ones((25, 1))], axis=1)
-        side = crop_side_at_test_time(openpose, seen, seen, K)
-        assert side == pytest.approx(1200 * 2.2 / depth, rel=0.03)
+        side = crop_side_at_test_time(openpose, seen, seen, K)  # exact keypoints: z0 / z_midhip exactly
+        assert side == pytest.approx(1200 * 2.2 / seen[8, 2], rel=1e-5)
+        release = crop_side_at_test_time(openpose, seen, seen, K, anchor="vertex-mean")
+        assert release == pytest.approx(1200 * 2.2 / depth, rel=0.03)
     low = openpose.copy()
     low[:, 2] = 0.1
     with pytest.raises(InputError, match="OpenPose joints above confidence"):

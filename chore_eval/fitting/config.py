@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from chore_eval.body.skeleton import NUM_PARTS
+from chore_eval.model.inputs import CROP_ANCHORS
 from chore_eval.model.variants import DEFAULT_Z0
 
 #: Profiles accepted by :func:`fit_profile`.
@@ -198,6 +199,9 @@ class FitQuirks:
       seeded generator here when > 0).
     - ``all_heads``: evaluate all four decoders on every query, as the release does (same values, about
       2.5× the cost); off: only the heads a term reads.
+    - ``crop_anchor``: the FrankMocap body's point the test crop puts at (0, 0, z0)
+      (:data:`chore_eval.model.inputs.CROP_ANCHORS`): ``vertex-mean`` (the release) or ``mid-hip``, the
+      point the depth-aware training scales by, so the zoom equals the training scale z0 / z_midhip.
     """
 
     accumulate_grad_human: bool = False
@@ -210,9 +214,11 @@ class FitQuirks:
     rotation_param: str = "matrix"
     svd_noise: float = 0.0
     all_heads: bool = False
+    crop_anchor: str = "mid-hip"
 
     def __post_init__(self) -> None:
         _check(self.rotation_param, ROTATION_PARAMS, "rotation parametrisation")
+        _check(self.crop_anchor, CROP_ANCHORS, "test-crop anchor")
         if self.svd_noise < 0:
             raise ValueError("svd_noise must be non-negative")
 
@@ -221,7 +227,8 @@ class FitQuirks:
         """Every quirk as the release has it."""
         return cls(accumulate_grad_human=True, accumulate_grad_object=True, uniform_decay_human=True,
                    uniform_decay_object=True, drop_lower_betas=True, scale_multiplies_init_t=True,
-                   origin_at_center=True, rotation_param="matrix", svd_noise=1e-4, all_heads=True)
+                   origin_at_center=True, rotation_param="matrix", svd_noise=1e-4, all_heads=True,
+                   crop_anchor="vertex-mean")
 
 
 @dataclass(frozen=True)

@@ -263,7 +263,8 @@ def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: in
     mocap = model.pose_arrays(inputs.pose, inputs.betas)
     mocap_b25 = model.body25(mocap.vertices, mocap.joints)
     view = prepare_test_view(color, inputs.person_mask, inputs.obj_mask, inputs.K, inputs.openpose,
-                             mocap.vertices, mocap_b25, net.predictor.resolution, config.z0, net.variant)
+                             mocap.vertices, mocap_b25, net.predictor.resolution, config.z0, net.variant,
+                             crop_anchor=config.quirks.crop_anchor)
     camera = camera_from_view(view, config.z0)
     encoded = net.predictor.encode_prepared(view)
     fields = predictor_fields(net.predictor, encoded, all_heads=config.quirks.all_heads)

@@ -13,13 +13,29 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from chore_eval.body.keypoints import BODY25_NAMES
 from chore_eval.geometry.camera import project
 from chore_eval.model.crop import base_crop_side, camera_crop_side, network_input, training_crop
 from chore_eval.model.sampling import virtual_intrinsics
 from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE, VARIANTS
 
-__all__ = ["InputError", "PreparedView", "base_crop_side", "camera_crop_side", "crop_side_at_test_time",
-           "prepare_test_view"]
+__all__ = ["CROP_ANCHORS", "InputError", "PreparedView", "base_crop_side", "camera_crop_side",
+           "crop_anchor_point", "crop_side_at_test_time", "prepare_test_view"]
+
+#: How the test crop finds the zoom ratio r (``crop_side_at_test_time``). ``mid-hip`` (default): r =
+#: z0 / d, d the depth at which the FrankMocap body, its BODY_25 MidHip on the detected MidHip's ray,
+#: projects to the detected keypoint box; the MidHip is the point ``chore-prep``'s depth-aware scaling puts
+#: at z0 (``model.variants.depth_aware_scale``; the release's ``preprocess_scale.py`` too: its
+#: ``get_smpl_center`` is BODY_25 joint 8), so r is the training scale z0 / z_midhip, exactly for exact
+#: inputs. ``vertex-mean``: the release's test crop (``data/test_data.py: fullbody_crop``), the mesh's
+#: vertex mean at (0, 0, z0) and one box comparison; the vertex mean lies nearer the camera than the
+#: mid-hip (a median 17.5 cm in the synthetic Kinect views, which look down on the person), so its r is
+#: a median 1.074× the training scale (40 train views, ``reports/chore_fitter/comparison/crop_ratio.py``)
+#: and the network sees persons smaller than it was trained on.
+CROP_ANCHORS: tuple[str, ...] = ("mid-hip", "vertex-mean")
+_MID_HIP = BODY25_NAMES.index("mid_hip")
+#: Fixed-point steps of the ``mid-hip`` depth solve, and its relative tolerance on r.
+_DEPTH_STEPS, _DEPTH_TOLERANCE = 20, 1e-6
 
 
 class InputError(ValueError):
@@ -32,6 +48,17 @@ def _box(points: np.ndarray, enlarge: float) -> tuple[float, float]:
     return float(size[0]), float(size[1])
 
 
+def crop_anchor_point(anchor: str, mocap_vertices: np.ndarray, mocap_body25: np.ndarray) -> np.ndarray:
+    """(3,) float64 point of the initial body (``mocap_vertices`` (V, 3), ``mocap_body25`` (25, 3), one
+    frame) that the crop rule ``anchor`` (:data:`CROP_ANCHORS`) places: the BODY_25 MidHip or the
+    vertex mean."""
+    if anchor == "mid-hip":
+        return np.asarray(mocap_body25, dtype=np.float64)[_MID_HIP]
+    if anchor == "vertex-mean":
+        return np.asarray(mocap_vertices, dtype=np.float64).mean(axis=0)
+    raise ValueError(f"unknown crop anchor {anchor!r}; expected one of {', '.join(CROP_ANCHORS)}")
+
+
 def crop_side_at_test_time(
     openpose: np.ndarray,
     mocap_vertices: np.ndarray,
@@ -40,27 +67,49 @@ def crop_side_at_test_time(
     z0: float = DEFAULT_Z0,
     min_confidence: float = 0.3,
     enlarge: float = 1.1,
+    anchor: str = "mid-hip",
 ) -> float:
-    """Crop side (pixels) that makes the person appear as at depth z0 (the release's test crop).
+    """Crop side (pixels) that makes the person appear as at depth z0 (CHORE's test crop).
 
     ``openpose`` (25, 3) detected [u, v, confidence]; ``mocap_vertices`` (V, 3) and ``mocap_body25``
-    (25, 3) the initial body mesh and its BODY_25 joints in the camera frame (metres). The mesh is
-    translated so its vertex mean sits at (0, 0, z0), its joints projected with ``K``; the crop scales
-    with the ratio of the detected to the projected box widths (heights when the detected box is tall).
-    The base side is :func:`camera_crop_side` of ``K`` (1200 px of Kinect 1's view at K's focal length).
+    (25, 3) the initial body mesh and its BODY_25 joints in the camera frame (metres). The body is
+    translated so its ``anchor`` point (:data:`CROP_ANCHORS`) sits at depth d, its confident joints
+    projected with ``K``, and the box of the detected joints compared with theirs: by widths when both
+    boxes are wide, by heights otherwise (the release's rule; the 1.1× ``enlarge`` of both cancels).
+    ``vertex-mean`` (the release): d = z0 on the optical axis, r = the box ratio. ``mid-hip``: the
+    MidHip on the detected MidHip's ray (the optical axis when that joint is not confident), d solved by
+    the fixed point d ← d / (box ratio at d) from z0 (its first step is the release's comparison), r =
+    z0 / d. The side is r times :func:`camera_crop_side` of ``K`` (1200 px of Kinect 1's view at K's
+    focal length).
     """
     openpose = np.asarray(openpose, dtype=np.float64)
     confident = openpose[:, 2] > min_confidence
     if confident.sum() < 2:
         raise InputError(f"only {int(confident.sum())} OpenPose joints above confidence {min_confidence}")
-    shift = np.array([0.0, 0.0, z0]) - np.asarray(mocap_vertices, dtype=np.float64).mean(axis=0)
-    projected = project(np.asarray(mocap_body25, dtype=np.float64)[confident] + shift, np.asarray(K))
+    K = np.asarray(K, dtype=np.float64)
+    joints = np.asarray(mocap_body25, dtype=np.float64)[confident] - crop_anchor_point(
+        anchor, mocap_vertices, mocap_body25)
     det_w, det_h = _box(openpose[confident, :2], enlarge)
-    proj_w, proj_h = _box(projected, enlarge)
-    ratio = det_h / proj_h if det_h > det_w else det_w / proj_w
-    if not np.isfinite(ratio) or ratio <= 0:
-        raise InputError("degenerate keypoint boxes: cannot scale the crop")
-    return camera_crop_side(K) * ratio
+    ray = np.array([0.0, 0.0, 1.0])
+    if anchor == "mid-hip" and confident[_MID_HIP]:
+        ray = np.append((openpose[_MID_HIP, :2] - K[:2, 2]) / np.diag(K)[:2], 1.0)
+
+    def box_ratio(depth: float) -> float:
+        proj_w, proj_h = _box(project(joints + depth * ray, K), enlarge)
+        ratio = det_w / proj_w if det_w >= det_h and proj_w >= proj_h else det_h / proj_h
+        if not np.isfinite(ratio) or ratio <= 0:
+            raise InputError("degenerate keypoint boxes: cannot scale the crop")
+        return ratio
+
+    if anchor == "vertex-mean":
+        return camera_crop_side(K) * box_ratio(z0)
+    depth = z0
+    for _ in range(_DEPTH_STEPS):
+        step = box_ratio(depth)
+        depth /= step
+        if abs(step - 1.0) < _DEPTH_TOLERANCE:
+            break
+    return camera_crop_side(K) * z0 / depth
 
 
 @dataclass(frozen=True)
@@ -96,12 +145,14 @@ def prepare_test_view(
     resolution: int,
     z0: float = DEFAULT_Z0,
     variant: str = DEPTH_AWARE,
+    crop_anchor: str = "mid-hip",
 ) -> PreparedView:
     """The network input and virtual camera of one test view (see :class:`PreparedView`).
 
-    The crop centre is the training rule's; its side follows :func:`crop_side_at_test_time` for the
-    depth-aware variant and stays the base side for the others (their training crops were never
-    zoomed). Raises :class:`InputError` when the masks are empty or the keypoints cannot size the crop.
+    The crop centre is the training rule's; its side follows :func:`crop_side_at_test_time` (with
+    ``crop_anchor``) for the depth-aware variant and stays the base side for the others (their training
+    crops were never zoomed). Raises :class:`InputError` when the masks are empty or the keypoints
+    cannot size the crop.
     """
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}")
@@ -109,7 +160,7 @@ def prepare_test_view(
         crop = training_crop(person_mask, obj_mask)  # the centre rule is the training one
         K = np.asarray(K, dtype=np.float64)
         base = camera_crop_side(K)
-        side = crop_side_at_test_time(openpose, mocap_vertices, mocap_body25, K, z0)
+        side = crop_side_at_test_time(openpose, mocap_vertices, mocap_body25, K, z0, anchor=crop_anchor)
         ratio = side / base
         if variant == DEPTH_AWARE:
             crop[2] = side
