@@ -8,7 +8,7 @@ import pytest
 from chore_eval.body import body_center, load_body_model
 from chore_eval.fitting.config import FitQuirks
 from chore_eval.geometry.camera import kinect_color_intrinsics, project
-from chore_eval.model.inputs import camera_crop_side, crop_anchor_point, crop_side_at_test_time
+from chore_eval.model.inputs import InputError, camera_crop_side, crop_anchor_point, crop_side_at_test_time
 from chore_eval.model.variants import DEFAULT_Z0, depth_aware_scale
 
 
@@ -68,3 +68,14 @@ def test_width_is_used_only_when_both_boxes_are_wide() -> None:
     openpose[:3] = np.concatenate([detected, np.ones((3, 1))], axis=1)
     side = crop_side_at_test_time(openpose, body25, body25, K)
     assert side == pytest.approx(camera_crop_side(K), rel=1e-9)  # heights agree: no zoom
+
+
+def test_degenerate_boxes_raise_input_errors() -> None:
+    K = kinect_color_intrinsics()
+    body25 = np.zeros((25, 3))
+    body25[:, 2] = 2.2  # every joint at one point: the projected box has no size
+    detected = np.array([1000.0, 700.0]) + np.arange(25)[:, None]  # a real box
+    openpose = np.concatenate([detected, np.ones((25, 1))], axis=1)
+    for anchor in ("mid-hip", "vertex-mean"):
+        with pytest.raises(InputError, match="degenerate"):
+            crop_side_at_test_time(openpose, body25, body25, K, anchor=anchor)

@@ -78,9 +78,9 @@ def crop_side_at_test_time(
     boxes are wide, by heights otherwise (the release's rule; the 1.1× ``enlarge`` of both cancels).
     ``vertex-mean`` (the release): d = z0 on the optical axis, r = the box ratio. ``mid-hip``: the
     MidHip on the detected MidHip's ray (the optical axis when that joint is not confident), d solved by
-    the fixed point d ← d / (box ratio at d) from z0 (its first step is the release's comparison), r =
-    z0 / d. The side is r times :func:`camera_crop_side` of ``K`` (1200 px of Kinect 1's view at K's
-    focal length).
+    the fixed point d ← d / (box ratio at d) from d = z0 (each step is the release's comparison at the
+    current depth), r = z0 / d. The side is r times :func:`camera_crop_side` of ``K`` (1200 px of
+    Kinect 1's view at K's focal length).
     """
     openpose = np.asarray(openpose, dtype=np.float64)
     confident = openpose[:, 2] > min_confidence
@@ -96,10 +96,10 @@ def crop_side_at_test_time(
 
     def box_ratio(depth: float) -> float:
         proj_w, proj_h = _box(project(joints + depth * ray, K), enlarge)
-        ratio = det_w / proj_w if det_w >= det_h and proj_w >= proj_h else det_h / proj_h
-        if not np.isfinite(ratio) or ratio <= 0:
+        detected, projected = (det_w, proj_w) if det_w >= det_h and proj_w >= proj_h else (det_h, proj_h)
+        if not (detected > 0 and projected > 0 and np.isfinite(detected / projected)):
             raise InputError("degenerate keypoint boxes: cannot scale the crop")
-        return ratio
+        return detected / projected
 
     if anchor == "vertex-mean":
         return camera_crop_side(K) * box_ratio(z0)
