@@ -4,8 +4,11 @@ pipeline of the kind CHORE used, and throughput with 1 and 2 workers.
 The reference stage is libigl ``signed_distance`` to the human mesh and to the object mesh plus
 trimesh's nearest-vertex query (``mesh.nearest.vertex``) for the part labels, on the same points; the
 benchmark checks both give the same values (|S| vs our UDF to 1e-5 m, identical labels) and prints the
-ratio. The reference item time is our item time with our stage swapped for the reference stage. The
-previous stage of this toolkit (Open3D's BVH for the UDFs) is timed too. Then throughput with 1 and 2
+ratio. The reference item runs ``prepare_item`` end to end with the reference stage in place of ours
+(everything else, from reading the files to writing the npz, is the same code), and its time over our
+item's is the item ratio. The previous engine of this toolkit (Open3D's BVH for the UDFs) is timed too.
+Every timing is repeated ``--repeats`` times, interleaved, and printed as median [min–max]; ratios are
+taken repeat by repeat. Then throughput with 1 and 2
 workers, the peak resident memory of the largest worker, and the peak of one process preparing N and
 4N items (bounded: no growth with the item count).
 
@@ -20,11 +23,13 @@ Needs libigl for the reference (``pip install libigl``; benchmark only, not a to
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import cv2
@@ -116,6 +121,27 @@ def reference_stage(points, human_v, human_f, part_labels, obj_v, obj_f, sign_ty
     return np.abs(s_h), np.abs(s_o), part_labels[vertex]
 
 
+def reference_point_targets(points, human_v, human_f, part_labels, obj_v, obj_f) -> dict[str, np.ndarray]:
+    """:func:`preprocessing.labels.point_targets` done the reference way (for a reference item)."""
+    udf_h, udf_o, parts = reference_stage(
+        np.asarray(points, np.float64), human_v, human_f, np.asarray(part_labels), obj_v, obj_f
+    )
+    return {"udf_human": udf_h.astype(np.float32), "udf_object": udf_o.astype(np.float32),
+            "parts": parts.astype(np.uint8)}
+
+
+@contextlib.contextmanager
+def reference_targets() -> Iterator[None]:
+    """Within: ``prepare_item`` computes its point targets with the reference stage (all else ours)."""
+    import preprocessing.targets as targets
+
+    saved, targets.point_targets = targets.point_targets, reference_point_targets
+    try:
+        yield
+    finally:
+        targets.point_targets = saved
+
+
 def brute_force_udf(point: np.ndarray, vertices: np.ndarray, faces: np.ndarray) -> float:
     """Exact distance from one point to a mesh: trimesh's closest point on every triangle."""
     from trimesh.triangles import closest_point
@@ -153,23 +179,28 @@ def memory_run(root: Path, out: Path, items: int) -> None:
     print(json.dumps({"items": items, "peak_rss_mib": peak_rss_mib()}))
 
 
-def _best(fn, repeats: int) -> tuple[float, float, object]:
-    """(best wall seconds, best CPU seconds of this process, all threads, value) over ``repeats`` runs."""
+def _timed(fn) -> tuple[float, float, object]:
+    """(wall seconds, CPU seconds of this process, all threads, value) of one call."""
+    start, start_cpu = time.perf_counter(), time.process_time()
     value = fn()
-    wall = cpu = np.inf
-    for _ in range(repeats):
-        start, start_cpu = time.perf_counter(), time.process_time()
-        fn()
-        wall, cpu = min(wall, time.perf_counter() - start), min(cpu, time.process_time() - start_cpu)
-    return wall, cpu, value
+    return time.perf_counter() - start, time.process_time() - start_cpu, value
 
 
-def _line(name: str, times: tuple[float, float], baseline: tuple[float, float] | None = None) -> str:
-    """A result line; with ``baseline`` (ours), the ratio times / baseline (how many times slower)."""
-    text = f"{name:<50} wall {times[0] * 1e3:8.1f} ms  cpu {times[1] * 1e3:8.1f} ms"
+def _spread(values) -> str:
+    """``median [min–max]`` of a sequence of numbers, as printed."""
+    v = np.asarray(values, dtype=np.float64)
+    return f"{np.median(v):.2f} [{v.min():.2f}–{v.max():.2f}]"
+
+
+def _line(name: str, times: dict, baseline: dict | None = None) -> str:
+    """A result line: median [min–max] wall and CPU ms over the repeats; with ``baseline`` (ours), the
+    per-repeat ratios times / baseline (how many times slower), median [min–max]."""
+    text = (f"{name:<48} wall {_spread(np.multiply(times['wall'], 1e3))} ms  "
+            f"cpu {_spread(np.multiply(times['cpu'], 1e3))} ms")
     if baseline is None:
         return text
-    return text + f"   ratio wall {times[0] / baseline[0]:5.2f}x  cpu {times[1] / baseline[1]:5.2f}x"
+    ratio = {k: np.divide(times[k], baseline[k]) for k in ("wall", "cpu")}
+    return text + f"\n{'':<48} ratio wall {_spread(ratio['wall'])}x  cpu {_spread(ratio['cpu'])}x"
 
 
 def main() -> None:
@@ -180,7 +211,8 @@ def main() -> None:
         "--points", default="10000,49000,50000", help="points per sigma set (default as CHORE)"
     )
     parser.add_argument("--frames", type=int, default=4, help="frames in the tree (2 views each; default 4)")
-    parser.add_argument("--repeats", type=int, default=3, help="timed repetitions, best reported (default 3)")
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="timed repetitions, median [min–max] reported (default 3)")
     parser.add_argument("--memory-run", nargs=3, metavar=("ROOT", "OUT", "ITEMS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.memory_run:
@@ -214,13 +246,32 @@ def main() -> None:
         points = points.astype(np.float32).astype(np.float64)
         stage_args = (points, human, g.human_faces, np.asarray(g.part_labels), obj, g.object_faces)
 
-        ours_w, ours_c, ours = _best(lambda: our_stage(*stage_args), args.repeats)
-        prev_w, prev_c, prev = _best(lambda: previous_stage(*stage_args), args.repeats)
+        task = ItemTask(str(root), str(out), SEQUENCE, frame, 1, config, overwrite=True)
+
+        def reference_item() -> list[dict]:
+            with reference_targets():
+                return prepare_item(task)
+
+        runs = {
+            "ours": lambda: our_stage(*stage_args),
+            "previous": lambda: previous_stage(*stage_args),
+            "libigl default": lambda: reference_stage(*stage_args),
+            "libigl unsigned": lambda: reference_stage(*stage_args, sign_type="unsigned"),
+            "item": lambda: prepare_item(task),
+            "reference item": reference_item,
+        }
+        values = {name: fn() for name, fn in runs.items()}  # warm-up (imports, caches); values compared
+        times = {name: {"wall": [], "cpu": []} for name in runs}
+        for _ in range(args.repeats):  # interleaved, so a change of load hits every variant alike
+            for name, fn in runs.items():
+                wall, cpu, _ = _timed(fn)
+                times[name]["wall"].append(wall)
+                times[name]["cpu"].append(cpu)
+        ours, prev, ref, rows = values["ours"], values["previous"], values["libigl default"], values["item"]
+        assert rows[0]["status"] == "done" and values["reference item"][0]["status"] == "done", rows
         gap = max(float(np.abs(prev[k] - ours[k]).max()) for k in (0, 1))
         if not np.array_equal(prev[2], ours[2]) or gap > 1e-6:
             raise SystemExit("the previous (Open3D) stage disagrees with ours beyond float32 rounding")
-        ref_w, ref_c, ref = _best(lambda: reference_stage(*stage_args), args.repeats)
-        fast_w, fast_c, _ = _best(lambda: reference_stage(*stage_args, sign_type="unsigned"), args.repeats)
         same_labels = float(np.mean(ours[2] == ref[2]))
         if same_labels < 1.0:
             raise SystemExit(f"part labels differ on {1 - same_labels:.4%} of the points")
@@ -243,50 +294,43 @@ def main() -> None:
             f"libigl is off by up to {udf_gap * 1e3:.2f} mm and a brute-force check agrees with ours"
         )
         print(f"{machine_line()}: wall times include waiting for the CPU; CPU times do not")
-        ours_t = (ours_w, ours_c)
-        print(_line("distance+label stage, ours (FCPW + KD-tree, Z-order)", ours_t))
-        print(_line("  previous, Open3D BVH (same points, values to 1e-6)", (prev_w, prev_c), ours_t))
-        print(_line("  reference, libigl default (winding number)", (ref_w, ref_c), ours_t))
-        print(_line("  reference, libigl unsigned (fastest libigl)", (fast_w, fast_c), ours_t))
-
-        task = ItemTask(str(root), str(out), SEQUENCE, frame, 1, config, overwrite=True)
-        item_w, item_c, rows = _best(lambda: prepare_item(task), args.repeats)
-        assert rows[0]["status"] == "done", rows
-        item_t = (item_w, item_c)
+        ours_t, item_t = times["ours"], times["item"]
+        print(f"median [min–max] over {args.repeats} interleaved repeats; ratios per repeat")
+        print(_line("distance+label stage, ours", ours_t))
+        print(_line("  previous, Open3D BVH (values to 1e-6)", times["previous"], ours_t))
+        print(_line("  reference, libigl default (winding number)", times["libigl default"], ours_t))
+        print(_line("  reference, libigl unsigned (fastest libigl)", times["libigl unsigned"], ours_t))
         print(_line("one item end to end (depth-aware), ours", item_t))
-        for name, w, c in (("libigl default", ref_w, ref_c), ("libigl unsigned", fast_w, fast_c)):
-            swapped = (item_w - ours_w + w, item_c - ours_c + c)  # the same item with the reference stage
-            print(_line(f"  same item with the {name} stage", swapped, item_t))
+        print(_line("  reference item end to end (libigl default stage)", times["reference item"], item_t))
 
         items = 2 * args.frames
-        rates = {}
+        rates: dict[str, list[float]] = {}
         # One worker runs in-process, where Open3D's queries use every core unless OMP_NUM_THREADS
         # says otherwise; the single-threaded run is the baseline that worker scaling is measured from.
-        for name, workers, threads in (
-            ("1 worker, 1 thread", 1, "1"),
-            ("1 worker", 1, None),
-            ("2 workers", 2, None),
-        ):
-            saved = os.environ.pop("OMP_NUM_THREADS", None)
-            if threads is not None:
-                os.environ["OMP_NUM_THREADS"] = threads
-            start = time.perf_counter()
-            try:
-                summary = prepare_dataset(root, out, config, execution=ExecutionOptions(workers=workers),
-                                          overwrite=True, progress=False)
-            finally:
-                os.environ.pop("OMP_NUM_THREADS", None)
-                if saved is not None:
-                    os.environ["OMP_NUM_THREADS"] = saved
-            elapsed = time.perf_counter() - start
-            assert summary.done == items, summary
-            rates[name] = items / elapsed
-            print(f"throughput, {name + ',':<20} {items} items (depth-aware)  {rates[name]:8.2f} items/s")
+        for _ in range(args.repeats):
+            for name, workers, threads in (
+                ("1 worker, 1 thread", 1, "1"),
+                ("1 worker", 1, None),
+                ("2 workers", 2, None),
+            ):
+                saved = os.environ.pop("OMP_NUM_THREADS", None)
+                if threads is not None:
+                    os.environ["OMP_NUM_THREADS"] = threads
+                start = time.perf_counter()
+                try:
+                    summary = prepare_dataset(root, out, config, execution=ExecutionOptions(workers=workers),
+                                              overwrite=True, progress=False)
+                finally:
+                    os.environ.pop("OMP_NUM_THREADS", None)
+                    if saved is not None:
+                        os.environ["OMP_NUM_THREADS"] = saved
+                assert summary.done == items, summary
+                rates.setdefault(name, []).append(items / (time.perf_counter() - start))
+        for name, values in rates.items():
+            print(f"throughput, {name + ',':<20} {items} items (depth-aware)  {_spread(values)} items/s")
         for name in ("1 worker", "2 workers"):
-            print(
-                f"throughput scaling, {name:<9} / 1 worker, 1 thread        "
-                f"{rates[name] / rates['1 worker, 1 thread']:8.2f}x"
-            )
+            scaling = np.divide(rates[name], rates["1 worker, 1 thread"])
+            print(f"throughput scaling, {name:<9} / 1 worker, 1 thread, per repeat  {_spread(scaling)}x")
         print(f"peak resident memory: this process {peak_rss_mib():.0f} MiB, largest worker "
               f"{peak_rss_mib(children=True):.0f} MiB")
         peaks = fresh_process_records(
