@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from chore_eval.geometry.distances import FASTEST_ENGINE, MeshQuery
-from chore_eval.geometry.nearest import nearest_vertex
+from chore_eval.geometry.nearest import nearest_vertex, nearest_vertex_and_distance
 from chore_eval.geometry.ordering import spatial_order
 
 
@@ -43,15 +43,22 @@ def point_targets(
 ) -> dict[str, np.ndarray]:
     """``udf_human``, ``udf_object`` (N,) float32 and ``parts`` (N,) uint8 for (N, 3) points.
 
-    The three queries run on the points in Z-order (one sort shared by all three) and the results are
-    put back in the input order: same values, about 1.5x less time than querying in random order.
+    The queries run on the points in Z-order (one sort shared by all three; about 1.5x less time than
+    random order) and the results are put back in the input order. The nearest body vertex comes
+    first: its distance bounds the human UDF (a vertex lies on the surface), which lets the exact
+    search prune (the same values).
     """
     order = spatial_order(points)
     ordered = np.ascontiguousarray(np.asarray(points)[order])
+    part_labels = np.asarray(part_labels)
+    if part_labels.shape != (len(human_vertices),):
+        raise ValueError(f"{part_labels.shape} vertex labels for {len(human_vertices)} vertices")
+    nearest, squared = nearest_vertex_and_distance(ordered, human_vertices)
+    human = MeshQuery(human_vertices, human_faces, engine=FASTEST_ENGINE)
     results = {
-        "udf_human": unsigned_distances(ordered, human_vertices, human_faces),
+        "udf_human": human.unsigned_distance(ordered, upper_bound=np.sqrt(squared)),
         "udf_object": unsigned_distances(ordered, object_vertices, object_faces),
-        "parts": nearest_vertex_labels(ordered, human_vertices, part_labels),
+        "parts": part_labels[nearest].astype(np.uint8),
     }
     for name, values in results.items():
         unordered = np.empty_like(values)

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from chore_eval.geometry.nearest import nearest_vertex
+from chore_eval.geometry.distances import HAVE_FCPW, MeshQuery
+from chore_eval.geometry.nearest import nearest_vertex, nearest_vertex_and_distance
 from chore_eval.geometry.ordering import morton_codes, spatial_order
 from preprocessing.labels import point_targets, unsigned_distances
 
@@ -63,3 +64,25 @@ def test_point_targets_match_separate_queries_in_input_order():
     np.testing.assert_array_equal(targets["udf_human"], unsigned_distances(points, human_v, human_f))
     np.testing.assert_array_equal(targets["udf_object"], unsigned_distances(points, obj_v, human_f))
     np.testing.assert_array_equal(targets["parts"], labels[_float64_nearest(points, human_v)])
+
+
+@pytest.mark.skipif(not HAVE_FCPW, reason="no fcpw wheel on this platform")
+def test_distance_bounds_change_no_value_and_wrong_bounds_are_searched_again():
+    """A per-point upper bound (the nearest-vertex distance, as chore-prep passes) gives the unbounded
+    values bit for bit; bounds that are too small (here zero on every other point) are detected and
+    those points searched again without one."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=4)
+    vertices, faces = np.asarray(sphere.vertices) * 0.4 + [0.1, 0.0, 2.5], np.asarray(sphere.faces)
+    rng = np.random.default_rng(3)
+    near = vertices[rng.integers(0, len(vertices), 2000)] + rng.normal(0, 0.01, (2000, 3))
+    points = np.concatenate([near, rng.uniform(-2, 3, (2000, 3))]).astype(np.float32)
+    query = MeshQuery(vertices, faces, engine="fcpw")
+    plain = query.unsigned_distance(points)
+    _, squared = nearest_vertex_and_distance(points, vertices)
+    np.testing.assert_array_equal(query.unsigned_distance(points, upper_bound=np.sqrt(squared)), plain)
+    wrong = np.sqrt(squared)
+    wrong[::2] = 0.0
+    np.testing.assert_array_equal(query.unsigned_distance(points, upper_bound=wrong), plain)
+    assert np.all(np.sqrt(squared) >= plain - 1e-6)  # a vertex is never nearer than the surface

@@ -29,6 +29,7 @@ HAVE_FCPW = importlib.util.find_spec("fcpw") is not None
 #: exact float32 values.
 FASTEST_ENGINE = "fcpw" if HAVE_FCPW else "open3d"
 _DISTANCE = operator.attrgetter("d")  # FCPW returns a list of hit objects; this reads them at C speed
+_NOT_FOUND = np.finfo(np.float32).max  # FCPW's distance where nothing lies within the search radius
 
 
 def _threads() -> int:
@@ -76,19 +77,41 @@ class MeshQuery:
     def _tensor(points: np.ndarray) -> o3d.core.Tensor:
         return o3d.core.Tensor(np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3))
 
-    def unsigned_distance(self, points: np.ndarray) -> np.ndarray:
-        """(N,) float32 exact distances from (N, 3) points to the surface."""
+    def unsigned_distance(self, points: np.ndarray, upper_bound: np.ndarray | None = None) -> np.ndarray:
+        """(N,) float32 exact distances from (N, 3) points to the surface.
+
+        ``upper_bound`` (N,), optional: a distance no point's answer exceeds (e.g. its distance to one
+        vertex). FCPW then prunes what lies beyond it (about 15 % cheaper on a body with nearest-vertex
+        bounds); the values are the same, and a point whose bound proves wrong is searched again
+        without one. Open3D ignores it.
+        """
         if self.engine == "open3d":
             return self.scene.compute_distance(self._tensor(points), nthreads=_threads()).numpy()
-        import fcpw
-
         query = np.asfortranarray(np.asarray(points, dtype=np.float32).reshape(-1, 3))
-        hits = fcpw.interaction_3D_list()
-        self._fcpw_scene.find_closest_points(query, np.full(len(query), np.inf, np.float32), hits)
-        distances = np.fromiter(map(_DISTANCE, hits), dtype=np.float32, count=len(query))
-        if not np.isfinite(distances).all():  # e.g. a mesh without a single triangle
+        radii = None
+        if upper_bound is not None:
+            # Slack for the float32 mesh and arithmetic (about 1e-7 of the coordinates), with room to spare.
+            slack = 1e-4 * (1.0 + float(np.abs(self.vertices).max()))
+            radii = np.square(np.asarray(upper_bound, dtype=np.float64).reshape(-1) * (1 + 1e-4) + slack)
+        distances = self._fcpw_distances(query, radii)
+        missed = ~(distances < _NOT_FOUND)
+        if radii is not None and missed.any():  # nothing within a (wrong) bound: search those again
+            distances[missed] = self._fcpw_distances(np.asfortranarray(query[missed]), None)
+            missed = ~(distances < _NOT_FOUND)
+        if missed.any():  # e.g. a mesh without a single triangle
             raise ValueError("fcpw returned non-finite distances (empty or broken mesh?)")
         return distances
+
+    def _fcpw_distances(self, query: np.ndarray, squared_radii: np.ndarray | None) -> np.ndarray:
+        """FCPW's distances for (N, 3) float32 Fortran-order points, within optional squared radii
+        (:data:`_NOT_FOUND` or inf where nothing lies within)."""
+        import fcpw
+
+        if squared_radii is None:
+            squared_radii = np.full(len(query), np.inf, np.float32)
+        hits = fcpw.interaction_3D_list()
+        self._fcpw_scene.find_closest_points(query, np.asarray(squared_radii, dtype=np.float32), hits)
+        return np.fromiter(map(_DISTANCE, hits), dtype=np.float32, count=len(query))
 
     def signed_distance(self, points: np.ndarray, nsamples: int = 1) -> np.ndarray:
         """(N,) float32 distances, negative inside (needs a closed mesh; parity of ray crossings, majority
