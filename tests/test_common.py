@@ -51,6 +51,15 @@ def test_npz_stores_floats_uncompressed_on_request(tmp_path):
     assert (tmp_path / "a.npz").read_bytes() == (tmp_path / "b.npz").read_bytes()
 
 
+def test_npz_deflate_level_changes_bytes_not_arrays(tmp_path):
+    labels = np.random.default_rng(1).integers(0, 14, 20000).astype(np.uint8)
+    for level in (None, 1, 6, 9):
+        save_npz_atomic(tmp_path / f"{level}.npz", deflate_level=level, labels=labels)
+        assert np.array_equal(np.load(tmp_path / f"{level}.npz")["labels"], labels)
+    assert (tmp_path / "None.npz").read_bytes() == (tmp_path / "6.npz").read_bytes()  # zlib's default
+    assert (tmp_path / "1.npz").read_bytes() != (tmp_path / "9.npz").read_bytes()
+
+
 def test_provenance_has_config_and_version(tmp_path):
     path = write_provenance(tmp_path, {"z0": 2.2}, {"seed": 3})
     record = json.loads(path.read_text())

@@ -59,14 +59,19 @@ def write_json_atomic(path: str | Path, obj: Any, indent: int | None = 2) -> Non
 
 
 def save_npz_atomic(
-    path: str | Path, compressed: bool = True, compress_floats: bool = True, **arrays: np.ndarray
+    path: str | Path,
+    compressed: bool = True,
+    compress_floats: bool = True,
+    deflate_level: int | None = None,
+    **arrays: np.ndarray,
 ) -> None:
     """Save ``arrays`` as an ``.npz`` at ``path`` atomically (``np.load`` reads it back).
 
     ``compressed`` deflates the entries (as ``np.savez_compressed``); ``compress_floats=False`` stores
     floating-point entries uncompressed: noisy float32 mantissas shrink by only ~7 % under deflate yet
     cost most of its time (chore-prep items: 110 ms of 125 ms per item), while images and labels
-    still shrink 5-10x. Entries carry a fixed date, so equal arrays give equal bytes. Written with
+    still shrink 5-10x. ``deflate_level`` is zlib's level, 1 (fastest) to 9 (None: zlib's default, 6,
+    as numpy's). Entries carry a fixed date, so equal arrays give equal bytes. Written with
     ``zipfile`` by hand because ``np.savez*`` has no per-entry choice.
     """
     buffer = io.BytesIO()
@@ -81,5 +86,5 @@ def save_npz_atomic(
                 store = not compress_floats and array.dtype.kind in "fc"
                 info = zipfile.ZipInfo(f"{name}.npy")  # fixed 1980 date: same arrays, same bytes
                 info.compress_type = zipfile.ZIP_STORED if store else zipfile.ZIP_DEFLATED
-                archive.writestr(info, entry.getvalue())
+                archive.writestr(info, entry.getvalue(), compresslevel=deflate_level)
     write_bytes_atomic(path, buffer.getvalue())

@@ -3,8 +3,9 @@
 Written by ``chore-prep`` (:mod:`preprocessing`), read by training and held-out evaluation; the format
 lives here, in the library, so both sides share one definition.
 
-Integer arrays (image, labels) are deflated; float arrays are stored uncompressed (noisy float32
-shrinks by only ~7 % and deflating it was most of an item's write time). ``np.load`` reads both.
+Integer arrays (image, labels) are deflated at zlib level 1 (2.5x cheaper than the default level 6, for
+files 0.5 % larger); float arrays are stored uncompressed (noisy float32 shrinks by only ~7 % and
+deflating it was most of an item's write time). ``np.load`` reads both, whatever the level.
 
 Layout: ``PREP_ROOT/<variant>/<sequence>/<frame>/k<view>.npz``; ``PREP_ROOT/split.json`` lists the
 sequences of each split. Keys (N query points, R the crop resolution; metres, the variant's frame):
@@ -49,6 +50,8 @@ from chore_eval.common.atomic import save_npz_atomic
 
 #: Version of the item content. An item without ``format_version`` is version 1.
 ITEM_FORMAT_VERSION = 2
+#: zlib level of the deflated entries (a level changes the bytes, never the arrays: no new version).
+ITEM_DEFLATE_LEVEL = 1
 #: What changed at each version (why an older item cannot be used).
 FORMAT_CHANGES: dict[int, str] = {
     2: "pca_axes now use the data-based PCA sign rule of scikit-learn <= 1.4 (CHORE's), which turns "
@@ -168,7 +171,8 @@ def write_item(path: str | Path, item: dict[str, np.ndarray]) -> Path:
     path = Path(path)
     arrays = validate_item(item, source=str(path))
     version = np.int64(ITEM_FORMAT_VERSION)
-    save_npz_atomic(path, compressed=True, compress_floats=False, format_version=version, **arrays)
+    save_npz_atomic(path, compressed=True, compress_floats=False, deflate_level=ITEM_DEFLATE_LEVEL,
+                    format_version=version, **arrays)
     return path
 
 
