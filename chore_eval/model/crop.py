@@ -135,8 +135,12 @@ def network_input(
     masked = cv2.bitwise_and(rgb, rgb, mask=union)  # background zeroed (cv2: ~10x np.where here)
     masks = cv2.merge([person.view(np.uint8), obj.view(np.uint8)]) * np.uint8(255)
     rgb_crop = _crop_channel(masked, crop, resolution, cv2.INTER_LINEAR)
-    mask_crop = np.where(_crop_channel(masks, crop, resolution, cv2.INTER_LINEAR) >= 128, 255, 0).astype(
-        np.uint8
-    )
-    rgb_crop[(mask_crop == 0).all(axis=-1)] = 0
-    return np.concatenate([rgb_crop, mask_crop], axis=-1).transpose(2, 0, 1).copy()
+    _, mask_crop = cv2.threshold(_crop_channel(masks, crop, resolution, cv2.INTER_LINEAR), 127, 255,
+                                 cv2.THRESH_BINARY)  # >= 128 → 255, else 0
+    person_crop, object_crop = cv2.split(mask_crop)
+    # RGB zeroed where neither mask is set, then the five planes (cv2: ~10x numpy's .all(axis=-1) here).
+    rgb_crop = cv2.bitwise_and(rgb_crop, rgb_crop, mask=cv2.bitwise_or(person_crop, object_crop))
+    out = np.empty((5, resolution, resolution), dtype=np.uint8)
+    for index, plane in enumerate((*cv2.split(rgb_crop), person_crop, object_crop)):
+        out[index] = plane
+    return out
