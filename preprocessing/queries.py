@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from chore_eval.geometry.sampling import face_areas, sample_surface
+from chore_eval.geometry.sampling import MeshSampler
 
 DEFAULT_SIGMAS: tuple[float, float, float] = (0.08, 0.02, 0.003)
 DEFAULT_COUNTS: tuple[int, int, int] = (10_000, 49_000, 50_000)
@@ -64,12 +64,10 @@ def sample_query_points(
     box_array = np.asarray(box, dtype=np.float64).reshape(3, 2)
     low, high = box_array[:, 0], box_array[:, 1]
     chunks, labels = [], []
-    vertices = np.asarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64)
-    areas = face_areas(vertices, faces)  # once for the three sets
+    sampler = MeshSampler(vertices, faces)  # face areas and their CDF once for the three sets
     for index, (count, sigma) in enumerate(zip(counts, sigmas, strict=True)):
         count = int(count)
-        surface, _ = sample_surface(vertices, faces, count, rng, areas=areas)
+        surface = sampler.sample(count, rng).points
         surface = scale * surface + (0.0 if shift is None else np.asarray(shift, dtype=np.float64))
         noisy = surface + rng.normal(scale=float(sigma), size=(count, 3))
         uniform = low + (high - low) * rng.random((uniform_count(count, uniform_fraction), 3))
