@@ -16,6 +16,7 @@ from chore_eval.metrics import (
     similarity_transform,
     v2v_error,
 )
+from chore_eval.metrics.surfaces import principal_frame
 
 
 def _grid(n: int = 6) -> np.ndarray:
@@ -115,14 +116,21 @@ def _clouds(kind: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray
     if kind == "duplicates":  # ties and zero distances
         x = np.round(rng.normal(size=(2_000, 3)), 1)
         return x, np.concatenate([x[:500], np.round(rng.normal(size=(1_000, 3)), 1)])
+    if kind == "tilted plates":  # flat sets off the axes, 0.5 m apart: trees in the principal frames
+        plate = np.c_[rng.random((6_000, 2)) * [1.8, 0.6], 0.003 * rng.random(6_000)]
+        tilt = random_rotations(2, rng)
+        return plate @ tilt[0].T, (plate[::-1] + [0.1, 0.0, 0.0]) @ tilt[1].T + [0.3, 0.4, 0.2]
     return rng.normal(size=(1, 3)), rng.normal(size=(5, 3))  # "tiny"
 
 
-@pytest.mark.parametrize("kind", ["surfaces", "outliers", "duplicates", "tiny"])
+@pytest.mark.parametrize("kind", ["surfaces", "outliers", "duplicates", "tiny", "tilted plates"])
 def test_nearest_distances_equal_a_plain_kdtree_query(kind):
-    """The Z-ordered, bounded queries return exactly what the previous plain ``cKDTree`` query did, in
-    the input order, so Chamfer values are bit-identical to before whatever the thread count."""
+    """The ordered queries, in principal frames for tilted plates, return exactly what the previous plain
+    ``cKDTree`` query did, in the input order, so Chamfer values are bit-identical to before whatever
+    the thread count."""
     x, y = _clouds(kind, np.random.default_rng(3))
+    rotated = principal_frame(x) is not None and principal_frame(y) is not None
+    assert rotated == (kind == "tilted plates")
     plain_xy = cKDTree(y).query(x, k=1)[0]
     plain_yx = cKDTree(x).query(y, k=1)[0]
     assert np.array_equal(nearest_distances(x, y), plain_xy)

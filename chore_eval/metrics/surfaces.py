@@ -1,8 +1,10 @@
 """Point-set and surface metrics: Chamfer distance, F-score, per-vertex error (metres in, metres out).
 
 Nearest neighbours come from scipy's ``cKDTree``; distances are Euclidean, never squared (pytorch3d's
-chamfer returns squared distances: not comparable). Queries run in Z-order (see
-:func:`_nearest_ordered`), and :func:`chamfer_distance` runs its two directions on two threads.
+chamfer returns squared distances: not comparable). Each point set gets one tree (:class:`PointIndex`),
+built in the set's principal frame when the set is flat and tilted, and queries run in a spatially
+coherent order (see :meth:`PointIndex.distances`); :func:`chamfer_distance` runs its two directions on
+two threads.
 """
 
 from __future__ import annotations
@@ -13,9 +15,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from chore_eval.common.parallel import thread_budget
-from chore_eval.geometry.ordering import z_ordered
+from chore_eval.geometry.ordering import spatial_order
 
 _SECOND_THREAD: ThreadPoolExecutor | None = None
+#: A set whose covariance determinant is below this fraction of the product of its per-axis variances
+#: (1 for a set whose principal axes are the coordinate axes, 0 for a flat one tilted off them) gets
+#: its tree in its principal frame. Measured on scoring's sets: bodies 0.27-0.66 (no gain from
+#: rotating), objects (a yogamat 0.5 m off its GT) 0.001-0.1, where the rotated tree queries 3x cheaper.
+TILTED = 0.2
 
 
 def _points(x: np.ndarray, name: str) -> np.ndarray:
@@ -30,28 +37,57 @@ def _points(x: np.ndarray, name: str) -> np.ndarray:
 def point_tree(points: np.ndarray) -> cKDTree:
     """The KD-tree of this module's nearest-neighbour queries over (N, 3) ``points`` (best in Z-order)."""
     # Unbalanced trees build about twice as fast and query as fast on surface samples; leaves of 32
-    # Z-ordered points were the fastest of 4-32 on 10 000 surface samples near (body to body) and far
-    # (an object 0.5 m off its GT) from each other. Compact nodes cost up to 3x on the far sets.
+    # points were the fastest of 4-64 on 10 000 surface samples near (body to body) and far (an object
+    # 0.5 m off its GT) from each other. Compact nodes cost up to 3.5x on the far sets (measured).
     return cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
 
 
-def _nearest_ordered(x_sorted: np.ndarray, x_order: np.ndarray, y_sorted: np.ndarray,
-                     workers: int) -> np.ndarray:
-    """(N,) exact nearest distances from Z-ordered ``x_sorted`` to Z-ordered ``y_sorted``, given back in
-    x's original order (``x_order``: the permutation of :func:`z_ordered`).
+def principal_frame(points: np.ndarray) -> np.ndarray | None:
+    """(3, 3) rotation whose columns are the principal axes of the checked (N, 3) ``points`` when the set
+    is flat and tilted off the coordinate axes (see :data:`TILTED`), else None.
 
-    The tree is built on y in Z-order and queried with x in Z-order (consecutive queries visit the same
-    nodes, which stay in cache): the distances a plain query returns, 1.2-1.6x cheaper.
-    """
-    distances = point_tree(y_sorted).query(x_sorted, k=1, workers=workers)[0]
-    out = np.empty_like(distances)
-    out[x_order] = distances
-    return out
+    A KD-tree's cells are boxes along the coordinate axes: on a tilted plate every leaf's box is thick
+    across the plate, and a query far from the plate must visit every leaf whose box reaches into its
+    nearest-neighbour ball. In the principal frame the boxes are thin."""
+    if len(points) < 64:
+        return None
+    centred = points - points.mean(axis=0)
+    cov = centred.T @ centred
+    axes = np.prod(np.diag(cov))
+    if not axes > 0 or np.linalg.det(cov) >= TILTED * axes:
+        return None
+    return np.linalg.eigh(cov)[1]
 
 
-def _nearest(x: np.ndarray, y: np.ndarray, workers: int) -> np.ndarray:
-    """(N,) exact nearest distances from checked (N, 3) ``x`` to checked (M, 3) ``y``, in x's order."""
-    return _nearest_ordered(*z_ordered(x), z_ordered(y)[0], workers)
+class PointIndex:
+    """The KD-tree of one checked (N, 3) point set, for exact nearest-neighbour distances to it.
+
+    ``order``: the tree's leaf order of the set's own points, a spatially coherent order in which to
+    query this set against another set's index (free: no Z-order codes to compute)."""
+
+    def __init__(self, points: np.ndarray) -> None:
+        self.points = points
+        self.rotation = principal_frame(points)
+        self.tree = point_tree(points if self.rotation is None else points @ self.rotation)
+        self.order = self.tree.indices
+
+    def distances(self, queries: np.ndarray, order: np.ndarray, workers: int = 1) -> np.ndarray:
+        """(N,) exact distances from the checked (N, 3) ``queries`` to their nearest point of this set, in
+        the queries' order; queried in ``order`` (a permutation of the queries: consecutive queries that
+        are near each other visit the same nodes, which stay in cache, 1.2-1.6x cheaper than random
+        order). The values are a plain ``cKDTree(points).query(queries)``'s, bit for bit: in a principal
+        frame the tree finds the nearest point and its distance is computed from the original
+        coordinates with the tree's arithmetic (the nearest point of a near tie within rounding, 1e-16
+        relative, may be the other one)."""
+        ordered = queries[order]
+        if self.rotation is None:
+            found = self.tree.query(ordered, k=1, workers=workers)[0]
+        else:
+            nearest = self.tree.query(ordered @ self.rotation, k=1, workers=workers)[1]
+            found = np.sqrt(np.square(ordered - self.points[nearest]).sum(axis=1))
+        out = np.empty_like(found)
+        out[order] = found
+        return out
 
 
 def nearest_distances(x: np.ndarray, y: np.ndarray, workers: int = -1) -> np.ndarray:
@@ -59,29 +95,32 @@ def nearest_distances(x: np.ndarray, y: np.ndarray, workers: int = -1) -> np.nda
 
     ``workers``: query threads (-1: :func:`chore_eval.common.parallel.thread_budget`)."""
     x, y = _points(x, "x"), _points(y, "y")
-    return _nearest(x, y, thread_budget() if workers == -1 else workers)
+    return PointIndex(y).distances(x, spatial_order(x), thread_budget() if workers == -1 else workers)
 
 
 def chamfer_distance(x: np.ndarray, y: np.ndarray, workers: int = -1) -> float:
     """Symmetric Chamfer distance between (N, 3) ``x`` and (M, 3) ``y``, in the units of the points.
 
     mean over x of the distance to the nearest y **plus** mean over y of the distance to the nearest x
-    (a sum of the two means, not their average; distances not squared). With two threads or more
-    (``workers``, -1: the thread budget) the two directions run at once, trees built in parallel too
-    (cKDTree releases the GIL); the value does not depend on the thread count.
+    (a sum of the two means, not their average; distances not squared). One tree per set, each set
+    queried in its own tree's leaf order. With two threads or more (``workers``, -1: the thread budget)
+    the two trees are built and the two directions run at once (cKDTree releases the GIL); the value
+    does not depend on the thread count.
     """
     global _SECOND_THREAD
     x, y = _points(x, "x"), _points(y, "y")
     threads = thread_budget() if workers == -1 else max(1, workers)
-    (x_sorted, x_order), (y_sorted, y_order) = z_ordered(x), z_ordered(y)  # each set ordered once
     if threads < 2:
-        return float(_nearest_ordered(x_sorted, x_order, y_sorted, 1).mean()
-                     + _nearest_ordered(y_sorted, y_order, x_sorted, 1).mean())
+        x_index, y_index = PointIndex(x), PointIndex(y)
+        return float(y_index.distances(x, x_index.order).mean() + x_index.distances(y, y_index.order).mean())
     if _SECOND_THREAD is None:
         _SECOND_THREAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="chamfer")
-    other = _SECOND_THREAD.submit(_nearest_ordered, y_sorted, y_order, x_sorted, threads // 2)
-    forward = _nearest_ordered(x_sorted, x_order, y_sorted, threads - threads // 2)
-    return float(forward.mean() + other.result().mean())
+    pending = _SECOND_THREAD.submit(PointIndex, y)
+    x_index = PointIndex(x)
+    y_index = pending.result()
+    backward = _SECOND_THREAD.submit(x_index.distances, y, y_index.order, threads // 2)
+    forward = y_index.distances(x, x_index.order, threads - threads // 2)
+    return float(forward.mean() + backward.result().mean())
 
 
 def fscore(pred: np.ndarray, gt: np.ndarray, threshold: float, workers: int = -1) -> float:
