@@ -127,3 +127,23 @@ def test_score_reconstruction_equals_the_previous_draws_on_posed_bodies():
     assert ours["contact_recall"] > 0 and ours["contact_precision"] > 0
     for key, value in previous.items():
         assert abs(ours[key] - value) <= 1e-12, key
+
+
+def test_guide_table_search_equals_searchsorted_on_runs_of_empty_faces_and_exact_boundaries():
+    """The sampler's face lookup (guide table, then a short walk, then binary search for stragglers) gives
+    ``searchsorted(side="right")``'s indices: long runs of equal CDF entries (zero-area faces), values
+    equal to CDF entries and to the table's bucket edges."""
+    from chore_eval.geometry.sampling import _guide_table, _search_right
+
+    rng = np.random.default_rng(4)
+    areas = rng.random(3000) ** 4
+    areas[100:160] = 0.0  # 60 zero-area faces in a row: a run longer than the walk
+    areas[-5:] = 0.0  # and at the end
+    cdf = (areas / areas.sum()).cumsum()
+    cdf /= cdf[-1]
+    guide = _guide_table(cdf)
+    edges = np.arange(len(guide)) / len(guide)
+    values = np.concatenate([rng.random(20_000), cdf, edges, np.nextafter(edges[1:], 0), [0.0]])
+    values = values[values < 1.0]  # rng.random's range
+    assert np.array_equal(_search_right(cdf, guide, values), cdf.searchsorted(values, side="right"))
+    assert np.array_equal(guide, cdf.searchsorted(edges, side="right"))

@@ -9,14 +9,49 @@ import numpy as np
 
 def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     """(F,) areas of the triangles of a (V, 3) / (F, 3) mesh, in squared units of the vertices."""
-    tri = vertices[faces]
-    e1, e2 = tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]
-    # The cross product and its norm written out: np.cross's arithmetic in the same order (same bits),
-    # without its generic axis handling (1.4x cheaper on a 27 000-face body).
-    cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
-    cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
-    cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    # The cross product and its norm written out on contiguous coordinate columns: np.cross's arithmetic
+    # in the same order (same bits), without its generic axis handling or strided (F, 3, 3) corners
+    # (about 2x cheaper on a 27 000-face body than on the gathered corners).
+    x, y, z = np.asarray(vertices, dtype=np.float64).T.copy()
+    i, j, k = np.asarray(faces).T.copy()
+    e1x, e1y, e1z = x[j] - x[i], y[j] - y[i], z[j] - z[i]
+    e2x, e2y, e2z = x[k] - x[i], y[k] - y[i], z[k] - z[i]
+    cx = e1y * e2z - e1z * e2y
+    cy = e1z * e2x - e1x * e2z
+    cz = e1x * e2y - e1y * e2x
     return 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
+
+
+#: Entries of :func:`_guide_table` per CDF entry, at least (a power of two in all).
+GUIDE_PER_ENTRY = 2
+#: Steps of :func:`_search_right`'s linear walk before the stragglers are binary-searched.
+GUIDE_STEPS = 8
+
+
+def _guide_table(cdf: np.ndarray) -> np.ndarray:
+    """(M,) ``guide[b] = cdf.searchsorted(b / M, side="right")`` for the non-decreasing (F,) ``cdf``, M a
+    power of two ≥ ``GUIDE_PER_ENTRY``·F: ``cdf[i] <= b / M`` ⇔ ``ceil(cdf[i]·M) <= b``, exact because
+    scaling by a power of two is, so a count of those ceilings gives the table in one pass."""
+    size = 1 << max(10, int(np.ceil(np.log2(GUIDE_PER_ENTRY * len(cdf)))))
+    counts = np.bincount(np.ceil(cdf * size).astype(np.int64), minlength=size + 1)
+    return np.cumsum(counts[:size])
+
+
+def _search_right(cdf: np.ndarray, guide: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """``cdf.searchsorted(values, side="right")`` for (N,) ``values`` in [0, 1) and ``cdf[-1] == 1``, the
+    same indices: start at the guide table's entry for each value's bucket (a lower bound, since the
+    bucket starts at or below the value) and step past the CDF entries ≤ the value, rarely more than one
+    or two; the few values still walking after ``GUIDE_STEPS`` steps (runs of zero-area faces) are
+    binary-searched. About 5x cheaper than ``searchsorted`` over a 27 000-face body's CDF."""
+    index = guide[(values * len(guide)).astype(np.int64)]
+    walking = np.flatnonzero(cdf[index] <= values)
+    for _ in range(GUIDE_STEPS):
+        if not walking.size:
+            return index
+        index[walking] += 1
+        walking = walking[cdf[index[walking]] <= values[walking]]
+    index[walking] = cdf.searchsorted(values[walking], side="right")
+    return index
 
 
 @dataclass(frozen=True)
@@ -54,10 +89,11 @@ class MeshSampler:
         # numpy's Generator.choice with p, step by step (its checks done once, not per draw)
         self._cdf = (areas / total).cumsum()
         self._cdf /= self._cdf[-1]
+        self._guide = _guide_table(self._cdf)
 
     def sample(self, count: int, rng: np.random.Generator) -> SurfaceSamples:
         """``count`` points uniform by area (see the class docstring for the random draws)."""
-        face_ids = self._cdf.searchsorted(rng.random(count), side="right")
+        face_ids = _search_right(self._cdf, self._guide, rng.random(count))
         r1 = np.sqrt(rng.random(count))
         r2 = rng.random(count)
         tri = self.vertices[self.faces[face_ids]]
