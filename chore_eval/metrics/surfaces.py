@@ -35,7 +35,7 @@ def _points(x: np.ndarray, name: str) -> np.ndarray:
 
 
 def point_tree(points: np.ndarray) -> cKDTree:
-    """The KD-tree of this module's nearest-neighbour queries over (N, 3) ``points`` (best in Z-order)."""
+    """The KD-tree of this module's nearest-neighbour queries over (N, 3) ``points``."""
     # Unbalanced trees build about twice as fast and query as fast on surface samples; leaves of 32
     # points were the fastest of 4-64 on 10 000 surface samples near (body to body) and far (an object
     # 0.5 m off its GT) from each other. Compact nodes cost up to 3.5x on the far sets (measured).
