@@ -1,7 +1,8 @@
-"""Chamfer distance on two 10 000-point sets: ours (scipy cKDTree, Z-ordered bounded queries, the two
-directions on two threads) against the RHOBIN challenge scripts' scikit-learn ``NearestNeighbors`` KD-tree
-(leaf_size=1, as they call it), against the same scikit-learn call with its default leaf size, and against
-our previous implementation (plain cKDTree queries, all cores). Checks the values agree to 1e-9 and prints
+"""Chamfer distance on two 10 000-point sets: ours (scipy cKDTree, one tree per set, each set queried in
+its own tree's leaf order, flat tilted sets in their principal frame; the two directions on two threads)
+against the RHOBIN challenge scripts' scikit-learn ``NearestNeighbors`` KD-tree (leaf_size=1, as they
+call it), against the same scikit-learn call with its default leaf size, and against our previous
+implementation (plain cKDTree queries, all cores). Checks the values agree to 1e-9 and prints
 the wall-time ratios, and the CPU-time ratios (this process, all threads), which a busy machine disturbs
 less. Each repeat runs every variant in turn, so a change of load hits them all alike.
 
