@@ -55,8 +55,9 @@ def test_anchor_points_and_the_quirk_switch() -> None:
         FitQuirks(crop_anchor="pelvis")
 
 
-def test_width_is_used_only_when_both_boxes_are_wide() -> None:
-    """The release's rule: a wide detected box against a tall projected one scales by the heights."""
+def test_width_or_height() -> None:
+    """A wide detected box against a tall projected one: the release's rule scales by the heights, the
+    mid-hip rule by the detected box's longer side (the widths)."""
     K = kinect_color_intrinsics()
     body = np.array([[-0.1, -0.8, 2.2], [0.1, 0.8, 2.2], [0.0, 0.0, 2.2]])  # tall, 1.6 × 0.2 m
     uv = project(body, K)
@@ -66,8 +67,10 @@ def test_width_is_used_only_when_both_boxes_are_wide() -> None:
     body25[:3], body25[8] = body, body[2]
     openpose = np.zeros((25, 3))  # joints 3..24 undetected
     openpose[:3] = np.concatenate([detected, np.ones((3, 1))], axis=1)
-    side = crop_side_at_test_time(openpose, body25, body25, K)
-    assert side == pytest.approx(camera_crop_side(K), rel=1e-9)  # heights agree: no zoom
+    release = crop_side_at_test_time(openpose, body, body25, K, anchor="vertex-mean")  # mean at z0
+    assert release == pytest.approx(camera_crop_side(K), rel=1e-9)  # heights agree: no zoom
+    midhip = crop_side_at_test_time(openpose, body25, body25, K)
+    assert midhip > 15 * camera_crop_side(K)  # 20× wider: the body is taken as 20× nearer
 
 
 def test_degenerate_boxes_raise_input_errors() -> None:

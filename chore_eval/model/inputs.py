@@ -28,10 +28,11 @@ __all__ = ["CROP_ANCHORS", "InputError", "PreparedView", "base_crop_side", "came
 #: at z0 (``model.variants.depth_aware_scale``; the release's ``preprocess_scale.py`` too: its
 #: ``get_smpl_center`` is BODY_25 joint 8), so r is the training scale z0 / z_midhip, exactly for exact
 #: inputs. ``vertex-mean``: the release's test crop (``data/test_data.py: fullbody_crop``), the mesh's
-#: vertex mean at (0, 0, z0) and one box comparison; the vertex mean lies nearer the camera than the
-#: mid-hip (a median 17.5 cm in the synthetic Kinect views, which look down on the person), so its r is
-#: a median 1.074× the training scale (40 train views, ``reports/chore_fitter/comparison/crop_ratio.py``)
-#: and the network sees persons smaller than it was trained on.
+#: vertex mean at (0, 0, z0) and one box comparison (its width-or-height rule); the vertex mean lies
+#: nearer the camera than the mid-hip (a median 17.5 cm in the synthetic Kinect views, which look down
+#: on the person), so its r is a median 1.074× the training scale (40 train views,
+#: ``reports/chore_fitter/comparison/crop_ratio.py``) and the network sees persons smaller than it was
+#: trained on.
 CROP_ANCHORS: tuple[str, ...] = ("mid-hip", "vertex-mean")
 _MID_HIP = BODY25_NAMES.index("mid_hip")
 #: Fixed-point steps of the ``mid-hip`` depth solve, and its relative tolerance on r.
@@ -74,13 +75,14 @@ def crop_side_at_test_time(
     ``openpose`` (25, 3) detected [u, v, confidence]; ``mocap_vertices`` (V, 3) and ``mocap_body25``
     (25, 3) the initial body mesh and its BODY_25 joints in the camera frame (metres). The body is
     translated so its ``anchor`` point (:data:`CROP_ANCHORS`) sits at depth d, its confident joints
-    projected with ``K``, and the box of the detected joints compared with theirs: by widths when both
-    boxes are wide, by heights otherwise (the release's rule; the 1.1× ``enlarge`` of both cancels).
-    ``vertex-mean`` (the release): d = z0 on the optical axis, r = the box ratio. ``mid-hip``: the
-    MidHip on the detected MidHip's ray (the optical axis when that joint is not confident), d solved by
-    the fixed point d ← d / (box ratio at d) from d = z0 (each step is the release's comparison at the
-    current depth), r = z0 / d. The side is r times :func:`camera_crop_side` of ``K`` (1200 px of
-    Kinect 1's view at K's focal length).
+    projected with ``K``, and the box of the detected joints compared with theirs (the 1.1× ``enlarge``
+    of both cancels). ``vertex-mean`` (the release): d = z0 on the optical axis, r = the ratio of the
+    widths when both boxes are wide, of the heights otherwise. ``mid-hip``: the MidHip on the detected
+    MidHip's ray (the optical axis when that joint is not confident), the longer side of the detected box
+    compared (a measurement: the release's rule also asks the FrankMocap body's box, whose shape its pose
+    error can flip, e.g. a person lying along the line of sight), d solved by the fixed point
+    d ← d / (box ratio at d) from d = z0, r = z0 / d. The side is r times :func:`camera_crop_side` of
+    ``K`` (1200 px of Kinect 1's view at K's focal length).
     """
     openpose = np.asarray(openpose, dtype=np.float64)
     confident = openpose[:, 2] > min_confidence
@@ -96,7 +98,8 @@ def crop_side_at_test_time(
 
     def box_ratio(depth: float) -> float:
         proj_w, proj_h = _box(project(joints + depth * ray, K), enlarge)
-        detected, projected = (det_w, proj_w) if det_w >= det_h and proj_w >= proj_h else (det_h, proj_h)
+        wide = det_w >= det_h and (anchor == "mid-hip" or proj_w >= proj_h)
+        detected, projected = (det_w, proj_w) if wide else (det_h, proj_h)
         if not (detected > 0 and projected > 0 and np.isfinite(detected / projected)):
             raise InputError("degenerate keypoint boxes: cannot scale the crop")
         return detected / projected
