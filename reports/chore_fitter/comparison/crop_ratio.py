@@ -7,16 +7,17 @@ mid-hip (what ``chore-prep``'s depth-aware items scale by,
 A median above 1 means the network sees test persons smaller than it was trained on. Rows:
 
 - ``release`` / ``mid-hip``: the crop rule as a run uses it (simulated OpenPose, simulated FrankMocap
-  mesh) with the release's anchor (the mesh's vertex mean at z0) and with the mid-hip at z0;
+  mesh), the release's (the mesh's vertex mean at z0) and the ``mid-hip`` rule (the MidHip at the depth
+  where the body's joints fit the detected box);
 - ``… GT body``: the GT mesh in place of FrankMocap's (removes the simulated pose and shape error);
 - ``… GT body, exact keypoints``: also the GT BODY_25 joints projected exactly in place of OpenPose's
   (the same confident joints; removes the pixel noise), so what is left is the anchor and perspective
   (the person off the optical axis, depth spread over the body);
 - ``release vs GT vertex mean``: the release's rule against z0 / z of the GT vertex mean.
 
-Also: how far the GT vertex mean lies in front of the GT mid-hip, and on how many views the
-width-versus-height choice of the release (widths only when both boxes are wide) differs from using the
-detected box alone.
+Also: how far the GT vertex mean lies in front of the GT mid-hip, and on which views the
+width-versus-height choice of the release (widths only when both boxes are wide) differs from the
+``mid-hip`` rule's (the detected box's longer side).
 
   python reports/chore_fitter/comparison/crop_ratio.py BEHAVE_ROOT [--views 40] [--split train]
 """
@@ -37,7 +38,7 @@ from chore_eval.geometry.camera import project
 from chore_eval.model.inputs import camera_crop_side, crop_anchor_point, crop_side_at_test_time
 from chore_eval.model.variants import DEFAULT_Z0
 
-ROWS = ("release (vertex mean at z0)", "mid-hip at z0", "release, GT body", "mid-hip, GT body",
+ROWS = ("release (vertex mean at z0)", "mid-hip (solved depth)", "release, GT body", "mid-hip, GT body",
         "release, GT body, exact keypoints", "mid-hip, GT body, exact keypoints", "release vs GT vertex mean")
 
 
@@ -100,8 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     q1, med, q3 = np.quantile(offsets * 100, [0.25, 0.5, 0.75])
     print(f"GT vertex mean in front of the mid-hip: median {med:.1f} cm, quartiles {q1:.1f}-{q3:.1f}")
     differ = [name for name, res in zip(train, results, strict=True) if res[2]]
-    print(f"width/height choice differs from the detected-box-only rule on {len(differ)} views: "
-          f"{', '.join(differ) or '-'}")
+    print(f"the release's width/height choice differs from the detected box's longer side on "
+          f"{len(differ)} views: {', '.join(differ) or '-'}")
     return 0
 
 
