@@ -27,6 +27,10 @@ def test_profiles_keep_the_release_weights_and_cut_steps() -> None:
     assert fast.obj.silhouette_resolution(5000, closed=False) == 96
     assert fast.obj.silhouette_resolution(5000, closed=True) == 128
     assert paper.human.kpt_steps == 180 and paper.obj.contact_steps == 100
+    # Early stops: the release's rule in `release`; the scale-free plateau in the fast profiles' H3 and O3.
+    assert (release.human.early_stop, release.obj.early_stop) == ("release", "release")
+    for cfg in (fast, paper):
+        assert (cfg.human.early_stop, cfg.obj.early_stop) == ("plateau", "plateau")
     assert FitWeights().mask_at(128) == pytest.approx(4 * 9e-6)
     json.dumps(fast.to_dict())  # chore.json records the whole configuration
     changed = fast.replace(ablation={"contact": False}, init="neural")
@@ -94,6 +98,27 @@ def test_early_stops() -> None:
     none = run_phase("H3", opt, 40, flat)
     assert not none.early_stop and none.steps == 40 and none.losses == {"c": 1.0}
     assert run_phase("O3", opt, 10, lambda k: {}).steps == 0
+
+
+def _geometric_phase(scale: float, rate: float, until: int, rule: EarlyStop, steps: int = 200) -> int:
+    """Steps an O3 phase runs on the loss scale·(1 − rate)^min(k, until) (slowly decreasing, flat from
+    step ``until``) under ``rule``."""
+    x = torch.zeros(1, requires_grad=True)
+    terms = lambda k: {"c": (x * 0 + scale * (1 - rate) ** min(k, until)).sum()}  # noqa: E731
+    return run_phase("O3", torch.optim.Adam([x], lr=0.1), steps, terms, early_stop=rule).steps
+
+
+def test_plateau_rule_is_scale_free_and_waits_for_the_plateau() -> None:
+    plateau = EarlyStop("plateau", tol=1e-3, patience=2, min_steps=50)
+    release = EarlyStop("release", tol=1e-4)  # O3's
+    for scale in (1.0, 10.0):
+        # 0.05 % per step is 0.5 % per block of 10: not a plateau, whatever the loss's size.
+        assert _geometric_phase(scale, 5e-4, 10**6, plateau) == 200
+        # Flat from step 100: block 10 (steps 100-109) still fell against block 9; blocks 11 and 12 are flat.
+        assert _geometric_phase(scale, 5e-4, 100, plateau) == 130
+    # The release rule (|ΔL|/L < tol·L) depends on the loss's size: ten times the loss stops at once.
+    assert _geometric_phase(10.0, 5e-4, 100, release) == 2
+    assert _geometric_phase(1.0, 5e-4, 100, release) == 102
 
 
 def test_each_stage_reads_its_own_early_stop_settings() -> None:

@@ -136,8 +136,9 @@ class ObjectSchedule:
     exact start is half of 1.0's, the fit is better (``fast``, 128², exact fields and masks of
     ``tests/test_fit_object.make_scene``, 6 categories: rotation error 0.4–2.8° against 1.8–5.7°, mean
     vertex error 0.2–2.8 against 0.6–3.1 cm) and a render costs about half (fewer pixel–triangle
-    pairs). O3's ``release`` early stop is |ΔL|/L < ``release_tol``·L on the decayed total,
-    every step (the release's ``it > 25`` always holds there).
+    pairs). ``early_stop`` applies to O3 only (the release never stops O1 or O2 early): ``release``
+    is |ΔL|/L < ``release_tol``·L on the decayed total, every step (the release's ``it > 25`` always
+    holds there); ``plateau`` and ``none`` as :class:`HumanSchedule`'s, over O3's steps (``fast``).
     """
 
     udf_steps: int = 200
@@ -319,7 +320,7 @@ def fit_profile(name: str = "fast") -> FitConfig:
                          quirks=FitQuirks.release(), init="neural")
     human = HumanSchedule(kpt_steps=230, body_points=1500, early_stop="plateau")
     obj = ObjectSchedule(udf_steps=100, sil_steps=150, contact_steps=150, object_points=1000,
-                         sil_resolution=128, sil_resolution_large=96)
+                         sil_resolution=128, sil_resolution_large=96, early_stop="plateau")
     if name == "fast-paper":
         human = dataclasses.replace(human, kpt_steps=180, body_points=1000)
         obj = dataclasses.replace(obj, contact_steps=100, sil_resolution_large=None)
