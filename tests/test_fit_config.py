@@ -27,10 +27,11 @@ def test_profiles_keep_the_release_weights_and_cut_steps() -> None:
     assert fast.obj.silhouette_resolution(5000, closed=False) == 96
     assert fast.obj.silhouette_resolution(5000, closed=True) == 128
     assert paper.human.kpt_steps == 180 and paper.obj.contact_steps == 100
-    # Early stops: the release's rule in `release`; the scale-free plateau in the fast profiles' H3 and O3.
+    # Early stops: the release's rule in `release`; the fast profiles' H3 stops on a plateau, their O3
+    # runs all its steps.
     assert (release.human.early_stop, release.obj.early_stop) == ("release", "release")
     for cfg in (fast, paper):
-        assert (cfg.human.early_stop, cfg.obj.early_stop) == ("plateau", "plateau")
+        assert (cfg.human.early_stop, cfg.obj.early_stop) == ("plateau", "none")
     assert FitWeights().mask_at(128) == pytest.approx(4 * 9e-6)
     json.dumps(fast.to_dict())  # chore.json records the whole configuration
     changed = fast.replace(ablation={"contact": False}, init="neural")

@@ -136,22 +136,22 @@ def test_oracle_object_fit_recovers_a_perturbed_pose(scene: Scene) -> None:
     assert rot < 1.5 and centre < 0.01 and v2v < 0.01
 
 
-def test_fast_o3_stop_is_scale_free_where_the_release_rule_is_not(scene: Scene) -> None:
+def test_fast_o3_runs_past_where_the_release_rule_stops(scene: Scene) -> None:
     # O3 alone from a start 6 cm off; the same problem with every O3 weight ×30 (the size of the trained
-    # network's O3 totals, 10-450) is the same problem to Adam, so a scale-free rule stops at the same step.
+    # network's O3 totals, 5-450) is the same problem to Adam, and a scale-free rule stops at the same step.
     init = _init(scene, scene.R, scene.center + [0.03, 0.0, 0.05], 1.0)
     fast = _config(udf_steps=0, sil_steps=0, contact_steps=100)
     w = fast.weights
     steps = {}
     for factor in (1, 30):
         weights = {k: getattr(w, k) * factor for k in ("object", "scale", "ocent", "contact", "collide")}
-        for rule in ("fast", "release"):
-            config = fast.replace(weights=weights) if rule == "fast" else \
-                fast.replace(weights=weights, obj={"early_stop": "release"})
-            steps[rule, factor] = _fit(scene, init, config).phases["O3"].steps
-    assert steps["fast", 1] == steps["fast", 30] and 40 <= steps["fast", 1] < 100
-    # The release's rule (|ΔL|/L < 1e-4·L) stops the larger loss sooner, before the fast profile's O3.
-    assert steps["release", 30] < steps["fast", 30] and steps["release", 30] < steps["release", 1]
+        for rule in ("fast", "release", "plateau"):
+            obj = {} if rule == "fast" else {"early_stop": rule}
+            steps[rule, factor] = _fit(scene, init, fast.replace(weights=weights, obj=obj)).phases["O3"].steps
+    assert steps["fast", 1] == steps["fast", 30] == 100  # fast: all of O3
+    assert steps["plateau", 1] == steps["plateau", 30] and 40 <= steps["plateau", 1] < 100
+    # The release's rule (|ΔL|/L < 1e-4·L) stops the larger loss sooner.
+    assert steps["release", 30] < steps["release", 1] and steps["release", 30] < steps["plateau", 30]
 
 
 def test_each_switch_changes_only_its_own_term(scene: Scene) -> None:
@@ -214,9 +214,9 @@ def test_quirks_reach_the_phase_runner(scene: Scene, monkeypatch) -> None:
     assert calls[2][1] == [torch.Size([3]), torch.Size([])]  # O3: t and s only, R frozen
     assert all(c[3] for c in calls) and all(c[4] is not None for c in calls)
     assert calls[2][4](0) == pytest.approx(1 / 11.2) and calls[1][4](10) == pytest.approx(1 / 3)
-    # The early-stop rule is the schedule's (fast: plateau), not a quirk: the release's quirks keep it.
+    # The early-stop rule is the schedule's (fast: none), not a quirk: the release's quirks keep it.
     assert calls[2][5] == object_stage._early_stop(_config(contact_steps=2).obj)
-    assert calls[2][5].rule == "plateau"
+    assert calls[2][5].rule == "none"
     calls.clear()
     _fit(scene, init, _config(udf_steps=2, sil_steps=2, contact_steps=2, early_stop="none").replace(
         quirks={"accumulate_grad_object": False, "uniform_decay_object": False}))

@@ -138,7 +138,9 @@ class ObjectSchedule:
     vertex error 0.2–2.8 against 0.6–3.1 cm) and a render costs about half (fewer pixel–triangle
     pairs). ``early_stop`` applies to O3 only (the release never stops O1 or O2 early): ``release``
     is |ΔL|/L < ``release_tol``·L on the decayed total, every step (the release's ``it > 25`` always
-    holds there); ``plateau`` and ``none`` as :class:`HumanSchedule`'s, over O3's steps (``fast``).
+    holds there); ``plateau`` and ``none`` as :class:`HumanSchedule`'s, over O3's steps. ``fast``
+    runs all of O3 (``none``): the release's rule is not scale-free and the plateau rule takes O3's
+    loss rising as contact pairs change for a plateau (README, "Why fast deviates").
     """
 
     udf_steps: int = 200
@@ -320,7 +322,7 @@ def fit_profile(name: str = "fast") -> FitConfig:
                          quirks=FitQuirks.release(), init="neural")
     human = HumanSchedule(kpt_steps=230, body_points=1500, early_stop="plateau")
     obj = ObjectSchedule(udf_steps=100, sil_steps=150, contact_steps=150, object_points=1000,
-                         sil_resolution=128, sil_resolution_large=96, early_stop="plateau")
+                         sil_resolution=128, sil_resolution_large=96, early_stop="none")
     if name == "fast-paper":
         human = dataclasses.replace(human, kpt_steps=180, body_points=1000)
         obj = dataclasses.replace(obj, contact_steps=100, sil_resolution_large=None)
