@@ -72,8 +72,11 @@ def contact_mask(body_vertices: np.ndarray, body_faces: np.ndarray, points: np.n
         reach = longest_edge(body_vertices, faces) / np.sqrt(3.0)
         candidates, order = z_ordered(points[near])
         # (a tree over the vertices as stored queries as fast as one over Z-ordered vertices and builds
-        # in half the time: the body's 13 718 vertices fit in cache)
-        vertex_distance = point_tree(body_vertices).query(candidates, k=1)[0]
+        # in half the time: the body's 13 718 vertices fit in cache). A point farther than ``cutoff``
+        # from every vertex is neither a contact nor in the band, whatever its exact vertex distance:
+        # the search stops there (inf), 3x cheaper on points spread over the box.
+        cutoff = threshold + reach + 2 * BOUND_MARGIN
+        vertex_distance = point_tree(body_vertices).query(candidates, k=1, distance_upper_bound=cutoff)[0]
         contact = vertex_distance < threshold - BOUND_MARGIN
         band = ~contact & (vertex_distance - reach < threshold + BOUND_MARGIN)
         query = MeshQuery(body_vertices, faces)
