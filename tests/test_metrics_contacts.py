@@ -3,9 +3,11 @@
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import cKDTree
 
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.metrics import contact_mask, contact_scores, corresponding_samples, reconstruction_contacts
+from chore_eval.metrics.contacts import longest_edge
 
 
 def _box(center, size):
@@ -87,6 +89,9 @@ def test_contact_mask_on_a_posed_body_equals_the_plain_rule_in_every_branch():
     np.testing.assert_array_equal(contact_mask(v, f, points), plain)
     inside = query.inside(points, nsamples=5)
     assert inside.any() and (plain & ~inside).any() and (~plain).any()
+    # past the vertex query's cutoff (threshold + L/sqrt(3)) the inside test alone decides: both answers
+    beyond = cKDTree(v).query(points)[0] > 0.02 + longest_edge(v, f) / np.sqrt(3) + 1e-4
+    assert (beyond & plain).any() and (beyond & ~plain).any()
     off_surface = query.unsigned_distance(points) > 1e-4  # on the surface the signed distance is 0
     signed = query.signed_distance(points, nsamples=5)
     np.testing.assert_array_equal(inside[off_surface], signed[off_surface] < 0)
