@@ -8,9 +8,9 @@ ratio. The reference item runs ``prepare_item`` end to end with the reference st
 (everything else, from reading the files to writing the npz, is the same code), and its time over our
 item's is the item ratio. The previous engine of this toolkit (Open3D's BVH for the UDFs) is timed too.
 Every timing is repeated ``--repeats`` times, interleaved, and printed as median [min–max]; ratios are
-taken repeat by repeat. Then throughput with 1 and 2
-workers, the peak resident memory of the largest worker, and the peak of one process preparing N and
-4N items (bounded: no growth with the item count).
+taken repeat by repeat. Then throughput with 1 and 2 workers (items/s and CPU per item), the peak
+resident memory of the largest worker, and the peak of one process preparing N and 4N items (bounded:
+no growth with the item count). ``--throughput-only`` skips the comparison with the reference.
 
 The data: a BEHAVE-format tree at full resolution (2048×1536 images) with the shipped free body model
 (13 718 vertices, 27 420 triangles) posed per frame and a 1 280-triangle object.
@@ -186,6 +186,12 @@ def _timed(fn) -> tuple[float, float, object]:
     return time.perf_counter() - start, time.process_time() - start_cpu, value
 
 
+def _process_tree_cpu() -> float:
+    """CPU seconds of this process and of its waited-for children (pool workers once shut down)."""
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def _spread(values) -> str:
     """``median [min–max]`` of a sequence of numbers, as printed."""
     v = np.asarray(values, dtype=np.float64)
@@ -203,6 +209,120 @@ def _line(name: str, times: dict, baseline: dict | None = None) -> str:
     return text + f"\n{'':<48} ratio wall {_spread(ratio['wall'])}x  cpu {_spread(ratio['cpu'])}x"
 
 
+def item_comparison(root: Path, out: Path, config: PrepConfig, counts: tuple[int, ...],
+                    repeats: int) -> None:
+    """Time our stage and item against the reference stage and item (values checked); print."""
+    frame = "t0001.000"
+    inputs = load_view_inputs(BehaveRoot(root), SEQUENCE, frame, 1)
+    g = inputs.geometry
+    scale, shift = variant_transform(DEPTH_AWARE, g.body_center)
+    human, obj = (
+        apply_transform(g.human_vertices, scale, shift),
+        apply_transform(g.object_vertices, scale, shift),
+    )
+    verts, faces = concatenate_meshes(
+        [(g.human_vertices, g.human_faces), (g.object_vertices, g.object_faces)]
+    )
+    points, _ = sample_query_points(
+        verts, faces, keyed_rng(0, SEQUENCE, frame, 1), counts=counts, scale=scale, shift=shift
+    )
+    points = points.astype(np.float32).astype(np.float64)
+    stage_args = (points, human, g.human_faces, np.asarray(g.part_labels), obj, g.object_faces)
+
+    task = ItemTask(str(root), str(out), SEQUENCE, frame, 1, config, overwrite=True)
+
+    def reference_item() -> list[dict]:
+        with reference_targets():
+            return prepare_item(task)
+
+    runs = {
+        "ours": lambda: our_stage(*stage_args),
+        "previous": lambda: previous_stage(*stage_args),
+        "libigl default": lambda: reference_stage(*stage_args),
+        "libigl unsigned": lambda: reference_stage(*stage_args, sign_type="unsigned"),
+        "item": lambda: prepare_item(task),
+        "reference item": reference_item,
+    }
+    values = {name: fn() for name, fn in runs.items()}  # warm-up (imports, caches); values compared
+    times = {name: {"wall": [], "cpu": []} for name in runs}
+    for _ in range(repeats):  # interleaved, so a change of load hits every variant alike
+        for name, fn in runs.items():
+            wall, cpu, _ = _timed(fn)
+            times[name]["wall"].append(wall)
+            times[name]["cpu"].append(cpu)
+    ours, prev, ref, rows = values["ours"], values["previous"], values["libigl default"], values["item"]
+    assert rows[0]["status"] == "done" and values["reference item"][0]["status"] == "done", rows
+    gap = max(float(np.abs(prev[k] - ours[k]).max()) for k in (0, 1))
+    if not np.array_equal(prev[2], ours[2]) or gap > 1e-6:
+        raise SystemExit("the previous (Open3D) stage disagrees with ours beyond float32 rounding")
+    same_labels = float(np.mean(ours[2] == ref[2]))
+    if same_labels < 1.0:
+        raise SystemExit(f"part labels differ on {1 - same_labels:.4%} of the points")
+    # libigl is occasionally off on a handful of points; settle every disagreement by brute force.
+    udf_gap, disputed = 0.0, 0
+    for k, (vertices, faces) in enumerate(((human, g.human_faces), (obj, g.object_faces))):
+        gap = np.abs(ours[k] - ref[k])
+        udf_gap = max(udf_gap, float(gap.max()))
+        for i in np.flatnonzero(gap > 1e-5):
+            disputed += 1
+            if abs(brute_force_udf(points[i], vertices, faces) - ours[k][i]) > 1e-5:
+                raise SystemExit(f"our UDF is wrong at point {i}: {ours[k][i]} (libigl {ref[k][i]})")
+    n = len(points)
+    print(
+        f"item: {n} query points, human {len(g.human_vertices)} v / {len(g.human_faces)} f, "
+        f"object {len(g.object_vertices)} v / {len(g.object_faces)} f, images 2048x1536"
+    )
+    print(
+        f"values: part labels identical; UDFs equal to 1e-5 m except {disputed} of {2 * n} values where "
+        f"libigl is off by up to {udf_gap * 1e3:.2f} mm and a brute-force check agrees with ours"
+    )
+    print(f"{machine_line()}: wall times include waiting for the CPU; CPU times do not")
+    ours_t, item_t = times["ours"], times["item"]
+    print(f"median [min–max] over {repeats} interleaved repeats; ratios per repeat")
+    print(_line("distance+label stage, ours", ours_t))
+    print(_line("  previous, Open3D BVH (values to 1e-6)", times["previous"], ours_t))
+    print(_line("  reference, libigl default (winding number)", times["libigl default"], ours_t))
+    print(_line("  reference, libigl unsigned (fastest libigl)", times["libigl unsigned"], ours_t))
+    print(_line("one item end to end (depth-aware), ours", item_t))
+    print(_line("  reference item end to end (libigl default stage)", times["reference item"], item_t))
+
+
+def throughput(root: Path, out: Path, config: PrepConfig, items: int, repeats: int) -> None:
+    """items/s (wall) and CPU seconds per item (this process and its reaped pool workers, all threads) of
+    ``prepare_dataset`` with 1 and 2 workers; print. On a shared machine the CPU per item is the steady
+    figure: items/s then measures the share of the cores the run got."""
+    rates: dict[str, list[float]] = {}
+    cpu_per_item: dict[str, list[float]] = {}
+    # One worker runs in-process, where Open3D's queries use every core unless OMP_NUM_THREADS
+    # says otherwise; the single-threaded run is the baseline that worker scaling is measured from.
+    for _ in range(repeats):
+        for name, workers, threads in (
+            ("1 worker, 1 thread", 1, "1"),
+            ("1 worker", 1, None),
+            ("2 workers", 2, None),
+        ):
+            saved = os.environ.pop("OMP_NUM_THREADS", None)
+            if threads is not None:
+                os.environ["OMP_NUM_THREADS"] = threads
+            start, start_cpu = time.perf_counter(), _process_tree_cpu()
+            try:
+                summary = prepare_dataset(root, out, config, execution=ExecutionOptions(workers=workers),
+                                          overwrite=True, progress=False)
+            finally:
+                os.environ.pop("OMP_NUM_THREADS", None)
+                if saved is not None:
+                    os.environ["OMP_NUM_THREADS"] = saved
+            assert summary.done == items, summary
+            rates.setdefault(name, []).append(items / (time.perf_counter() - start))
+            cpu_per_item.setdefault(name, []).append((_process_tree_cpu() - start_cpu) / items)
+    for name, values in rates.items():
+        print(f"throughput, {name + ',':<20} {items} items (depth-aware)  {_spread(values)} items/s, "
+              f"CPU {_spread(np.multiply(cpu_per_item[name], 1e3))} ms per item")
+    for name in ("1 worker", "2 workers"):
+        scaling = np.divide(rates[name], rates["1 worker, 1 thread"])
+        print(f"throughput scaling, {name:<9} / 1 worker, 1 thread, per repeat  {_spread(scaling)}x")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
@@ -213,6 +333,8 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=4, help="frames in the tree (2 views each; default 4)")
     parser.add_argument("--repeats", type=int, default=3,
                         help="timed repetitions, median [min–max] reported (default 3)")
+    parser.add_argument("--throughput-only", action="store_true",
+                        help="only throughput and memory (skip the comparison with the libigl reference)")
     parser.add_argument("--memory-run", nargs=3, metavar=("ROOT", "OUT", "ITEMS"), help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.memory_run:
@@ -229,108 +351,10 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         root, out = Path(tmp) / "behave", Path(tmp) / "prep"
         write_tree(root, args.frames)
-        frame = "t0001.000"
-        inputs = load_view_inputs(BehaveRoot(root), SEQUENCE, frame, 1)
-        g = inputs.geometry
-        scale, shift = variant_transform(DEPTH_AWARE, g.body_center)
-        human, obj = (
-            apply_transform(g.human_vertices, scale, shift),
-            apply_transform(g.object_vertices, scale, shift),
-        )
-        verts, faces = concatenate_meshes(
-            [(g.human_vertices, g.human_faces), (g.object_vertices, g.object_faces)]
-        )
-        points, _ = sample_query_points(
-            verts, faces, keyed_rng(0, SEQUENCE, frame, 1), counts=counts, scale=scale, shift=shift
-        )
-        points = points.astype(np.float32).astype(np.float64)
-        stage_args = (points, human, g.human_faces, np.asarray(g.part_labels), obj, g.object_faces)
-
-        task = ItemTask(str(root), str(out), SEQUENCE, frame, 1, config, overwrite=True)
-
-        def reference_item() -> list[dict]:
-            with reference_targets():
-                return prepare_item(task)
-
-        runs = {
-            "ours": lambda: our_stage(*stage_args),
-            "previous": lambda: previous_stage(*stage_args),
-            "libigl default": lambda: reference_stage(*stage_args),
-            "libigl unsigned": lambda: reference_stage(*stage_args, sign_type="unsigned"),
-            "item": lambda: prepare_item(task),
-            "reference item": reference_item,
-        }
-        values = {name: fn() for name, fn in runs.items()}  # warm-up (imports, caches); values compared
-        times = {name: {"wall": [], "cpu": []} for name in runs}
-        for _ in range(args.repeats):  # interleaved, so a change of load hits every variant alike
-            for name, fn in runs.items():
-                wall, cpu, _ = _timed(fn)
-                times[name]["wall"].append(wall)
-                times[name]["cpu"].append(cpu)
-        ours, prev, ref, rows = values["ours"], values["previous"], values["libigl default"], values["item"]
-        assert rows[0]["status"] == "done" and values["reference item"][0]["status"] == "done", rows
-        gap = max(float(np.abs(prev[k] - ours[k]).max()) for k in (0, 1))
-        if not np.array_equal(prev[2], ours[2]) or gap > 1e-6:
-            raise SystemExit("the previous (Open3D) stage disagrees with ours beyond float32 rounding")
-        same_labels = float(np.mean(ours[2] == ref[2]))
-        if same_labels < 1.0:
-            raise SystemExit(f"part labels differ on {1 - same_labels:.4%} of the points")
-        # libigl is occasionally off on a handful of points; settle every disagreement by brute force.
-        udf_gap, disputed = 0.0, 0
-        for k, (vertices, faces) in enumerate(((human, g.human_faces), (obj, g.object_faces))):
-            gap = np.abs(ours[k] - ref[k])
-            udf_gap = max(udf_gap, float(gap.max()))
-            for i in np.flatnonzero(gap > 1e-5):
-                disputed += 1
-                if abs(brute_force_udf(points[i], vertices, faces) - ours[k][i]) > 1e-5:
-                    raise SystemExit(f"our UDF is wrong at point {i}: {ours[k][i]} (libigl {ref[k][i]})")
-        n = len(points)
-        print(
-            f"item: {n} query points, human {len(g.human_vertices)} v / {len(g.human_faces)} f, "
-            f"object {len(g.object_vertices)} v / {len(g.object_faces)} f, images 2048x1536"
-        )
-        print(
-            f"values: part labels identical; UDFs equal to 1e-5 m except {disputed} of {2 * n} values where "
-            f"libigl is off by up to {udf_gap * 1e3:.2f} mm and a brute-force check agrees with ours"
-        )
-        print(f"{machine_line()}: wall times include waiting for the CPU; CPU times do not")
-        ours_t, item_t = times["ours"], times["item"]
-        print(f"median [min–max] over {args.repeats} interleaved repeats; ratios per repeat")
-        print(_line("distance+label stage, ours", ours_t))
-        print(_line("  previous, Open3D BVH (values to 1e-6)", times["previous"], ours_t))
-        print(_line("  reference, libigl default (winding number)", times["libigl default"], ours_t))
-        print(_line("  reference, libigl unsigned (fastest libigl)", times["libigl unsigned"], ours_t))
-        print(_line("one item end to end (depth-aware), ours", item_t))
-        print(_line("  reference item end to end (libigl default stage)", times["reference item"], item_t))
-
+        if not args.throughput_only:
+            item_comparison(root, out, config, counts, args.repeats)
         items = 2 * args.frames
-        rates: dict[str, list[float]] = {}
-        # One worker runs in-process, where Open3D's queries use every core unless OMP_NUM_THREADS
-        # says otherwise; the single-threaded run is the baseline that worker scaling is measured from.
-        for _ in range(args.repeats):
-            for name, workers, threads in (
-                ("1 worker, 1 thread", 1, "1"),
-                ("1 worker", 1, None),
-                ("2 workers", 2, None),
-            ):
-                saved = os.environ.pop("OMP_NUM_THREADS", None)
-                if threads is not None:
-                    os.environ["OMP_NUM_THREADS"] = threads
-                start = time.perf_counter()
-                try:
-                    summary = prepare_dataset(root, out, config, execution=ExecutionOptions(workers=workers),
-                                              overwrite=True, progress=False)
-                finally:
-                    os.environ.pop("OMP_NUM_THREADS", None)
-                    if saved is not None:
-                        os.environ["OMP_NUM_THREADS"] = saved
-                assert summary.done == items, summary
-                rates.setdefault(name, []).append(items / (time.perf_counter() - start))
-        for name, values in rates.items():
-            print(f"throughput, {name + ',':<20} {items} items (depth-aware)  {_spread(values)} items/s")
-        for name in ("1 worker", "2 workers"):
-            scaling = np.divide(rates[name], rates["1 worker, 1 thread"])
-            print(f"throughput scaling, {name:<9} / 1 worker, 1 thread, per repeat  {_spread(scaling)}x")
+        throughput(root, out, config, items, args.repeats)
         print(f"peak resident memory: this process {peak_rss_mib():.0f} MiB, largest worker "
               f"{peak_rss_mib(children=True):.0f} MiB")
         peaks = fresh_process_records(
