@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from chore_eval.geometry.distances import FASTEST_ENGINE, MeshQuery
-from chore_eval.geometry.nearest import nearest_vertex, nearest_vertex_and_distance
+from chore_eval.geometry.nearest import nearest_vertex_and_distance
 from chore_eval.geometry.ordering import spatial_order
 
 
@@ -21,16 +21,21 @@ def unsigned_distances(points: np.ndarray, vertices: np.ndarray, faces: np.ndarr
     return MeshQuery(vertices, faces, engine=FASTEST_ENGINE).unsigned_distance(points)
 
 
-def nearest_vertex_labels(points: np.ndarray, vertices: np.ndarray, vertex_labels: np.ndarray) -> np.ndarray:
-    """(N,) uint8 label of the body vertex nearest (Euclidean) to each of the (N, 3) points.
+def nearest_vertex_labels(
+    points: np.ndarray, vertices: np.ndarray, vertex_labels: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) uint8 label of the body vertex nearest (Euclidean) to each of the (N, 3) points, and (N,)
+    float64 distance to that vertex (metres).
 
     ``vertex_labels`` is (V,) integers in 0..255 (CHORE's 14 parts). The true nearest vertex (exact in
-    float64), which can differ from the nearest corner of the nearest triangle.
+    float64), which can differ from the nearest corner of the nearest triangle. The distance bounds the
+    point's distance to the body surface (a vertex lies on it).
     """
     vertex_labels = np.asarray(vertex_labels)
     if vertex_labels.shape != (len(vertices),):
         raise ValueError(f"{vertex_labels.shape} vertex labels for {len(vertices)} vertices")
-    return vertex_labels[nearest_vertex(points, vertices)].astype(np.uint8)
+    nearest, squared = nearest_vertex_and_distance(points, vertices)
+    return vertex_labels[nearest].astype(np.uint8), np.sqrt(squared)
 
 
 def point_targets(
@@ -50,15 +55,12 @@ def point_targets(
     """
     order = spatial_order(points)
     ordered = np.ascontiguousarray(np.asarray(points)[order])
-    part_labels = np.asarray(part_labels)
-    if part_labels.shape != (len(human_vertices),):
-        raise ValueError(f"{part_labels.shape} vertex labels for {len(human_vertices)} vertices")
-    nearest, squared = nearest_vertex_and_distance(ordered, human_vertices)
+    parts, vertex_distance = nearest_vertex_labels(ordered, human_vertices, part_labels)
     human = MeshQuery(human_vertices, human_faces, engine=FASTEST_ENGINE)
     results = {
-        "udf_human": human.unsigned_distance(ordered, upper_bound=np.sqrt(squared)),
+        "udf_human": human.unsigned_distance(ordered, upper_bound=vertex_distance),
         "udf_object": unsigned_distances(ordered, object_vertices, object_faces),
-        "parts": part_labels[nearest].astype(np.uint8),
+        "parts": parts,
     }
     for name, values in results.items():
         unordered = np.empty_like(values)

@@ -173,9 +173,11 @@ def test_part_labels_are_those_of_the_nearest_body_vertex():
     g = _scene()
     rng = np.random.default_rng(1)
     points = g.human_vertices[rng.integers(0, len(g.human_vertices), 500)] + rng.normal(0, 0.05, (500, 3))
-    labels = nearest_vertex_labels(points, g.human_vertices, g.part_labels)
-    brute = np.linalg.norm(points[:, None] - g.human_vertices[None], axis=2).argmin(axis=1)
+    labels, distance = nearest_vertex_labels(points, g.human_vertices, g.part_labels)
+    gaps = np.linalg.norm(points[:, None] - g.human_vertices[None], axis=2)
+    brute = gaps.argmin(axis=1)
     np.testing.assert_array_equal(labels, g.part_labels[brute])
+    np.testing.assert_allclose(distance, gaps.min(axis=1), rtol=1e-12)
     with pytest.raises(ValueError):
         nearest_vertex_labels(points, g.human_vertices, g.part_labels[:-1])
 
