@@ -1,10 +1,11 @@
-"""Chamfer distance on two 10 000-point sets: ours (scipy cKDTree, one tree per set, each set queried in
-its own tree's leaf order, flat tilted sets in their principal frame; the two directions on two threads)
-against the RHOBIN challenge scripts' scikit-learn ``NearestNeighbors`` KD-tree (leaf_size=1, as they
-call it), against the same scikit-learn call with its default leaf size, and against our previous
-implementation (plain cKDTree queries, all cores). Checks the values agree to 1e-9 and prints
-the wall-time ratios, and the CPU-time ratios (this process, all threads), which a busy machine disturbs
-less. Each repeat runs every variant in turn, so a change of load hits them all alike.
+"""Chamfer distance on two 10 000-point sets: ours (pykdtree, one tree per set, each set queried in its
+own Z-order, flat tilted sets in their principal frame; the two directions on two threads) against the
+RHOBIN challenge scripts' scikit-learn ``NearestNeighbors`` KD-tree (leaf_size=1, as they call it),
+against the same scikit-learn call with its default leaf size, and against our previous implementation
+(scipy's cKDTree, the same scheme, queried in its tree's leaf order, one thread). Checks the values
+agree to 1e-9 and prints the wall-time ratios, and the CPU-time ratios (this process, all threads),
+which a busy machine disturbs less. Each repeat runs every variant in turn, so a change of load hits
+them all alike.
 
 With ``--frames N`` it also times the per-frame scoring (Procrustes, 4 × 10 000 surface samples, two
 Chamfer distances, contacts) of N in-memory frames (free body model + a box object), in one process and
@@ -35,11 +36,11 @@ def sklearn_chamfer(x: np.ndarray, y: np.ndarray, leaf_size: int = 1) -> float:
 
 
 def previous_chamfer(x: np.ndarray, y: np.ndarray) -> float:
-    """The toolkit's Chamfer before the Z-ordered queries: plain cKDTree queries on all cores."""
-    def one_way(a: np.ndarray, b: np.ndarray) -> float:
-        tree = cKDTree(b, leafsize=16, balanced_tree=False, compact_nodes=False)
-        return tree.query(a, workers=-1)[0].mean()
-    return float(one_way(x, y) + one_way(y, x))
+    """The toolkit's Chamfer before pykdtree (one thread): a cKDTree per set (leaves of 32, unbalanced),
+    each set queried in its own tree's leaf order (these sets are not flat: no principal frame)."""
+    x_tree, y_tree = (cKDTree(p, leafsize=32, balanced_tree=False, compact_nodes=False) for p in (x, y))
+    forward = y_tree.query(x[x_tree.indices], k=1)[0].mean()
+    return float(forward + x_tree.query(y[y_tree.indices], k=1)[0].mean())
 
 
 def _timed(fns: dict, repeats: int) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray], dict[str, float]]:
@@ -154,7 +155,7 @@ def main() -> None:
     labels = {
         "ours": f"ours ({default_workers()} threads)",
         "ours1": "ours, 1 thread",
-        "previous": "previous (cKDTree, all cores)",
+        "previous": "previous (cKDTree, 1 thread)",
         "leaf1": "sklearn NearestNeighbors leaf=1",
         "leaf30": "sklearn NearestNeighbors leaf=30",
     }

@@ -12,9 +12,9 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 import torch.nn.functional as F
-from scipy.spatial import cKDTree
 
 from chore_eval.geometry.distances import MeshQuery
+from chore_eval.geometry.kdtree import PointTree
 
 
 def clamped_udf(udf: torch.Tensor, clamp: float) -> torch.Tensor:
@@ -105,7 +105,7 @@ def _nearest_sq(src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
     a KD-tree without gradient; the distance is recomputed in torch on the gathered pairs, which gives
     exactly the value and the gradient of a brute-force minimum (the argmin is locally constant)."""
     with torch.no_grad():
-        _, idx = cKDTree(dst.detach().double().numpy()).query(src.detach().double().numpy(), k=1)
+        idx = PointTree(dst.detach().double().numpy()).query(src.detach().double().numpy())[1]
     return ((src - dst[torch.as_tensor(idx, dtype=torch.long)]) ** 2).sum(dim=-1)
 
 

@@ -7,7 +7,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+
+from chore_eval.geometry.kdtree import PointTree
 
 
 @dataclass(frozen=True)
@@ -51,11 +52,11 @@ def icp_similarity(source: np.ndarray, target: np.ndarray, iterations: int = 30)
     starting from the identity. A local method: it converges to the nearest minimum."""
     source = np.asarray(source, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
-    tree = cKDTree(target)
+    tree = PointTree(target)
     current = source.copy()
     transform = similarity_transform(source, source)
     for _ in range(iterations):
-        _, idx = tree.query(current)
+        idx = tree.query(current)[1]
         transform = similarity_transform(source, target[idx])
         current = transform(source)
     return transform

@@ -17,9 +17,9 @@ from __future__ import annotations
 import numpy as np
 
 from chore_eval.geometry.distances import MeshQuery
+from chore_eval.geometry.kdtree import PointTree
 from chore_eval.geometry.ordering import z_ordered
 from chore_eval.geometry.sampling import MeshSampler
-from chore_eval.metrics.surfaces import point_tree
 
 CONTACT_THRESHOLD = 0.02  # metres
 CONTACT_SAMPLES = 10_000
@@ -76,7 +76,7 @@ def contact_mask(body_vertices: np.ndarray, body_faces: np.ndarray, points: np.n
         # from every vertex is neither a contact nor in the band, whatever its exact vertex distance:
         # the search stops there (inf), 3x cheaper on points spread over the box.
         cutoff = threshold + reach + 2 * BOUND_MARGIN
-        vertex_distance = point_tree(body_vertices).query(candidates, k=1, distance_upper_bound=cutoff)[0]
+        vertex_distance = PointTree(body_vertices).query(candidates, upper_bound=cutoff)[0]
         contact = vertex_distance < threshold - BOUND_MARGIN
         band = ~contact & (vertex_distance - reach < threshold + BOUND_MARGIN)
         query = MeshQuery(body_vertices, faces)

@@ -1,10 +1,10 @@
 """Point-set and surface metrics: Chamfer distance, F-score, per-vertex error (metres in, metres out).
 
-Nearest neighbours come from scipy's ``cKDTree``; distances are Euclidean, never squared (pytorch3d's
-chamfer returns squared distances: not comparable). Each point set gets one tree (:class:`PointIndex`),
-built in the set's principal frame when the set is flat and tilted, and queries run in a spatially
-coherent order (see :meth:`PointIndex.distances`); :func:`chamfer_distance` runs its two directions on
-two threads.
+Nearest neighbours come from :class:`chore_eval.geometry.kdtree.PointTree`; distances are Euclidean,
+never squared (pytorch3d's chamfer returns squared distances: not comparable). Each point set gets one
+tree (:class:`PointIndex`), built in the set's principal frame when the set is flat and tilted, and
+queries run in Z-order (see :meth:`PointIndex.distances`); :func:`chamfer_distance` runs its two
+directions on two threads.
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ from __future__ import annotations
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from chore_eval.common.parallel import thread_budget
+from chore_eval.geometry.kdtree import PointTree
 from chore_eval.geometry.ordering import spatial_order
 
 _SECOND_THREAD: ThreadPoolExecutor | None = None
@@ -32,14 +32,6 @@ def _points(x: np.ndarray, name: str) -> np.ndarray:
     if not np.isfinite(x).all():
         raise ValueError(f"{name}: contains NaN or infinite coordinates")
     return x
-
-
-def point_tree(points: np.ndarray) -> cKDTree:
-    """The KD-tree of this module's nearest-neighbour queries over (N, 3) ``points``."""
-    # Unbalanced trees build about twice as fast and query as fast on surface samples; leaves of 32
-    # points were the fastest of 4-64 on 10 000 surface samples near (body to body) and far (an object
-    # 0.5 m off its GT) from each other. Compact nodes cost up to 3.5x on the far sets (measured).
-    return cKDTree(points, leafsize=32, balanced_tree=False, compact_nodes=False)
 
 
 def principal_frame(points: np.ndarray) -> np.ndarray | None:
@@ -62,14 +54,14 @@ def principal_frame(points: np.ndarray) -> np.ndarray | None:
 class PointIndex:
     """The KD-tree of one checked (N, 3) point set, for exact nearest-neighbour distances to it.
 
-    ``order``: the tree's leaf order of the set's own points, a spatially coherent order in which to
-    query this set against another set's index (free: no Z-order codes to compute)."""
+    ``order``: the Z-order of the set's own points, in which to query this set against another set's
+    index."""
 
     def __init__(self, points: np.ndarray) -> None:
         self.points = points
         self.rotation = principal_frame(points)
-        self.tree = point_tree(points if self.rotation is None else points @ self.rotation)
-        self.order = self.tree.indices
+        self.tree = PointTree(points if self.rotation is None else points @ self.rotation)
+        self.order = spatial_order(points)
 
     def distances(self, queries: np.ndarray, order: np.ndarray, workers: int = 1) -> np.ndarray:
         """(N,) exact distances from the checked (N, 3) ``queries`` to their nearest point of this set, in
@@ -78,13 +70,14 @@ class PointIndex:
         order). The values are a plain ``cKDTree(points).query(queries)``'s, bit for bit: in a principal
         frame the tree finds the nearest point and its distance is computed from the original
         coordinates with the tree's arithmetic (the nearest point of a near tie within rounding, 1e-16
-        relative, may be the other one)."""
+        relative, may be the other one). ``workers`` threads split the queries."""
         ordered = queries[order]
+        rotated = ordered if self.rotation is None else ordered @ self.rotation
+        nearest = self.tree.query(rotated, workers=workers)
         if self.rotation is None:
-            found = self.tree.query(ordered, k=1, workers=workers)[0]
+            found = nearest[0]
         else:
-            nearest = self.tree.query(ordered @ self.rotation, k=1, workers=workers)[1]
-            found = np.sqrt(np.square(ordered - self.points[nearest]).sum(axis=1))
+            found = np.sqrt(np.square(ordered - self.points[nearest[1]]).sum(axis=1))
         out = np.empty_like(found)
         out[order] = found
         return out
@@ -103,8 +96,8 @@ def chamfer_distance(x: np.ndarray, y: np.ndarray, workers: int = -1) -> float:
 
     mean over x of the distance to the nearest y **plus** mean over y of the distance to the nearest x
     (a sum of the two means, not their average; distances not squared). One tree per set, each set
-    queried in its own tree's leaf order. With two threads or more (``workers``, -1: the thread budget)
-    the two trees are built and the two directions run at once (cKDTree releases the GIL); the value
+    queried in its own Z-order. With two threads or more (``workers``, -1: the thread budget)
+    the two trees are built and the two directions run at once (the queries release the GIL); the value
     does not depend on the thread count.
     """
     global _SECOND_THREAD
