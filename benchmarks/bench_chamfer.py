@@ -1,10 +1,11 @@
 """Chamfer distance on two 10 000-point sets: ours (pykdtree, one tree per set, each set queried in its
 own Z-order, flat tilted sets in their principal frame; the two directions on two threads) against the
 RHOBIN challenge scripts' scikit-learn ``NearestNeighbors`` KD-tree (leaf_size=1, as they call it),
-against the same scikit-learn call with its default leaf size, and against our previous implementation
-(scipy's cKDTree, the same scheme, queried in its tree's leaf order, one thread). Checks the values
-agree to 1e-9 and prints the wall-time ratios, and the CPU-time ratios (this process, all threads),
-which a busy machine disturbs less. Each repeat runs every variant in turn, so a change of load hits
+against the same scikit-learn call with its default leaf size, and against two earlier implementations
+of ours: scipy's cKDTree in the same scheme, queried in its tree's leaf order, one thread; and the one of
+issue 20's time (plain cKDTree queries, all cores). Checks the values agree to 1e-9 and prints the
+wall-time ratios, and the CPU-time ratios (this process, all threads), which a busy machine disturbs
+less. Each repeat runs every variant in turn, so a change of load hits
 them all alike.
 
 With ``--frames N`` it also times the per-frame scoring (Procrustes, 4 × 10 000 surface samples, two
@@ -36,6 +37,14 @@ def sklearn_chamfer(x: np.ndarray, y: np.ndarray, leaf_size: int = 1) -> float:
 
 
 def previous_chamfer(x: np.ndarray, y: np.ndarray) -> float:
+    """The toolkit's Chamfer at the time of issue 20: plain cKDTree queries on all cores."""
+    def one_way(a: np.ndarray, b: np.ndarray) -> float:
+        tree = cKDTree(b, leafsize=16, balanced_tree=False, compact_nodes=False)
+        return tree.query(a, workers=-1)[0].mean()
+    return float(one_way(x, y) + one_way(y, x))
+
+
+def ckdtree_chamfer(x: np.ndarray, y: np.ndarray) -> float:
     """The toolkit's Chamfer before pykdtree (one thread): a cKDTree per set (leaves of 32, unbalanced),
     each set queried in its own tree's leaf order (these sets are not flat: no principal frame)."""
     x_tree, y_tree = (cKDTree(p, leafsize=32, balanced_tree=False, compact_nodes=False) for p in (x, y))
@@ -140,6 +149,7 @@ def main() -> None:
     variants = {
         "ours": lambda: chamfer_distance(x, y),
         "ours1": lambda: chamfer_distance(x, y, workers=1),
+        "ckdtree": lambda: ckdtree_chamfer(x, y),
         "previous": lambda: previous_chamfer(x, y),
         "leaf1": lambda: sklearn_chamfer(x, y, leaf_size=1),
         "leaf30": lambda: sklearn_chamfer(x, y, leaf_size=30),
@@ -155,13 +165,14 @@ def main() -> None:
     labels = {
         "ours": f"ours ({default_workers()} threads)",
         "ours1": "ours, 1 thread",
-        "previous": "previous (cKDTree, 1 thread)",
+        "ckdtree": "cKDTree, leaf order, 1 thread",
+        "previous": "issue-time (cKDTree, all cores)",
         "leaf1": "sklearn NearestNeighbors leaf=1",
         "leaf30": "sklearn NearestNeighbors leaf=30",
     }
     for name, label in labels.items():
         print(f"{label:<34} wall {_spread(wall[name], 1e3, ' ms')}  cpu {_spread(cpu[name], 1e3, ' ms')}")
-    for name in ("previous", "leaf1", "leaf30"):
+    for name in ("ckdtree", "previous", "leaf1", "leaf30"):
         print(f"ratio {labels[name]:<34} to ours: wall {_spread(wall[name] / wall['ours'], unit='x')}  "
               f"cpu {_spread(cpu[name] / cpu['ours'], unit='x')}  1 thread: wall "
               f"{_spread(wall[name] / wall['ours1'], unit='x')}  "
