@@ -4,9 +4,10 @@ import multiprocessing
 
 import numpy as np
 import pytest
+import torch  # its libgomp in the global symbol scope, as in every toolkit process
 from scipy.spatial import cKDTree
 
-from chore_eval.geometry.kdtree import PointTree
+from chore_eval.geometry.kdtree import PointTree, _openmp_runtimes
 
 
 def _sets(seed=0, n=5000, m=7000):
@@ -56,6 +57,14 @@ def test_edge_cases_and_errors():
         PointTree(np.zeros((0, 3)))
     with pytest.raises(ValueError, match=r"\(N, 3\)"):
         PointTree(np.zeros((5, 2)))
+
+
+def test_every_loaded_openmp_runtime_is_held_to_one_thread_during_a_query():
+    paths = [lib["filepath"] for lib in _openmp_runtimes().info()]
+    assert any("pykdtree" in p for p in paths) and any("torch" in p for p in paths), paths
+    before = torch.get_num_threads()
+    PointTree(np.random.rand(100, 3)).query(np.random.rand(5000, 3))
+    assert torch.get_num_threads() == before
 
 
 def _child_query(data, queries, out):

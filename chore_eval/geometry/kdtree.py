@@ -17,6 +17,7 @@ calling thread's limit); callers that want parallelism use Python threads (the q
 from __future__ import annotations
 
 import os
+import sys
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -29,17 +30,20 @@ __all__ = ["LEAF_SIZE", "PointTree"]
 LEAF_SIZE = 32
 
 _OPENMP: ThreadpoolController | None = None
+_OPENMP_MODULES = 0
 _QUERY_THREADS: ThreadPoolExecutor | None = None
 
 
-def _pykdtree_openmp() -> ThreadpoolController:
-    """The OpenMP runtime(s) that pykdtree's extension loaded (none on a build without OpenMP)."""
-    global _OPENMP
-    if _OPENMP is None:
-        controller = ThreadpoolController()
-        paths = [lib.filepath for lib in controller.lib_controllers
-                 if lib.user_api == "openmp" and "pykdtree" in lib.filepath]
-        _OPENMP = controller.select(filepath=paths)
+def _openmp_runtimes() -> ThreadpoolController:
+    """Every OpenMP runtime loaded in this process. pykdtree's calls may bind to another one than the
+    libgomp in its wheel: torch loads its own libgomp into the global symbol scope, which then answers
+    pykdtree's OpenMP calls (measured: with torch imported, limiting only pykdtree's copy left its
+    queries on two threads). Looked up again whenever a module was imported since (one may have
+    loaded another runtime; a lookup costs about 0.25 ms, a cache check nothing)."""
+    global _OPENMP, _OPENMP_MODULES
+    if _OPENMP is None or _OPENMP_MODULES != len(sys.modules):
+        _OPENMP = ThreadpoolController().select(user_api="openmp")
+        _OPENMP_MODULES = len(sys.modules)
     return _OPENMP
 
 
@@ -75,7 +79,7 @@ class PointTree:
 
     def _query(self, queries: np.ndarray, upper_bound: float | None,
                squared: bool) -> tuple[np.ndarray, np.ndarray]:
-        with _pykdtree_openmp().limit(limits=1):
+        with _openmp_runtimes().limit(limits=1):
             distance, index = self._tree.query(queries, k=1, distance_upper_bound=upper_bound,
                                                sqr_dists=squared)
         return distance, index.astype(np.int64)
