@@ -24,10 +24,12 @@ import numpy as np
 from pykdtree.kdtree import KDTree
 from threadpoolctl import ThreadpoolController
 
-__all__ = ["LEAF_SIZE", "PointTree"]
+__all__ = ["LEAF_SIZE", "MIN_QUERIES_PER_THREAD", "PointTree"]
 
 #: Points per leaf (measured fastest of 4-128, above).
 LEAF_SIZE = 32
+#: Fewest queries per thread when ``workers`` > 1: a smaller run costs less than handing it to a thread.
+MIN_QUERIES_PER_THREAD = 1024
 
 _OPENMP: ThreadpoolController | None = None
 _OPENMP_MODULES = 0
@@ -66,7 +68,7 @@ class PointTree:
         depend on it; keep it 1 in forked pool workers, whose thread pools would not survive the fork)."""
         global _QUERY_THREADS
         queries = np.ascontiguousarray(queries, dtype=np.float64).reshape(-1, 3)
-        runs = min(max(1, workers), len(queries) // 1024 + 1)
+        runs = min(max(1, workers), len(queries) // MIN_QUERIES_PER_THREAD + 1)
         if runs == 1:
             return self._query(queries, upper_bound, squared)
         if _QUERY_THREADS is None:
