@@ -28,7 +28,8 @@ __all__ = ["LEAF_SIZE", "MIN_QUERIES_PER_THREAD", "PointTree"]
 
 #: Points per leaf (measured fastest of 4-128, above).
 LEAF_SIZE = 32
-#: Fewest queries per thread when ``workers`` > 1: a smaller run costs less than handing it to a thread.
+#: Fewest queries per thread when ``workers`` > 1 (a round number, not tuned: about 0.3 ms of queries,
+#: well above the cost of handing a run to a thread).
 MIN_QUERIES_PER_THREAD = 1024
 
 _OPENMP: ThreadpoolController | None = None
