@@ -205,6 +205,14 @@ class FitQuirks:
     - ``crop_anchor``: the FrankMocap body's point the test crop puts at (0, 0, z0)
       (:data:`chore_eval.model.inputs.CROP_ANCHORS`): ``vertex-mean`` (the release) or ``mid-hip``, the
       point the depth-aware training scales by, so the zoom equals the training scale z0 / z_midhip.
+    - ``contact_hinge``: the contact term's pairs pull only beyond the contact threshold, by
+      (d − threshold)² instead of the release's d² (:func:`chore_eval.fitting.losses.contact_term`).
+      A contact point is one the network puts within the threshold of the other surface, so at the
+      right pose its distance to the other side's contacts is anywhere up to the threshold; d² pulls
+      such pairs together and the object into the body (at the GT-relative pose in 58 of 58 train
+      views, ``reports/chore_fitter/diagnose_object.md``). ``fast`` (on): object Chamfer 8.96 → 8.13 cm
+      on 39 mixed train views (paired −0.83 ± 0.49, 95 % −1.86 to −0.02; 24 better), 9.18 → 8.80 on the
+      14 backpack/yogamat train views.
     """
 
     accumulate_grad_human: bool = False
@@ -218,6 +226,7 @@ class FitQuirks:
     svd_noise: float = 0.0
     all_heads: bool = False
     crop_anchor: str = "mid-hip"
+    contact_hinge: bool = True
 
     def __post_init__(self) -> None:
         _check(self.rotation_param, ROTATION_PARAMS, "rotation parametrisation")
@@ -231,7 +240,7 @@ class FitQuirks:
         return cls(accumulate_grad_human=True, accumulate_grad_object=True, uniform_decay_human=True,
                    uniform_decay_object=True, drop_lower_betas=True, scale_multiplies_init_t=True,
                    origin_at_center=True, rotation_param="matrix", svd_noise=1e-4, all_heads=True,
-                   crop_anchor="vertex-mean")
+                   crop_anchor="vertex-mean", contact_hinge=False)
 
 
 @dataclass(frozen=True)

@@ -109,10 +109,18 @@ def _nearest_sq(src: torch.Tensor, dst: torch.Tensor) -> torch.Tensor:
     return ((src - dst[torch.as_tensor(idx, dtype=torch.long)]) ** 2).sum(dim=-1)
 
 
+def _pull(squared: torch.Tensor, margin: float) -> torch.Tensor:
+    """(N,) squared nearest distances d², or max(d − margin, 0)² for a positive margin."""
+    if margin <= 0:
+        return squared
+    # the epsilon keeps sqrt's gradient finite at coincident points (they are inside the margin anyway)
+    return torch.clamp(torch.sqrt(squared + 1e-12) - margin, min=0.0) ** 2
+
+
 def contact_term(body_points: torch.Tensor, body_labels: np.ndarray | torch.Tensor,
                  body_contact: np.ndarray | torch.Tensor, object_points: torch.Tensor,
-                 object_labels: np.ndarray | torch.Tensor, object_contact: np.ndarray | torch.Tensor
-                 ) -> tuple[torch.Tensor | None, ContactInfo]:
+                 object_labels: np.ndarray | torch.Tensor, object_contact: np.ndarray | torch.Tensor,
+                 margin: float = 0.0) -> tuple[torch.Tensor | None, ContactInfo]:
     """CHORE's part-grouped contact term (FITTER.md §1.8.2).
 
     body_points (Nb, 3) with their own part labels (Nb,) and contact flags (Nb,) (predicted object UDF
@@ -124,7 +132,9 @@ def contact_term(body_points: torch.Tensor, body_labels: np.ndarray | torch.Tens
     part j present on both sides, H_j and O_j are the points labelled j; the pair's value is the squared
     chamfer mean_{o∈O_j} min_h ‖o − h‖² + mean_{h∈H_j} min_o ‖h − o‖² (pytorch3d's ``chamfer_distance``
     with point-mean reduction), and the term is the mean over the pairs (not the paper's sum). With
-    contacts but no shared part the term is absent too. Returns (() tensor or None, ContactInfo).
+    contacts but no shared part the term is absent too. ``margin`` > 0 (metres) replaces each squared
+    nearest distance d² by max(d − margin, 0)²: pairs within the margin pull nothing (``FitQuirks.
+    contact_hinge``; 0 is the release). Returns (() tensor or None, ContactInfo).
     """
     mh = np.asarray(torch.as_tensor(body_contact).cpu(), dtype=bool).reshape(-1)
     mo = np.asarray(torch.as_tensor(object_contact).cpu(), dtype=bool).reshape(-1)
@@ -148,7 +158,7 @@ def contact_term(body_points: torch.Tensor, body_labels: np.ndarray | torch.Tens
     for j in parts:
         H = body_points[torch.as_tensor(h_idx[lh[h_idx] == j])]
         O = object_points[torch.as_tensor(o_idx[lo[o_idx] == j])]
-        total = total + _nearest_sq(O, H).mean() + _nearest_sq(H, O).mean()
+        total = total + _pull(_nearest_sq(O, H), margin).mean() + _pull(_nearest_sq(H, O), margin).mean()
     return total / len(parts), ContactInfo(ch, co, [int(j) for j in parts], fallback)
 
 

@@ -298,7 +298,8 @@ def fit_object(fields: FieldQuery, camera: FitCamera, human: HumanFit, body_face
             if abl.contact:
                 value, info = contact_term(body.vertices, body.labels, body.contact, O,
                                            out.part_logits.detach().argmax(dim=1),
-                                           (out.udf_human < sched.contact_threshold).detach())
+                                           (out.udf_human < sched.contact_threshold).detach(),
+                                           sched.contact_threshold if quirks.contact_hinge else 0.0)
                 contacts.update(info.as_dict())
                 if value is not None:
                     contacts["steps_with_term"] += 1
