@@ -75,6 +75,19 @@ def test_contact_term_is_the_mean_over_pairs_not_the_sum():
     assert info.parts == [2, 7] and info.as_dict()["pairs"] == 2
 
 
+def test_contact_hinge_pulls_only_beyond_the_margin():
+    body = torch.tensor([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], dtype=torch.float64)
+    obj = torch.tensor([[0.0, 0.05, 0.0], [1.0, 0.3, 0.0]], dtype=torch.float64, requires_grad=True)
+    got, _ = contact_term(body, [2, 7], [True, True], obj, [2, 7], [True, True], margin=0.08)
+    # Pair 2 (5 cm apart) is within the margin: nothing; pair 7 (30 cm): (0.30 - 0.08)² both ways.
+    assert got.item() == pytest.approx(2 * 0.22**2 / 2)
+    (grad,) = torch.autograd.grad(got, [obj])
+    assert grad[0].abs().max().item() == 0.0 and grad[1, 1].item() > 0
+    # margin 0 is the release's squared chamfer
+    release, _ = contact_term(body, [2, 7], [True, True], obj, [2, 7], [True, True], margin=0.0)
+    assert release.item() == pytest.approx((2 * 0.05**2 + 2 * 0.3**2) / 2)
+
+
 def test_contact_term_absent_without_contacts_or_without_a_shared_part():
     body = torch.zeros(4, 3)
     obj = torch.ones(3, 3)
