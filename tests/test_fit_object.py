@@ -140,7 +140,8 @@ def test_fast_o3_runs_past_where_the_release_rule_stops(scene: Scene) -> None:
     # O3 alone from a start 6 cm off; the same problem with every O3 weight ×30 (the size of the trained
     # network's O3 totals, 5-450) is the same problem to Adam, and a scale-free rule stops at the same step.
     init = _init(scene, scene.R, scene.center + [0.03, 0.0, 0.05], 1.0)
-    fast = _config(udf_steps=0, sil_steps=0, contact_steps=100)
+    # (the release's contact term: with the hinge this scene's O3 keeps descending and no rule stops)
+    fast = _config(udf_steps=0, sil_steps=0, contact_steps=100).replace(quirks={"contact_hinge": False})
     w = fast.weights
     steps = {}
     for factor in (1, 30):
