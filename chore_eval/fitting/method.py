@@ -353,7 +353,8 @@ def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
              "none is shipped")
     add("--chore-release-quirks", action="store_true",
         help="every release quirk at the release's value (accumulation, decay, dropped betas[2:], "
-             "s0·t0, origin at the centre, SVD noise, all heads)")
+             "s0·t0, origin at the centre, SVD noise, all heads, the vertex-mean test crop, squared "
+             "contact distances instead of fast's hinge at the contact threshold)")
     add("--chore-save-neural", action="store_true",
         help="also write k<view>.neural.npz (the points the estimates were taken on; ablation row a)")
     add("--chore-overwrite", action="store_true",
