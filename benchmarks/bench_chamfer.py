@@ -5,8 +5,7 @@ against the same scikit-learn call with its default leaf size, and against two e
 of ours: scipy's cKDTree in the same scheme, queried in its tree's leaf order, one thread; and the one of
 issue 20's time (plain cKDTree queries, all cores). Checks the values agree to 1e-9 and prints the
 wall-time ratios, and the CPU-time ratios (this process, all threads), which a busy machine disturbs
-less. Each repeat runs every variant in turn, so a change of load hits
-them all alike.
+less. Each repeat runs every variant in turn, so a change of load hits them all alike.
 
 With ``--frames N`` it also times the per-frame scoring (Procrustes, 4 × 10 000 surface samples, two
 Chamfer distances, contacts) of N in-memory frames (free body model + a box object), in one process and

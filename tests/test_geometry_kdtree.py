@@ -59,7 +59,7 @@ def test_edge_cases_and_errors():
         PointTree(np.zeros((5, 2)))
 
 
-def test_every_loaded_openmp_runtime_is_held_to_one_thread_during_a_query():
+def test_the_thread_limit_covers_torchs_openmp_runtime_and_leaves_torchs_setting_alone():
     paths = [lib["filepath"] for lib in _openmp_runtimes().info()]
     assert any("pykdtree" in p for p in paths) and any("torch" in p for p in paths), paths
     before = torch.get_num_threads()

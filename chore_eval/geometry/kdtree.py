@@ -4,8 +4,9 @@ Why pykdtree: on the toolkit's point sets it answers the same k=1 queries as Sci
 Open3D's nanoflann (float64 squared distances summed over x, y, z in that order, then a square root: the
 same values bit for bit on x86-64) at less CPU: two 10 000-point surface samples, Z-ordered queries,
 8.3 against 12.5 ms for a Chamfer (cKDTree, leaves of 32, unbalanced); 110 090 query points against a
-10 242-vertex body, 50 against 92 ms (Open3D) and 95 ms (cKDTree). Leaves of 32 points were the fastest
-of 4-128 on both. Licence: LGPL-3.0-or-later, used unmodified as a separately installed library.
+10 242-vertex ellipsoid, 50 against 92 ms (Open3D) and 95 ms (cKDTree); in chore-prep's item (a
+13 718-vertex body), 54 against Open3D's 60-65 ms. Leaves of 32 points were the fastest of 4-128.
+Licence: LGPL-3.0-or-later, used unmodified as a separately installed library.
 
 Threads: pykdtree parallelises each query with OpenMP (the GNU libgomp bundled in its wheel). libgomp
 is not fork-safe once it has started a thread team, the process pool forks its workers, and libgomp
@@ -57,7 +58,6 @@ class PointTree:
         points = np.ascontiguousarray(points, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
             raise ValueError(f"PointTree needs a non-empty (N, 3) point array, got shape {points.shape}")
-        self.points = points
         self._tree = KDTree(points, leafsize=LEAF_SIZE)
 
     def query(self, queries: np.ndarray, upper_bound: float | None = None, squared: bool = False,
