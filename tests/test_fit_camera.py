@@ -6,9 +6,21 @@ import numpy as np
 import pytest
 import torch
 
+from chore_eval.behave.templates import ObjectTemplate
 from chore_eval.body import body_center, load_body_model
-from chore_eval.fitting.camera import camera_from_view, fit_camera, map_back, map_to_fit, project_uv
-from chore_eval.geometry.camera import kinect_color_intrinsics, project
+from chore_eval.fitting.camera import (
+    camera_from_view,
+    fit_camera,
+    map_back,
+    map_points_back,
+    map_to_fit,
+    project_uv,
+)
+from chore_eval.fitting.chore import object_prediction
+from chore_eval.fitting.init import fit_template
+from chore_eval.geometry.camera import backproject, kinect_color_intrinsics, project
+from chore_eval.geometry.procrustes import similarity_transform
+from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.model.inputs import base_crop_side, prepare_test_view
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.predictor import ChorePredictor
@@ -83,6 +95,63 @@ def test_map_back_keeps_the_projection_of_the_body() -> None:
     # Torch and numpy projections agree (the fitter projects tensors).
     uv_t = project_uv(camera, torch.as_tensor(virtual))
     assert np.allclose(uv_t.numpy(), project_uv(camera, virtual))
+
+
+def _pixel_aligned_scene(rng: np.random.Generator):
+    """A zoomed depth-aware camera for a body centre at 2.8 m, its t_fix, and real object vertices 0.5 m
+    nearer than the body and 0.5 m to its side (a box carried in front)."""
+    import trimesh
+
+    K = kinect_color_intrinsics()
+    S = base_crop_side(2048)
+    center = np.array([0.1, 0.05, 2.8])
+    camera = fit_camera(K, np.array([1100.0, 760.0, 2.2 / center[2] * S]), S)
+    t_fix = -map_to_fit(camera, center)
+    box = trimesh.creation.box((0.45, 0.35, 0.3))
+    R = axis_angle_to_matrix(np.array([0.3, -0.5, 0.2]))
+    real = box.vertices @ R.T + center + np.array([0.5, 0.1, -0.5])
+    return camera, t_fix, center, box, real
+
+
+def _to_pixel_aligned_frame(camera, points: np.ndarray, t_fix: np.ndarray) -> np.ndarray:
+    """What a pixel-aligned network shows in the fit frame: each point on its real pixel's ray through
+    K_eff, its depth moved by −t_fix.z (written out here, independently of the module)."""
+    uv = project(points, camera.K)
+    return backproject(uv, points[:, 2] - t_fix[2], camera.K_eff)
+
+
+def test_map_points_back_inverts_the_pixel_aligned_frame() -> None:
+    camera, t_fix, center, _, real = _pixel_aligned_scene(np.random.default_rng(0))
+    fit = _to_pixel_aligned_frame(camera, real, t_fix)
+    assert np.allclose(map_points_back(camera, fit, t_fix), real, atol=1e-12)
+    c_fit = center - t_fix
+    assert np.allclose(map_points_back(camera, c_fit[None], t_fix)[0], center, atol=1e-12)
+    # The rigid map misplaces the object: shrunk and off by centimetres.
+    rigid = fit + t_fix
+    assert np.linalg.norm(rigid.mean(axis=0) - real.mean(axis=0)) > 0.02
+    assert similarity_transform(real, fit).scale < 0.975
+    weak = fit_camera(camera.K, np.array([1100.0, 760.0, camera.base_side]), camera.base_side,
+                      "weak-perspective", ratio=0.8)
+    assert np.allclose(map_points_back(weak, fit, t_fix), fit + t_fix)
+
+
+def test_object_prediction_recovers_the_real_pose_from_a_pixel_aligned_fit() -> None:
+    """A perfect fit in the fit frame (the template's best similarity onto the pixel-aligned object) comes
+    back to the real pose within 2 mm per vertex and scale 1 ± 0.5 % with the per-point map; the
+    release's rigid map keeps the fit frame's scale and leaves centimetres."""
+    camera, t_fix, _, box, real = _pixel_aligned_scene(np.random.default_rng(1))
+    template = fit_template(ObjectTemplate("box", np.asarray(box.vertices), np.asarray(box.faces)))
+    centred = template.vertices
+    fit_points = _to_pixel_aligned_frame(camera, real, t_fix)
+    pose = similarity_transform(centred, fit_points)  # s·R·v + s·t with t = translation / s
+    R, s = pose.rotation, pose.scale
+    t = pose.translation / s
+    exact = object_prediction(camera, t_fix, R, t, s, template, pixel_map_back=True)
+    assert np.abs(exact.vertices - real).max() < 2e-3 and abs(exact.scale - 1) < 5e-3
+    rigid = object_prediction(camera, t_fix, R, t, s, template, pixel_map_back=False)
+    assert np.allclose(rigid.translation, s * t + t_fix) and rigid.scale == pytest.approx(s)
+    assert np.allclose(rigid.vertices, s * (centred @ R.T + t) + t_fix)
+    assert np.linalg.norm(rigid.vertices - real, axis=1).mean() > 0.02
 
 
 def test_weak_and_direct_cameras() -> None:

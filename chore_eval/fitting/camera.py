@@ -121,6 +121,25 @@ def map_back(camera: FitCamera, body_center_fit: np.ndarray) -> np.ndarray:
     return backproject(uv, c[2] / camera.ratio, camera.K) - c
 
 
+def map_points_back(camera: FitCamera, points_fit: np.ndarray, t_fix: np.ndarray) -> np.ndarray:
+    """(N, 3) fit-frame points → (N, 3) real-camera points, each on its own pixel's ray.
+
+    Depth-aware: every point keeps the real pixel it projects to through ``K_eff`` and its depth moves by
+    ``t_fix``'s z: the inverse of what a pixel-aligned network sees (its fields put a surface on the rays
+    of the pixels showing it, at the depth relative to the body it predicts in metres). Equal to
+    ``points + t_fix`` at the body centre. Off the centre's depth the rigid ``points + t_fix`` is off by
+    about o·Δz·|1/z0 − 1/z_real| at image offset o (module docstring), which is small for a body but
+    not for an object away from it: the fit frame shows an object 0.4–0.5 m in front of a body at
+    2.7 m 0.92–0.94 times its size, its centre 3–5 cm off (synthetic train views). Direct and weak
+    perspective: ``points + t_fix``.
+    """
+    points = np.asarray(points_fit, dtype=np.float64).reshape(-1, 3)
+    t_fix = np.asarray(t_fix, dtype=np.float64).reshape(3)
+    if camera.variant != DEPTH_AWARE:
+        return points + t_fix
+    return backproject(project(points, camera.K_eff), points[:, 2] + t_fix[2], camera.K)
+
+
 def map_to_fit(camera: FitCamera, body_center_real: np.ndarray) -> np.ndarray:
     """(3,) translation carrying real-camera geometry whose body centre is ``body_center_real`` into the
     fit frame: the inverse of :func:`map_back` (``map_back(camera, c + t) = −t``)."""

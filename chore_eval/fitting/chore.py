@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
-from chore_eval.fitting.camera import FitCamera, map_back
+from chore_eval.fitting.camera import FitCamera, map_back, map_points_back
 from chore_eval.fitting.config import FitConfig
 from chore_eval.fitting.fields import CountingFields, FieldQuery
 from chore_eval.fitting.human import HumanFit, fit_human
@@ -31,6 +31,7 @@ from chore_eval.fitting.init import (
     object_init,
 )
 from chore_eval.fitting.object import ObjectFit, fit_object
+from chore_eval.geometry.procrustes import similarity_transform
 
 
 @dataclass
@@ -114,11 +115,30 @@ def to_prediction(fit: ViewFit, faces: np.ndarray, template: FitTemplate | None)
     obj = None
     if fit.obj is not None and template is not None:
         o = fit.obj
-        translation = o.s * o.t + fit.t_fix
-        obj = ObjectPrediction(rotation=o.R, translation=translation, scale=float(o.s),
-                               vertices=o.s * template.vertices @ o.R.T + translation,
-                               faces=np.asarray(template.faces, dtype=np.int64))
+        obj = object_prediction(fit.camera, fit.t_fix, o.R, o.t, o.s, template,
+                                fit.config.quirks.object_pixel_map_back)
     return Prediction(person=person, obj=obj)
+
+
+def object_prediction(camera: FitCamera, t_fix: np.ndarray, R: np.ndarray, t: np.ndarray, s: float,
+                      template: FitTemplate, pixel_map_back: bool) -> ObjectPrediction:
+    """The object posed s·(R·v + t) in the fit frame, as a real-camera :class:`ObjectPrediction`
+    (BEHAVE's v' = scale·R·(v − c) + translation on the centred template).
+
+    ``pixel_map_back`` off (the release): moved by the body's rigid ``t_fix``, so rotation R,
+    translation s·t + t_fix, scale s. On: every posed vertex is mapped back on its own pixel's ray
+    (:func:`~chore_eval.fitting.camera.map_points_back`) and the template's similarity pose is the
+    least-squares one onto those points, which undoes the fit frame's distortion at the object's depth.
+    """
+    faces = np.asarray(template.faces, dtype=np.int64)
+    posed = s * (np.asarray(template.vertices, dtype=np.float64) @ np.asarray(R).T + t)
+    if not pixel_map_back:
+        translation = s * np.asarray(t, dtype=np.float64) + t_fix
+        return ObjectPrediction(rotation=np.asarray(R), translation=translation, scale=float(s),
+                                vertices=posed + t_fix, faces=faces)
+    pose = similarity_transform(template.vertices, map_points_back(camera, posed, t_fix))
+    return ObjectPrediction(rotation=pose.rotation, translation=pose.translation, scale=pose.scale,
+                            vertices=pose(template.vertices), faces=faces)
 
 
 def _phases(phases: dict) -> dict[str, Any]:

@@ -213,6 +213,15 @@ class FitQuirks:
       views, ``reports/chore_fitter/diagnose_object.md``). ``fast`` (on): object Chamfer 8.96 → 8.13 cm
       on 39 mixed train views (paired −0.83 ± 0.49, 95 % −1.86 to −0.02; 24 better), 9.18 → 8.80 on the
       14 backpack/yogamat train views.
+    - ``object_pixel_map_back``: the object comes back to the real camera point by point (each posed
+      vertex on its own pixel's ray, :func:`chore_eval.fitting.camera.map_points_back`) and its
+      similarity pose is refitted to those points (:func:`chore_eval.fitting.chore.object_prediction`);
+      off (the release): moved by the body's rigid ``t_fix``, exact only at the body centre's depth.
+      The fit frame is the one a pixel-aligned network sees, in which an object 0.4–0.5 m in front of
+      the body appears 6–8 % small and 3–5 cm off; the fit itself is unchanged. Oracle fields, 20 train
+      views: object Chamfer 2.94 → 2.37 cm mean (17 of 20 better; 15 → 16 within 3 cm). Trained network,
+      39 mixed train views, paired: object Chamfer 8.13 → 8.04 cm (−0.08 ± 0.12, 95 % −0.31 to +0.16),
+      MSSD −0.43 cm (−0.73 to −0.15), MSPD −0.98 px (−1.50 to −0.50), rotation error −0.25°.
     """
 
     accumulate_grad_human: bool = False
@@ -227,6 +236,7 @@ class FitQuirks:
     all_heads: bool = False
     crop_anchor: str = "mid-hip"
     contact_hinge: bool = True
+    object_pixel_map_back: bool = True
 
     def __post_init__(self) -> None:
         _check(self.rotation_param, ROTATION_PARAMS, "rotation parametrisation")
@@ -240,7 +250,8 @@ class FitQuirks:
         return cls(accumulate_grad_human=True, accumulate_grad_object=True, uniform_decay_human=True,
                    uniform_decay_object=True, drop_lower_betas=True, scale_multiplies_init_t=True,
                    origin_at_center=True, rotation_param="matrix", svd_noise=1e-4, all_heads=True,
-                   crop_anchor="vertex-mean", contact_hinge=False)
+                   crop_anchor="vertex-mean", contact_hinge=False,
+                   object_pixel_map_back=False)
 
 
 @dataclass(frozen=True)

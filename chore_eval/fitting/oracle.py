@@ -23,10 +23,11 @@ import numpy as np
 
 from chore_eval.behave import BehaveRoot
 from chore_eval.behave.groundtruth import load_view_ground_truth
-from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
+from chore_eval.behave.predictions import PersonPrediction, Prediction
 from chore_eval.behave.views import read_view_inputs
 from chore_eval.body import body_center
 from chore_eval.fitting.camera import FitCamera, fit_camera, map_back, map_to_fit
+from chore_eval.fitting.chore import object_prediction
 from chore_eval.fitting.fields import OracleFields
 from chore_eval.fitting.init import FitTemplate, fit_template
 from chore_eval.geometry.camera import backproject, project
@@ -163,9 +164,8 @@ def start_prediction(fit, model, template: FitTemplate) -> Prediction:
     obj = None
     if fit.object_init is not None:
         o = fit.object_init
-        translation = o.s * o.t + t_fix
-        obj = ObjectPrediction(rotation=o.R, translation=translation, scale=float(o.s),
-                               vertices=o.s * template.vertices @ o.R.T + translation, faces=template.faces)
+        obj = object_prediction(fit.camera, t_fix, o.R, o.t, o.s, template,
+                                fit.config.quirks.object_pixel_map_back)
     return Prediction(person=person, obj=obj)
 
 
