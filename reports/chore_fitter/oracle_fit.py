@@ -1,6 +1,6 @@
-"""The CHORE fitter on exact (oracle) fields, one test view per category: does the optimiser recover the
-GT from the FrankMocap-style start? (issue 15: SMPL Chamfer <= 2.5 cm, object <= 3 cm, combined
-Procrustes, on every synthetic category).
+"""The CHORE fitter on exact (oracle) fields, one test view per category (``--split train``: one train
+view): does the optimiser recover the GT from the FrankMocap-style start? (issue 15: SMPL Chamfer
+<= 2.5 cm, object <= 3 cm, combined Procrustes, on every synthetic category).
 
 Per view: ``chore_eval.fitting.oracle.oracle_view`` (exact UDFs, parts, centres and rotation target from
 the GT meshes, moved into the depth-aware virtual frame pixel-exactly), the view's own masks, OpenPose and
@@ -27,6 +27,7 @@ from chore_eval.behave import BehaveRoot
 from chore_eval.common.atomic import write_text_atomic
 from chore_eval.common.machine import machine_line
 from chore_eval.common.parallel import parallel_map
+from chore_eval.fitting.chore import to_prediction
 from chore_eval.fitting.config import fit_profile
 from chore_eval.fitting.oracle import oracle_fit, oracle_view
 from chore_eval.geometry.rotations import rotation_angle_deg
@@ -42,7 +43,7 @@ def fit_one(task: tuple[str, str, str, str]) -> dict:
     view = oracle_view(root, sequence, frame, 1)
     result = oracle_fit(view, fit_profile(profile), np.random.default_rng(0))
     fit, a, b = result.fit, result.init_scores, result.scores
-    centre = fit.obj.s * fit.obj.t + fit.t_fix
+    centre = to_prediction(fit, view.model.faces, view.template).obj.translation  # the real-frame vertex mean
     return {"category": view.category, "sequence": sequence, "frame": frame, "ratio": view.camera.ratio,
             "smpl_start_cm": 100 * a["chamfer_human"], "smpl_fit_cm": 100 * b["chamfer_human"],
             "object_start_cm": 100 * a["chamfer_object"], "object_fit_cm": 100 * b["chamfer_object"],
@@ -143,7 +144,8 @@ def main() -> None:
                 if (seq.name, frame.name) not in done:
                     tasks.append((str(root.path), seq.name, frame.name, args.profile))
     command = (f"python reports/chore_fitter/oracle_fit.py {args.root} --profile {args.profile} "
-               f"--views-per-category {args.views_per_category} --workers {args.workers}")
+               f"--views-per-category {args.views_per_category} --workers {args.workers}"
+               + (f" --split {args.split}" if args.split != "test" else ""))
     failures: list[str] = []
     pending = len(tasks)
     for index, outcome in parallel_map(fit_one, tasks, workers=args.workers, desc="oracle fits", unit="view"):
