@@ -8,14 +8,17 @@ import json
 import pytest
 import torch
 
-from chore_eval.fitting.config import FitConfig, FitQuirks, FitWeights, fit_profile
+from chore_eval.fitting.config import FAST_PINIT, FitConfig, FitQuirks, FitWeights, fit_profile
 from chore_eval.fitting.optim import EarlyStop, release_decay, run_phase
 
 
-def test_profiles_keep_the_release_weights_and_cut_steps() -> None:
+def test_profiles_keep_the_release_weights_but_fast_pinit_and_cut_steps() -> None:
     release, fast, paper = fit_profile("release"), fit_profile("fast"), fit_profile("fast-paper")
+    assert release.weights == FitWeights()
+    for cfg in (fast, paper):  # every weight the release's but the FrankMocap-pose term's
+        assert cfg.weights == FitWeights(pinit=FAST_PINIT) and FAST_PINIT < FitWeights().pinit
     for cfg in (release, fast, paper):
-        assert cfg.weights == FitWeights() and cfg.human.lr_pose == 0.006 and cfg.obj.lr_contact == 0.002
+        assert cfg.human.lr_pose == 0.006 and cfg.obj.lr_contact == 0.002
     assert release.human.total_steps == 1530 and release.human.body_points is None
     assert (release.obj.udf_steps, release.obj.sil_steps, release.obj.contact_steps) == (200, 500, 1100)
     assert release.quirks == FitQuirks.release() and release.init == "neural"

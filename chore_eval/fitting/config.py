@@ -8,7 +8,8 @@ account is ``FITTER.md`` §1) unless its comment says otherwise. Three named pro
 - ``fast`` (default): at most about 30 s per view on two CPU cores with the ``tiny`` network;
 - ``fast-paper``: ``fast`` cut further for the ``paper`` network (fewer body points and steps).
 
-The weights, clamps, thresholds and learning rates are the release's in all three. Steps are counted
+The weights, clamps, thresholds and learning rates are the release's in all three, except the ``pinit``
+weight of the two fast profiles (:data:`FAST_PINIT`). Steps are counted
 singly: the release's "outer iterations × 10 inner steps" become ``outer·10`` steps, and
 ``accumulate_grad_*`` keep its one ``zero_grad`` per 10 steps. All frozen dataclasses, so a
 configuration can be hashed, compared and written to ``k<view>.chore.json`` with :meth:`FitConfig.to_dict`.
@@ -35,6 +36,15 @@ TRANSLATION_INITS = ("field", "body")
 ROTATION_PARAMS = ("matrix", "delta")
 #: The release's inner steps per outer iteration (one ``zero_grad`` per block when accumulating).
 STEPS_PER_ITERATION = 10
+#: ``pinit`` weight (distance to the FrankMocap pose) of ``fast`` and ``fast-paper``; the release's is 25.
+#: At 25 a FrankMocap pose far from the truth holds the fit (on exact fields a backpack view ends at
+#: 2.96 cm SMPL Chamfer, 1.70 without the term: the term alone is 69 at the GT body). The one other value
+#: measured, on the 39 mixed synthetic train views (trained network, paired, with the object's pixel map
+#: back): body-only SMPL Chamfer 3.88 → 3.60 cm (−0.29 ± 0.09, 95 % −0.48 to −0.12), v2v 4.03 → 3.74, MPJPE
+#: 4.77 → 4.51, object Chamfer 8.04 → 7.46 (−0.58 ± 0.51); oracle fields, 20 train views: SMPL
+#: 2.00 → 1.84 cm mean. The simulated FrankMocap's error (6–8 cm v2v) is set by chore-synth, so how
+#: much to trust it is partly a property of the simulator: real FrankMocap may want more.
+FAST_PINIT = 8.0
 
 
 def _check(value: str, choices: tuple[str, ...], what: str) -> None:
@@ -346,4 +356,5 @@ def fit_profile(name: str = "fast") -> FitConfig:
     if name == "fast-paper":
         human = dataclasses.replace(human, kpt_steps=180, body_points=1000)
         obj = dataclasses.replace(obj, contact_steps=100, sil_resolution_large=None)
-    return FitConfig(name=name, human=human, obj=obj, quirks=FitQuirks(), init="rays")
+    return FitConfig(name=name, weights=FitWeights(pinit=FAST_PINIT), human=human, obj=obj,
+                     quirks=FitQuirks(), init="rays")
