@@ -97,7 +97,7 @@ def test_map_back_keeps_the_projection_of_the_body() -> None:
     assert np.allclose(uv_t.numpy(), project_uv(camera, virtual))
 
 
-def _pixel_aligned_scene(rng: np.random.Generator):
+def _pixel_aligned_scene():
     """A zoomed depth-aware camera for a body centre at 2.8 m, its t_fix, and real object vertices 0.5 m
     nearer than the body and 0.5 m to its side (a box carried in front)."""
     import trimesh
@@ -121,7 +121,7 @@ def _to_pixel_aligned_frame(camera, points: np.ndarray, t_fix: np.ndarray) -> np
 
 
 def test_map_points_back_inverts_the_pixel_aligned_frame() -> None:
-    camera, t_fix, center, _, real = _pixel_aligned_scene(np.random.default_rng(0))
+    camera, t_fix, center, _, real = _pixel_aligned_scene()
     fit = _to_pixel_aligned_frame(camera, real, t_fix)
     assert np.allclose(map_points_back(camera, fit, t_fix), real, atol=1e-12)
     c_fit = center - t_fix
@@ -139,7 +139,7 @@ def test_object_prediction_recovers_the_real_pose_from_a_pixel_aligned_fit() -> 
     """A perfect fit in the fit frame (the template's best similarity onto the pixel-aligned object) comes
     back to the real pose within 2 mm per vertex and scale 1 ± 0.5 % with the per-point map; the
     release's rigid map keeps the fit frame's scale and leaves centimetres."""
-    camera, t_fix, _, box, real = _pixel_aligned_scene(np.random.default_rng(1))
+    camera, t_fix, _, box, real = _pixel_aligned_scene()
     template = fit_template(ObjectTemplate("box", np.asarray(box.vertices), np.asarray(box.faces)))
     centred = template.vertices
     fit_points = _to_pixel_aligned_frame(camera, real, t_fix)

@@ -27,7 +27,7 @@ from chore_eval.behave.predictions import PersonPrediction, Prediction
 from chore_eval.behave.views import read_view_inputs
 from chore_eval.body import body_center
 from chore_eval.fitting.camera import FitCamera, fit_camera, map_back, map_to_fit
-from chore_eval.fitting.chore import object_prediction
+from chore_eval.fitting.chore import fit_view, object_prediction, to_prediction
 from chore_eval.fitting.fields import OracleFields
 from chore_eval.fitting.init import FitTemplate, fit_template
 from chore_eval.geometry.camera import backproject, project
@@ -145,10 +145,12 @@ def score_against_gt(view: OracleView, prediction: Prediction, seed: int = 0) ->
 @dataclass
 class OracleFit:
     """An oracle view's fit and its scores against the GT (``score_against_gt``): ``fit`` the
-    :class:`~chore_eval.fitting.chore.ViewFit`, ``scores`` of the fit, ``init_scores`` of the start
-    (FrankMocap's body at the predicted centre, the object's initial pose), ``seconds`` wall time."""
+    :class:`~chore_eval.fitting.chore.ViewFit`, ``prediction`` the fit in the real camera frame (what
+    ``scores`` scored), ``init_scores`` of the start (FrankMocap's body at the predicted centre, the
+    object's initial pose), ``seconds`` wall time."""
 
     fit: Any
+    prediction: Prediction
     scores: dict[str, float]
     init_scores: dict[str, float]
     seconds: float
@@ -172,12 +174,11 @@ def start_prediction(fit, model, template: FitTemplate) -> Prediction:
 def oracle_fit(view: OracleView, config, rng: np.random.Generator, seed: int = 0) -> OracleFit:
     """Fit an :class:`OracleView` with ``config`` (a :class:`~chore_eval.fitting.config.FitConfig`)
     and score the fit and its start against the GT."""
-    from chore_eval.fitting.chore import fit_view, to_prediction
-
     start = time.perf_counter()
     fit = fit_view(view.fields, view.camera, view.model, view.template, view.person_mask, view.obj_mask,
                    view.openpose, view.mocap_pose, view.mocap_betas, config, rng)
     seconds = time.perf_counter() - start
-    scores = score_against_gt(view, to_prediction(fit, view.model.faces, view.template), seed)
+    prediction = to_prediction(fit, view.model.faces, view.template)
+    scores = score_against_gt(view, prediction, seed)
     init_scores = score_against_gt(view, start_prediction(fit, view.model, view.template), seed)
-    return OracleFit(fit, scores, init_scores, seconds)
+    return OracleFit(fit, prediction, scores, init_scores, seconds)

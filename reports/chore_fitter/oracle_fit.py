@@ -8,10 +8,13 @@ simulated FrankMocap as the start, the profile's schedule; scored with the toolk
 metrics against the GT in the real camera frame. Writes ``oracle_<profile>.csv`` (one row per view:
 start and fit Chamfer, v2v, rotation and centre errors, steps, seconds) and ``oracle_<profile>.md``
 beside this script (or in ``--out``), both rewritten after every finished view; a second run keeps the
-views already in the CSV and fits only the others (``--overwrite`` starts afresh).
+views already in the CSV and fits only the others (``--overwrite`` starts afresh). The fits depend
+on torch's thread count (the reduction order moves H3's plateau stop): ``--workers 2`` (one thread per
+pool worker) reproduces the committed files; ``--workers 1`` runs in this process with torch's default
+threads and differs slightly (boxtiny: 210 against 250 H3 steps, object 1.22 against 1.13 cm).
 
   python reports/chore_fitter/oracle_fit.py BEHAVE_ROOT [--profile fast] [--views-per-category 1]
-      [--categories a,b] [--workers 2] [--out DIR] [--overwrite]
+      [--categories a,b] [--split test] [--workers 2] [--out DIR] [--overwrite]
 """
 
 from __future__ import annotations
@@ -27,7 +30,6 @@ from chore_eval.behave import BehaveRoot
 from chore_eval.common.atomic import write_text_atomic
 from chore_eval.common.machine import machine_line
 from chore_eval.common.parallel import parallel_map
-from chore_eval.fitting.chore import to_prediction
 from chore_eval.fitting.config import fit_profile
 from chore_eval.fitting.oracle import oracle_fit, oracle_view
 from chore_eval.geometry.rotations import rotation_angle_deg
@@ -43,7 +45,7 @@ def fit_one(task: tuple[str, str, str, str]) -> dict:
     view = oracle_view(root, sequence, frame, 1)
     result = oracle_fit(view, fit_profile(profile), np.random.default_rng(0))
     fit, a, b = result.fit, result.init_scores, result.scores
-    centre = to_prediction(fit, view.model.faces, view.template).obj.translation  # the real-frame vertex mean
+    centre = result.prediction.obj.translation  # the object's real-frame vertex mean
     return {"category": view.category, "sequence": sequence, "frame": frame, "ratio": view.camera.ratio,
             "smpl_start_cm": 100 * a["chamfer_human"], "smpl_fit_cm": 100 * b["chamfer_human"],
             "object_start_cm": 100 * a["chamfer_object"], "object_fit_cm": 100 * b["chamfer_object"],
