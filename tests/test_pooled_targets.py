@@ -43,6 +43,7 @@ def test_pooled_ratio_is_over_all_views_and_keeps_same_named_sequences_apart(tmp
     assert "| **all** | 5 | 5 |" in text and "0.78×" in text and "-20.0 %" in text
 
 
-def test_a_set_needs_a_name(tmp_path: Path) -> None:
+@pytest.mark.parametrize("item", ["{}", "all={}"])  # no name; the pooled row's name
+def test_a_set_needs_its_own_name(tmp_path: Path, item: str) -> None:
     with pytest.raises(SystemExit):
-        pooled.main([str(tmp_path), "-o", str(tmp_path / "out")])
+        pooled.main([item.format(tmp_path), "-o", str(tmp_path / "out")])

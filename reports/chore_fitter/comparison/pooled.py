@@ -24,11 +24,11 @@ from targets import (  # noqa: E402
     OBJECT_RATIO_TARGET,
     PAPER,
     SMPL_CHANGE_TARGET,
-    _fmt,
-    _verdict,
+    fmt,
     paired,
     ratio_interval,
     scored,
+    verdict,
 )
 
 from chore_eval.common.atomic import write_text_atomic  # noqa: E402
@@ -86,12 +86,12 @@ def markdown(table: pd.DataFrame, command: str) -> str:
                   "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | --- |"]
         for r in table[table["target"] == target].itertuples():
             interval = (f"{_value(r.ratio_low, change)} to {_value(r.ratio_high, change)}" if change
-                        else f"{_fmt(r.ratio_low)}–{_fmt(r.ratio_high)}")
-            verdict = _verdict(r.ratio - shift, r.ratio_high - shift, goal)
+                        else f"{fmt(r.ratio_low)}–{fmt(r.ratio_high)}")
+            mark = verdict(r.ratio - shift, r.ratio_high - shift, goal)
             name = f"**{r.set}**" if r.set == "all" else r.set
             lines.append(f"| {name} | {r.frames} | {r.sequences} | {r.chore_cm:.2f} | {r.other_cm:.2f} | "
                          f"{r.chore_median_cm:.2f} / {r.other_median_cm:.2f} | {r.wins} | "
-                         f"{_value(r.ratio, change)} | {interval} | {verdict} |")
+                         f"{_value(r.ratio, change)} | {interval} | {mark} |")
         lines.append("")
     return "\n".join(lines)
 
@@ -107,8 +107,9 @@ def main(argv: list[str] | None = None) -> int:
     sets = []
     for item in args.sets:
         name, sep, folder = item.partition("=")
-        if not sep or not name or "/" in name:
-            parser.error(f"{item!r}: expected NAME=SCORES_FOLDER (a name without '/')")
+        if not sep or not name or "/" in name or name == "all":
+            parser.error(f"{item!r}: expected NAME=SCORES_FOLDER (a name without '/', "
+                         "and not 'all', the pooled row's)")
         sets.append((name, Path(folder)))
     table = pd.DataFrame(summary_rows(sets, args.seed))
     args.out.mkdir(parents=True, exist_ok=True)

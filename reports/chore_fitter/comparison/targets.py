@@ -36,6 +36,7 @@ from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.behave.readers import read_mesh
 from chore_eval.common.atomic import write_text_atomic
 from chore_eval.common.rng import keyed_rng
+from chore_eval.fitting.camera import fit_camera, map_points_back
 from chore_eval.metrics.symmetries import category_symmetry, symmetric_rotation_error_deg
 
 RESAMPLES = 10_000
@@ -90,9 +91,14 @@ def comparison_rows(pairs: pd.DataFrame, name: str, seed: int) -> list[dict]:
     return rows
 
 
-def _centre(record_obj: dict, t_fix: np.ndarray) -> np.ndarray:
-    """Real-frame centre of CHORE's posed object s·(R·v + t) (template centred on its vertex mean)."""
-    return float(record_obj["s"]) * np.asarray(record_obj["t"], dtype=np.float64) + t_fix
+def object_centre(record: dict, pose: dict) -> np.ndarray:
+    """(3,) real-camera centre of one of a ``k<view>.chore.json`` record's object poses (``init.object``
+    or ``object``: s·(R·v + t) on the template centred on its vertex mean, fit frame), mapped back as the
+    fitter maps its output (:func:`chore_eval.fitting.camera.map_points_back`), metres."""
+    c = record["camera"]
+    camera = fit_camera(np.asarray(c["K"]), np.asarray(c["crop"]), c["base_side"], c["variant"], c["z0"])
+    centre = float(pose["s"]) * np.asarray(pose["t"], dtype=np.float64)
+    return map_points_back(camera, centre[None], np.asarray(record["t_fix"], dtype=np.float64))[0]
 
 
 def diagnostics(pred: Path, root: BehaveRoot) -> pd.DataFrame:
@@ -102,7 +108,6 @@ def diagnostics(pred: Path, root: BehaveRoot) -> pd.DataFrame:
         record = json.loads(path.read_text())
         view = record["view"]
         gt = load_view_ground_truth(root, view["sequence"], view["frame"], int(view["kinect"]), body="none")
-        t_fix = np.asarray(record["t_fix"], dtype=np.float64)
         row = {"sequence": view["sequence"], "frame": view["frame"], "kinect": view["kinect"],
                "category": gt.category, "zoom_ratio": record["camera"].get("ratio"),
                "height_ratio": record["human"]["height_ratio"], "seconds": record["seconds"],
@@ -117,12 +122,12 @@ def diagnostics(pred: Path, root: BehaveRoot) -> pd.DataFrame:
             for tag, pose in (("init", start), ("fit", final)):
                 row[f"rotation_{tag}_deg"] = symmetric_rotation_error_deg(np.asarray(pose["R"]),
                                                                           gt.obj.rotation, symmetry)
-                error = _centre(pose, t_fix) - gt.obj.translation
+                error = object_centre(record, pose) - gt.obj.translation
                 row[f"centre_{tag}_cm"] = 100 * float(np.linalg.norm(error))
-            row["centre_fit_depth_cm"] = 100 * float(_centre(final, t_fix)[2] - gt.obj.translation[2])
+            row["centre_fit_depth_cm"] = 100 * float(object_centre(record, final)[2] - gt.obj.translation[2])
             # The object's place relative to the body (what a Procrustes on both meshes keeps).
             for tag, pose in (("init", start), ("fit", final)):
-                offset = _centre(pose, t_fix) - gt.obj.translation - body_error
+                offset = object_centre(record, pose) - gt.obj.translation - body_error
                 row[f"relative_centre_{tag}_cm"] = 100 * float(np.linalg.norm(offset))
             row["scale_fit"] = float(final["s"])
             contacts = final.get("contacts") or {}
@@ -131,11 +136,11 @@ def diagnostics(pred: Path, root: BehaveRoot) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _fmt(value: float, digits: int = 2) -> str:
+def fmt(value: float, digits: int = 2) -> str:
     return "–" if value is None or not np.isfinite(value) else f"{value:.{digits}f}"
 
 
-def _verdict(estimate: float, high: float, target: float) -> str:
+def verdict(estimate: float, high: float, target: float) -> str:
     if high <= target:
         return "met"
     return "met (point estimate only)" if estimate <= target else "missed"
@@ -154,11 +159,11 @@ def markdown(table: pd.DataFrame, diag: pd.DataFrame, command: str) -> str:
         "| --- | ---: | --- | ---: | ---: | ---: | --- |",
         f"| object Chamfer CHORE / PHOSA-style (combined alignment) | {o.ratio:.2f}× | "
         f"{o.ratio_low:.2f}–{o.ratio_high:.2f} | {o.frames} | ≤ {OBJECT_RATIO_TARGET}× | "
-        f"{PAPER['object_ratio']:.2f}× | {_verdict(o.ratio, o.ratio_high, OBJECT_RATIO_TARGET)} |",
+        f"{PAPER['object_ratio']:.2f}× | {verdict(o.ratio, o.ratio_high, OBJECT_RATIO_TARGET)} |",
         f"| SMPL Chamfer CHORE vs mocap input (body-only alignment) | {100 * (s.ratio - 1):+.1f} % | "
         f"{100 * (s.ratio_low - 1):+.1f} to {100 * (s.ratio_high - 1):+.1f} % | {s.frames} | "
         f"≤ {100 * SMPL_CHANGE_TARGET:.0f} % | {100 * PAPER['smpl_change_table2']:+.1f} % (Table 2) | "
-        f"{_verdict(s.ratio - 1, s.ratio_high - 1, SMPL_CHANGE_TARGET)} |",
+        f"{verdict(s.ratio - 1, s.ratio_high - 1, SMPL_CHANGE_TARGET)} |",
         "| (the paper's other ratio) SMPL Chamfer CHORE / PHOSA-style (combined alignment) | "
         f"{h.ratio:.2f}× | "
         f"{h.ratio_low:.2f}–{h.ratio_high:.2f} | {h.frames} | – | {PAPER['smpl_ratio']:.2f}× | – |",
@@ -182,12 +187,12 @@ def markdown(table: pd.DataFrame, diag: pd.DataFrame, command: str) -> str:
                                                              if category == "all" else None)
 
         def cell(column: str, digits: int = 1, d=d) -> str:
-            return _fmt(d[column], digits) if d is not None and column in d else "–"
+            return fmt(d[column], digits) if d is not None and column in d else "–"
 
         lines.append(
             f"| {category} | {a.frames} | {a.a_cm:.2f} | {a.b_cm:.2f} | {a.ratio:.2f} | "
-            f"{_fmt(b.a_cm) if b is not None else '–'} | {_fmt(b.b_cm) if b is not None else '–'} | "
-            f"{_fmt(100 * (b.ratio - 1), 1) + ' %' if b is not None else '–'} | "
+            f"{fmt(b.a_cm) if b is not None else '–'} | {fmt(b.b_cm) if b is not None else '–'} | "
+            f"{fmt(100 * (b.ratio - 1), 1) + ' %' if b is not None else '–'} | "
             f"{cell('rotation_init_deg')} | {cell('rotation_fit_deg')} | {cell('centre_init_cm')} | "
             f"{cell('centre_fit_cm')} |")
     if len(diag):

@@ -4,7 +4,7 @@ parts, at the start and after the fit (real camera frame, cm; medians of the abs
   python reports/chore_fitter/comparison/heldout/depth_split.py PRED BEHAVE_ROOT [--kinect 1]
 
 PRED is a ``chore-eval run --method chore`` folder (its ``k<view>.chore.json`` records); the object
-centres are mapped back as the fit's own output is (:func:`chore_eval.fitting.camera.map_points_back`).
+centres are mapped back as the fit's own output is (``targets.object_centre``).
 """
 
 from __future__ import annotations
@@ -17,9 +17,11 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from chore_eval.behave import BehaveRoot
-from chore_eval.behave.groundtruth import load_view_ground_truth
-from chore_eval.fitting.camera import fit_camera, map_points_back
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from targets import object_centre  # noqa: E402
+
+from chore_eval.behave import BehaveRoot  # noqa: E402
+from chore_eval.behave.groundtruth import load_view_ground_truth  # noqa: E402
 
 
 def split_error(centre: np.ndarray, gt_centre: np.ndarray) -> tuple[float, float]:
@@ -36,16 +38,13 @@ def view_rows(pred: Path, root: BehaveRoot, kinect: int) -> pd.DataFrame:
         record = json.loads(path.read_text())
         if "object" not in record or "object" not in record["init"]:
             continue
-        view, c = record["view"], record["camera"]
-        camera = fit_camera(np.asarray(c["K"]), np.asarray(c["crop"]), c["base_side"], c["variant"], c["z0"])
+        view = record["view"]
         gt = load_view_ground_truth(root, view["sequence"], view["frame"], kinect, body="none")
         if gt.obj is None:
             continue
         row = {"sequence": view["sequence"], "frame": view["frame"]}
         for tag, pose in (("start", record["init"]["object"]), ("fit", record["object"])):
-            centre_fit = float(pose["s"]) * np.asarray(pose["t"], dtype=np.float64)
-            centre = map_points_back(camera, centre_fit[None], np.asarray(record["t_fix"]))[0]
-            depth, lateral = split_error(centre, gt.obj.vertices.mean(axis=0))
+            depth, lateral = split_error(object_centre(record, pose), gt.obj.vertices.mean(axis=0))
             row |= {f"{tag}_depth_cm": 100 * depth, f"{tag}_lateral_cm": 100 * lateral}
         rows.append(row)
     return pd.DataFrame(rows)
