@@ -50,7 +50,7 @@ def test_missing_reference_names_the_file(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(reference, "REFERENCE_DIR", tmp_path)
     with pytest.raises(reference.ReferenceError, match=str(tmp_path / "weak-perspective.pt")):
         reference.reference_checkpoint("weak-perspective")
-    with pytest.raises(ValueError, match="unknown variant"):
+    with pytest.raises(ValueError, match="unknown reference checkpoint"):
         reference.reference_checkpoint("orthographic")
 
 
@@ -81,3 +81,18 @@ def test_retrain_continues_a_started_run(tmp_path, capsys) -> None:
     assert commands[0] is None  # the dataset exists: not made again
     assert commands[1][2:] == ["chore_eval.cli.train", str(tmp_path / "prep"), "-o", str(tmp_path / "run"),
                                "--resume"]
+
+
+def test_a_checkpoint_with_its_own_data_adds_its_commands_once() -> None:
+    recipe = {"data": ["synth {work}/behave", "prep {work}/behave"],
+              "checkpoints": {"depth-aware": {"train": ["train {work}/prep"]},
+                              "depth-aware-1008": {"data": ["synth {work}/big", "prep {work}/big"],
+                                                   "train": ["train {work}/prep-big"]},
+                              "weak-perspective": {"train": ["train-weak {work}/prep"]}}}
+    lines = [" ".join(c) for c in reference.recipe_commands(
+        "/w", ("depth-aware", "depth-aware-1008", "weak-perspective"), recipe)]
+    assert lines == ["synth /w/behave", "prep /w/behave", "synth /w/big", "prep /w/big",
+                     "train /w/prep", "train /w/prep-big", "train-weak /w/prep"]
+    assert [" ".join(c) for c in reference.recipe_commands("/w", (), recipe)] == lines[:2]
+    assert [" ".join(c) for c in reference.recipe_commands("/w", ("depth-aware-1008",), recipe)] == \
+        ["synth /w/big", "prep /w/big", "train /w/prep-big"]

@@ -61,10 +61,10 @@ DEVICES = ("auto", "cpu", "cuda")
 
 
 def default_checkpoint() -> Path | None:
-    """The committed depth-aware reference checkpoint (:mod:`chore_eval.model.reference`), or None when
-    this installation has none."""
+    """The fitter's committed reference checkpoint (:data:`chore_eval.model.reference.FITTER_CHECKPOINT`,
+    depth-aware, trained on 1 008 sequences), or None when this installation has none."""
     try:
-        return reference.reference_checkpoint("depth-aware")
+        return reference.reference_checkpoint(reference.FITTER_CHECKPOINT)
     except reference.ReferenceError:
         return None
 
@@ -252,7 +252,7 @@ def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: in
     camera and encode it (FITTER.md §3.3–3.4, steps 1 and 2)."""
     if options.checkpoint is None:
         raise ValueError("no --chore-checkpoint given and this installation has no reference checkpoint "
-                         f"({reference.REFERENCE_DIR / 'depth-aware.pt'})")
+                         f"({reference.REFERENCE_DIR / (reference.FITTER_CHECKPOINT + '.pt')})")
     config = options.fit_config()
     net = _network(options.checkpoint, options.device, options.precision)
     inputs = read_view_inputs(frame, kinect, calibration)
@@ -315,7 +315,8 @@ def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
     add = parser.add_argument
     add("--chore-checkpoint", default=None, metavar="CKPT",
         help="trained CHORE network (chore-train checkpoint); its variant and rotation target are read from "
-             "it (default: the committed depth-aware reference checkpoint, when installed)")
+             "it (default: the committed depth-aware-1008 reference checkpoint, a depth-aware network "
+             "trained on 1 008 synthetic sequences, when installed)")
     add("--chore-profile", choices=PROFILES, default="fast",
         help="fitter profile: fast (default, about 30 s per view on 2 CPU cores), fast-paper (for the "
              "paper-size network), release (CHORE's step counts and quirks)")

@@ -1,19 +1,24 @@
-"""The committed reference checkpoints: one ``tiny`` network per preprocessing variant, and their recipe.
+"""The committed reference checkpoints: ``tiny`` networks, and their recipe.
 
-Files (package data, ``chore_eval/model/checkpoints/``):
-- ``<variant>.pt`` for ``depth-aware``, ``direct-perspective`` and ``weak-perspective``: the network's
-  weights stored as float16 (about 2 MB; the largest change of any field this causes is stated in
-  ``recipe.json``), its configuration, variant, seed and step. No optimiser state: they are for
-  inference (``ChorePredictor.from_checkpoint``), not for resuming.
-- ``recipe.json``: the commands that made the data and trained each checkpoint, the measured training
-  time and the held-out numbers. ``python -m chore_eval.model.reference retrain`` runs those commands
-  again into a work folder.
+Files (package data, ``chore_eval/model/checkpoints/``), each ``<name>.pt``:
+- ``depth-aware``, ``direct-perspective`` and ``weak-perspective``: one network per preprocessing
+  variant, all trained alike on the same 752 items (the ablation's checkpoints, rows b-g);
+- ``depth-aware-1008`` (:data:`FITTER_CHECKPOINT`, the CHORE fitter's default network): the
+  depth-aware recipe on four times the data (1 008 sequences, of which the first 252 are the others'
+  dataset; the same test split held out).
+
+A file holds the network's weights stored as float16 (about 2 MB; the largest change of any field this
+causes is stated in ``recipe.json``), its configuration, variant, seed and step. No optimiser state:
+they are for inference (``ChorePredictor.from_checkpoint``), not for resuming. ``recipe.json`` holds
+the commands that made each checkpoint's data and trained it, the measured training time and the
+held-out numbers; ``python -m chore_eval.model.reference retrain`` runs those commands again into a work
+folder.
 
 Usage::
 
     path = reference_checkpoint("depth-aware")        # raises ReferenceError naming the file if missing
     python -m chore_eval.model.reference export RUN/checkpoints/step_0008000.pt depth-aware
-    python -m chore_eval.model.reference retrain WORK [--variants depth-aware,...] [--dry-run]
+    python -m chore_eval.model.reference retrain WORK [--checkpoints depth-aware,...] [--dry-run]
 """
 
 from __future__ import annotations
@@ -34,7 +39,8 @@ from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
 REFERENCE_DIR = Path(__file__).resolve().parent / "checkpoints"
 RECIPE_FILE = REFERENCE_DIR / "recipe.json"
-REFERENCE_VARIANTS = VARIANTS  # one reference checkpoint per preprocessing variant
+FITTER_CHECKPOINT = "depth-aware-1008"  # the CHORE fitter's default network (depth-aware variant)
+REFERENCE_NAMES = (*VARIANTS, FITTER_CHECKPOINT)  # one file per name: VARIANTS are the ablation's
 STORAGE_DTYPE = torch.float16  # 10 mantissa bits: weight rounding far below the fields' errors
 
 
@@ -42,13 +48,13 @@ class ReferenceError(FileNotFoundError):
     """A reference checkpoint or the recipe is missing; the message names the file."""
 
 
-def reference_checkpoint(variant: str = DEPTH_AWARE) -> Path:
-    """Path of the committed reference checkpoint of ``variant``."""
-    if variant not in REFERENCE_VARIANTS:
-        raise ValueError(f"unknown variant {variant!r}; choose one of {list(REFERENCE_VARIANTS)}")
-    path = REFERENCE_DIR / f"{variant}.pt"
+def reference_checkpoint(name: str = DEPTH_AWARE) -> Path:
+    """Path of the committed reference checkpoint ``name`` (one of :data:`REFERENCE_NAMES`)."""
+    if name not in REFERENCE_NAMES:
+        raise ValueError(f"unknown reference checkpoint {name!r}; choose one of {list(REFERENCE_NAMES)}")
+    path = REFERENCE_DIR / f"{name}.pt"
     if not path.is_file():
-        raise ReferenceError(f"{path}: no committed {variant} reference checkpoint "
+        raise ReferenceError(f"{path}: no committed {name} reference checkpoint "
                              f"(make one with `python -m chore_eval.model.reference retrain`)")
     return path
 
@@ -80,17 +86,21 @@ def read_recipe(path: str | Path = RECIPE_FILE) -> dict[str, Any]:
         raise ReferenceError(f"{path}: not valid JSON ({exc})") from None
 
 
-def recipe_commands(work: str | Path, variants: tuple[str, ...] = REFERENCE_VARIANTS,
+def recipe_commands(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES,
                     recipe: dict[str, Any] | None = None) -> list[list[str]]:
-    """The recipe's commands for ``variants`` with ``{work}`` replaced by ``work``: the data commands
-    first, then each variant's training and export (to ``{work}/checkpoints/<variant>.pt``)."""
+    """The recipe's commands for the checkpoints ``names`` with ``{work}`` replaced by ``work``: the data
+    commands first (each distinct line once: a checkpoint's own ``data`` list, else the recipe's
+    shared one; with no names, the shared data commands alone), then each checkpoint's training and
+    export (to ``{work}/checkpoints/<name>.pt``)."""
     recipe = read_recipe() if recipe is None else recipe
-    unknown = [v for v in variants if v not in recipe["checkpoints"]]
+    unknown = [n for n in names if n not in recipe["checkpoints"]]
     if unknown:
         raise ValueError(f"the recipe has no checkpoint for {unknown}")
-    lines = list(recipe["data"])
-    for variant in variants:
-        lines += recipe["checkpoints"][variant]["train"]
+    entries = [recipe["checkpoints"][n] for n in names]
+    data = (line for e in entries for line in e.get("data", recipe["data"])) if entries else recipe["data"]
+    lines = list(dict.fromkeys(data))
+    for entry in entries:
+        lines += entry["train"]
     commands = [[part.replace("{work}", str(work)) for part in shlex.split(line)] for line in lines]
     return [[sys.executable, *c[1:]] if c[0] == "python" else c for c in commands]
 
@@ -108,9 +118,10 @@ def _resumable(command: list[str]) -> list[str] | None:
     return command
 
 
-def retrain(work: str | Path, variants: tuple[str, ...] = REFERENCE_VARIANTS, dry_run: bool = False) -> None:
-    """Run the recipe's commands into ``work``; a re-run continues where the last one stopped."""
-    for command in recipe_commands(work, variants):
+def retrain(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES, dry_run: bool = False) -> None:
+    """Run the recipe's commands for ``names`` into ``work``; a re-run continues where the last one
+    stopped."""
+    for command in recipe_commands(work, names):
         command = _resumable(command)
         if command is None:
             continue
@@ -125,21 +136,22 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="command", required=True)
     export = sub.add_parser("export", help="write a training checkpoint's weights as a reference checkpoint")
     export.add_argument("source", type=Path, help="training checkpoint (RUN/checkpoints/step_*.pt)")
-    export.add_argument("destination", help="a variant name (writes the package's file) or a .pt path")
+    export.add_argument("destination", help="a reference name (writes the package's file) or a .pt path")
     again = sub.add_parser("retrain", help="run the recorded recipe into a work folder")
     again.add_argument("work", type=Path, help="folder for the data, items, runs and checkpoints")
-    again.add_argument("--variants", default=",".join(REFERENCE_VARIANTS),
-                       help="comma-separated variants to retrain (default: all three)")
+    again.add_argument("--checkpoints", default=",".join(REFERENCE_NAMES),
+                       help=f"comma-separated reference checkpoints to retrain (default: all of "
+                            f"{','.join(REFERENCE_NAMES)})")
     again.add_argument("--dry-run", action="store_true", help="print the commands without running them")
     args = parser.parse_args(argv)
     try:
         if args.command == "export":
             dest = Path(args.destination)
-            if args.destination in REFERENCE_VARIANTS:
+            if args.destination in REFERENCE_NAMES:
                 dest = REFERENCE_DIR / f"{args.destination}.pt"
             print(export_checkpoint(args.source, dest))
         else:
-            retrain(args.work, tuple(v for v in args.variants.split(",") if v), args.dry_run)
+            retrain(args.work, tuple(n for n in args.checkpoints.split(",") if n), args.dry_run)
     except (ReferenceError, ValueError, subprocess.CalledProcessError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
