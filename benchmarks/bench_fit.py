@@ -1,8 +1,8 @@
 """The CHORE fitter's cost and accuracy per profile: ``fast`` (and ``fast-paper``) against ``release``.
 
 Part 1 (network): one view fitted by ``chore-eval run --method chore``'s code path with a network (the
-given checkpoint, else the committed depth-aware reference, else a random-weight ``tiny`` network:
-timings only mean something for the cost, not the result), once per profile: wall time per stage
+given checkpoint, else the fitter's committed default ``depth-aware-1008``, else a random-weight ``tiny``
+network: timings only mean something for the cost, not the result), once per profile: wall time per stage
 (encode, estimates, human, object) and point queries per stage and head, with the ratio of each profile
 to ``release`` (the reference run, same process, same view). ``--release-fraction F`` runs the release's
 H3 and O1–O3 for a fraction F of their steps (everything else as the release: all vertices, all heads,
@@ -148,7 +148,7 @@ def main() -> None:
     parser.add_argument("--frame", default=None, help="frame (default: the sequence's first)")
     parser.add_argument("--kinect", type=int, default=1)
     parser.add_argument("--checkpoint", default=None, help="network checkpoint (default: the committed "
-                        "depth-aware reference, else a random-weight tiny network)")
+                        "depth-aware-1008 reference, else a random-weight tiny network)")
     parser.add_argument("--profiles", nargs="+", default=["fast", "release"],
                         choices=("fast", "fast-paper", "release"))
     parser.add_argument("--release-fraction", type=float, default=1.0,
