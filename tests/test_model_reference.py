@@ -52,6 +52,7 @@ def test_missing_reference_names_the_file(tmp_path, monkeypatch) -> None:
         reference.reference_checkpoint("weak-perspective")
     with pytest.raises(ValueError, match="unknown reference checkpoint"):
         reference.reference_checkpoint("orthographic")
+    assert reference.reference_path(reference.FITTER_CHECKPOINT) == tmp_path / "depth-aware-1008.pt"
 
 
 def test_recipe_commands_fill_the_work_folder() -> None:

@@ -252,7 +252,7 @@ def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: in
     camera and encode it (FITTER.md §3.3–3.4, steps 1 and 2)."""
     if options.checkpoint is None:
         raise ValueError("no --chore-checkpoint given and this installation has no reference checkpoint "
-                         f"({reference.REFERENCE_DIR / (reference.FITTER_CHECKPOINT + '.pt')})")
+                         f"({reference.reference_path(reference.FITTER_CHECKPOINT)})")
     config = options.fit_config()
     net = _network(options.checkpoint, options.device, options.precision)
     inputs = read_view_inputs(frame, kinect, calibration)

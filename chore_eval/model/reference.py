@@ -48,11 +48,17 @@ class ReferenceError(FileNotFoundError):
     """A reference checkpoint or the recipe is missing; the message names the file."""
 
 
-def reference_checkpoint(name: str = DEPTH_AWARE) -> Path:
-    """Path of the committed reference checkpoint ``name`` (one of :data:`REFERENCE_NAMES`)."""
+def reference_path(name: str) -> Path:
+    """Where the package keeps the reference checkpoint ``name`` (one of :data:`REFERENCE_NAMES`),
+    whether or not the file is there."""
     if name not in REFERENCE_NAMES:
         raise ValueError(f"unknown reference checkpoint {name!r}; choose one of {list(REFERENCE_NAMES)}")
-    path = REFERENCE_DIR / f"{name}.pt"
+    return REFERENCE_DIR / f"{name}.pt"
+
+
+def reference_checkpoint(name: str = DEPTH_AWARE) -> Path:
+    """Path of the committed reference checkpoint ``name`` (one of :data:`REFERENCE_NAMES`)."""
+    path = reference_path(name)
     if not path.is_file():
         raise ReferenceError(f"{path}: no committed {name} reference checkpoint "
                              f"(make one with `python -m chore_eval.model.reference retrain`)")
@@ -146,9 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.command == "export":
-            dest = Path(args.destination)
-            if args.destination in REFERENCE_NAMES:
-                dest = REFERENCE_DIR / f"{args.destination}.pt"
+            dest = (reference_path(args.destination) if args.destination in REFERENCE_NAMES
+                    else Path(args.destination))
             print(export_checkpoint(args.source, dest))
         else:
             retrain(args.work, tuple(n for n in args.checkpoints.split(",") if n), args.dry_run)
