@@ -94,6 +94,10 @@ def test_a_checkpoint_with_its_own_data_adds_its_commands_once() -> None:
         "/w", ("depth-aware", "depth-aware-1008", "weak-perspective"), recipe)]
     assert lines == ["synth /w/behave", "prep /w/behave", "synth /w/big", "prep /w/big",
                      "train /w/prep", "train /w/prep-big", "train-weak /w/prep"]
-    assert [" ".join(c) for c in reference.recipe_commands("/w", (), recipe)] == lines[:2]
+    assert [" ".join(c) for c in reference.data_commands("/w", ("weak-perspective", "depth-aware"), recipe)] \
+        == lines[:2]
+    assert reference.data_commands("/w", (), recipe) == []
+    assert [" ".join(c) for c in reference.train_commands("/w", "depth-aware-1008", recipe)] == \
+        ["train /w/prep-big"]
     assert [" ".join(c) for c in reference.recipe_commands("/w", ("depth-aware-1008",), recipe)] == \
         ["synth /w/big", "prep /w/big", "train /w/prep-big"]

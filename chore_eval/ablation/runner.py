@@ -328,12 +328,14 @@ class AblationRun:
     def _training_stages(self) -> list[Stage]:
         """The recipe next to the checkpoints (``recipe.json``), run into ``OUT/training``: its data
         commands, then each variant's training and export (to ``OUT/training/checkpoints/``)."""
-        from chore_eval.model.reference import read_recipe, recipe_commands
+        from chore_eval.model.reference import data_commands, read_recipe, train_commands
 
         source = self.options.checkpoints or ckpt.default_folder()
         recipe = read_recipe(source / "recipe.json")
         work = self.out / "training"
-        data = recipe_commands(work, (), recipe)
+        needed = {row.checkpoint for row in self.rows if row.checkpoint}
+        variants = tuple(v for v in ckpt.VARIANTS if v in needed and v in recipe.get("checkpoints", {}))
+        data = data_commands(work, variants, recipe)
 
         def run(commands: list[list[str]]) -> str:
             for command in commands:
@@ -342,9 +344,8 @@ class AblationRun:
 
         stages = [Stage("retrain/data", "items", self.views() * 4, lambda: {"commands": data},
                         lambda: run(data), work, guarded=True)]
-        needed = {row.checkpoint for row in self.rows if row.checkpoint}
-        for variant in (v for v in ckpt.VARIANTS if v in needed and v in recipe.get("checkpoints", {})):
-            commands = recipe_commands(work, (variant,), recipe)[len(data):]
+        for variant in variants:
+            commands = train_commands(work, variant, recipe)
 
             def inputs(commands: list[list[str]] = commands) -> dict[str, Any]:
                 return {"commands": commands, "data": self._fp("retrain/data")}

@@ -92,23 +92,41 @@ def read_recipe(path: str | Path = RECIPE_FILE) -> dict[str, Any]:
         raise ReferenceError(f"{path}: not valid JSON ({exc})") from None
 
 
-def recipe_commands(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES,
-                    recipe: dict[str, Any] | None = None) -> list[list[str]]:
-    """The recipe's commands for the checkpoints ``names`` with ``{work}`` replaced by ``work``: the data
-    commands first (each distinct line once: a checkpoint's own ``data`` list, else the recipe's
-    shared one; with no names, the shared data commands alone), then each checkpoint's training and
-    export (to ``{work}/checkpoints/<name>.pt``)."""
-    recipe = read_recipe() if recipe is None else recipe
+def _entries(names: tuple[str, ...], recipe: dict[str, Any]) -> list[dict[str, Any]]:
+    """The recipe's entries for ``names``; ValueError naming any the recipe lacks."""
     unknown = [n for n in names if n not in recipe["checkpoints"]]
     if unknown:
         raise ValueError(f"the recipe has no checkpoint for {unknown}")
-    entries = [recipe["checkpoints"][n] for n in names]
-    data = (line for e in entries for line in e.get("data", recipe["data"])) if entries else recipe["data"]
-    lines = list(dict.fromkeys(data))
-    for entry in entries:
-        lines += entry["train"]
+    return [recipe["checkpoints"][n] for n in names]
+
+
+def _commands(lines: list[str], work: str | Path) -> list[list[str]]:
+    """Recipe lines as argument lists, ``{work}`` replaced by ``work`` and ``python`` by this interpreter."""
     commands = [[part.replace("{work}", str(work)) for part in shlex.split(line)] for line in lines]
     return [[sys.executable, *c[1:]] if c[0] == "python" else c for c in commands]
+
+
+def data_commands(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES,
+                  recipe: dict[str, Any] | None = None) -> list[list[str]]:
+    """The commands that make the data of the checkpoints ``names``, each distinct line once, in order:
+    a checkpoint's own ``data`` list, else the recipe's shared one."""
+    recipe = read_recipe() if recipe is None else recipe
+    lines = (line for e in _entries(names, recipe) for line in e.get("data", recipe["data"]))
+    return _commands(list(dict.fromkeys(lines)), work)
+
+
+def train_commands(work: str | Path, name: str, recipe: dict[str, Any] | None = None) -> list[list[str]]:
+    """Checkpoint ``name``'s training and export commands (export to ``{work}/checkpoints/<name>.pt``)."""
+    recipe = read_recipe() if recipe is None else recipe
+    return _commands(_entries((name,), recipe)[0]["train"], work)
+
+
+def recipe_commands(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES,
+                    recipe: dict[str, Any] | None = None) -> list[list[str]]:
+    """Everything ``retrain`` runs for ``names``: :func:`data_commands`, then each checkpoint's
+    :func:`train_commands`."""
+    recipe = read_recipe() if recipe is None else recipe
+    return [*data_commands(work, names, recipe), *(c for n in names for c in train_commands(work, n, recipe))]
 
 
 def _resumable(command: list[str]) -> list[str] | None:
