@@ -81,7 +81,28 @@ def test_retrain_continues_a_started_run(tmp_path, capsys) -> None:
                                                                             recipe)]
     assert commands[0] is None  # the dataset exists: not made again
     assert commands[1][2:] == ["chore_eval.cli.train", str(tmp_path / "prep"), "-o", str(tmp_path / "run"),
-                               "--resume"]
+                               "--resume", "--steps", "9"]
+
+
+def test_retrain_extends_a_run_and_skips_what_is_done(tmp_path) -> None:
+    train = "python -m chore_eval.cli.train {work}/prep -o {work}/run"
+    recipe = {"data": [], "checkpoints": {"depth-aware": {"train": [
+        f"{train} --config tiny --steps 10", f"{train} --resume --steps 15", f"{train} --resume"]}}}
+    folder = tmp_path / "run" / "checkpoints"
+    folder.mkdir(parents=True)
+
+    def plan() -> list[list[str] | None]:
+        commands = reference.recipe_commands(tmp_path, ("depth-aware",), recipe)
+        return [reference._resumable(c) for c in commands]
+
+    (folder / "step_0000005.pt").write_bytes(b"")
+    assert [c[-3:] for c in plan()] == [["--resume", "--steps", "10"], ["--resume", "--steps", "15"],
+                                        ["-o", str(tmp_path / "run"), "--resume"]]
+    (folder / "step_0000010.pt").write_bytes(b"")
+    first, second, _ = plan()
+    assert first is None and second[-3:] == ["--resume", "--steps", "15"]
+    (folder / "step_0000015.pt").write_bytes(b"")
+    assert plan()[:2] == [None, None]
 
 
 def test_a_checkpoint_with_its_own_data_adds_its_commands_once() -> None:

@@ -34,7 +34,7 @@ from typing import Any
 import torch
 
 from chore_eval.common.atomic import atomic_path
-from chore_eval.model.checkpoint import load_checkpoint
+from chore_eval.model.checkpoint import list_checkpoints, load_checkpoint
 from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
 REFERENCE_DIR = Path(__file__).resolve().parent / "checkpoints"
@@ -130,15 +130,21 @@ def recipe_commands(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES,
 
 
 def _resumable(command: list[str]) -> list[str] | None:
-    """``command`` made safe to run again: a finished ``chore-synth`` is skipped (None), a ``chore-train``
-    whose run folder holds checkpoints continues with ``--resume``; ``chore-prep`` resumes by itself."""
+    """``command`` made safe to run again: a finished ``chore-synth`` is skipped (None); a ``chore-train``
+    whose run folder holds checkpoints continues with ``--resume`` (and the command's ``--steps``, so a
+    recipe may extend a run), or is skipped once its newest checkpoint has reached those steps;
+    ``chore-prep`` resumes by itself."""
     module = command[2] if len(command) > 2 and command[1] == "-m" else ""
     if module == "chore_eval.cli.synth" and (Path(command[3]) / "split.json").is_file():
         return None
     if module == "chore_eval.cli.train":
         out = Path(command[command.index("-o") + 1])
-        if any((out / "checkpoints").glob("step_*.pt")):
-            return [command[0], "-m", module, command[3], "-o", str(out), "--resume"]
+        existing = list_checkpoints(out / "checkpoints")
+        if existing:
+            steps = command[command.index("--steps"):][:2] if "--steps" in command else []
+            if steps and existing[-1][0] >= int(steps[1]):
+                return None
+            return [command[0], "-m", module, command[3], "-o", str(out), "--resume", *steps]
     return command
 
 
