@@ -122,3 +122,15 @@ def test_a_checkpoint_with_its_own_data_adds_its_commands_once() -> None:
         ["train /w/prep-big"]
     assert [" ".join(c) for c in reference.recipe_commands("/w", ("depth-aware-1008",), recipe)] == \
         ["synth /w/big", "prep /w/big", "train /w/prep-big"]
+
+
+def test_the_committed_recipe_exports_the_step_its_training_reaches() -> None:
+    recipe = reference.read_recipe()
+    for name in reference.REFERENCE_NAMES:
+        commands = reference.train_commands("/w", name, recipe)
+        steps = [int(c[c.index("--steps") + 1]) for c in commands if "--steps" in c]
+        export = commands[-1]
+        assert export[2] == "chore_eval.model.reference" and export[3] == "export", name
+        assert export[4].endswith(f"step_{max(steps):07d}.pt"), name
+        assert export[5] == f"/w/checkpoints/{name}.pt", name
+        assert recipe["checkpoints"][name]["measured"]["train_items"] > 0
