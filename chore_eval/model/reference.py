@@ -5,7 +5,7 @@ Files (package data, ``chore_eval/model/checkpoints/``), each ``<name>.pt``:
   variant, all trained alike on the same 752 items (the ablation's checkpoints, rows b-g);
 - ``depth-aware-1008`` (:data:`FITTER_CHECKPOINT`, the CHORE fitter's default network): the
   depth-aware recipe on four times the data (1 008 sequences, of which the first 252 are the others'
-  dataset; the same test split held out).
+  dataset; the same test split held out), 15 000 steps in two commands (10 000, then resumed).
 
 A file holds the network's weights stored as float16 (about 2 MB; the largest change of any field this
 causes is stated in ``recipe.json``), its configuration, variant, seed and step. No optimiser state:
