@@ -5,8 +5,11 @@
 3. ``chore-eval --ablation``: the CHORE fitter's ablation rows a-g (from the committed checkpoints) and
    the baselines (FrankMocap, PHOSA-style, naive) on the test split (Kinect 1), scored, with the
    ablation table and Tables 1-2 in ``reports/ablation/``.
-4. ``chore-eval score`` per method (CHORE = row g) and ``chore-eval report``: the comparison in
-   ``reports/demo/``.
+4. ``chore-eval run --method chore``: the CHORE fitter with every default, so with its default network
+   (``depth-aware-1008``; ablation row g runs the 752-item ``depth-aware.pt`` the other rows' networks
+   were trained alike with).
+5. ``chore-eval score`` per method (the baselines from the ablation run, CHORE from step 4) and
+   ``chore-eval report``: the comparison in ``reports/demo/``.
 
 Data goes to ``work-data/demo/`` (git-ignored); the reports are committed so the README can show them.
 Each stage is a console script's ``main`` (found by its command name in the toolkit's entry points, so
@@ -28,8 +31,9 @@ from chore_eval.common.plugins import console_main
 #: Human-only methods are scored with body-only Procrustes (the paper's Table 2); the others with the
 #: paper's combined protocol.
 HUMAN_ONLY_METHODS = ("mocap",)
-#: The comparison's methods and the ablation run's prediction folder of each (CHORE is row g).
-DEMO_METHODS = (("mocap", "mocap"), ("phosa", "phosa"), ("naive", "naive"), ("chore", "g_full"))
+#: The comparison's methods: the baselines' predictions come from the ablation run (``pred/<method>``),
+#: CHORE's from its own run with the fitter's defaults.
+DEMO_METHODS = ("mocap", "phosa", "naive", "chore")
 
 
 def command(program: str) -> Callable[[Sequence[str]], int]:
@@ -64,9 +68,11 @@ def run_demo(work: Path, reports: Path, ablation_reports: Path, sequences: int, 
     status = _stage("run the ablation rows and the baselines, score them, write the tables", "chore-eval",
                     ["--ablation", str(data), "-o", str(ablation), "--report-dir", str(ablation_reports),
                      "--seed", str(seed), *jobs], allow=(1,))
+    _stage("fit CHORE with every default (its default network)", "chore-eval",
+           ["run", "--method", "chore", str(data), "-o", str(work / "chore"), "--seed", str(seed), *jobs])
     score_dirs = []
-    for method, folder in DEMO_METHODS:
-        pred = ablation / "pred" / folder
+    for method in DEMO_METHODS:
+        pred = work / "chore" if method == "chore" else ablation / "pred" / method
         if not (pred / "run.json").is_file():
             print(f"\ndemo: no {method} predictions ({pred}): left out of the comparison", flush=True)
             continue
