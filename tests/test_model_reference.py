@@ -46,6 +46,13 @@ def test_export_stores_float16_weights_and_keeps_the_fields(tmp_path) -> None:
     assert not torch.equal(a.udf_human[inside], b.udf_human[inside])  # the weights really were rounded
 
 
+def test_export_bytes_depend_on_the_weights_only(tmp_path) -> None:
+    _training_checkpoint(tmp_path / "step.pt")
+    first = reference.export_checkpoint(tmp_path / "step.pt", tmp_path / "a.pt").read_bytes()
+    second = reference.export_checkpoint(tmp_path / "step.pt", tmp_path / "other" / "b.pt")
+    assert second.read_bytes() == first
+
+
 def test_missing_reference_names_the_file(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(reference, "REFERENCE_DIR", tmp_path)
     with pytest.raises(reference.ReferenceError, match=str(tmp_path / "weak-perspective.pt")):

@@ -7,6 +7,7 @@ half-written checkpoint.
 
 from __future__ import annotations
 
+import io
 import re
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,7 @@ from typing import Any
 import torch
 
 from chore_eval import __version__
-from chore_eval.common.atomic import atomic_path
+from chore_eval.common.atomic import write_bytes_atomic
 from chore_eval.model.config import ChoreConfig, config_from_dict
 from chore_eval.model.network import ChoreNet
 
@@ -29,12 +30,19 @@ def checkpoint_path(folder: str | Path, step: int) -> Path:
     return Path(folder) / f"step_{step:07d}.pt"
 
 
+def write_torch_atomic(path: str | Path, obj: Any) -> Path:
+    """``torch.save`` of ``obj`` to ``path``, atomically, in bytes that depend on ``obj`` only: saved to a
+    path, torch names the zip archive's folder after the file (here a random temporary name); in memory
+    it names it ``archive``."""
+    buffer = io.BytesIO()
+    torch.save(obj, buffer)
+    write_bytes_atomic(path, buffer.getvalue())
+    return Path(path)
+
+
 def save_checkpoint(path: str | Path, state: dict[str, Any]) -> Path:
     """Write ``state`` (plus the toolkit version) to ``path`` atomically."""
-    path = Path(path)
-    with atomic_path(path) as tmp:
-        torch.save({**state, "toolkit_version": __version__}, tmp)
-    return path
+    return write_torch_atomic(path, {**state, "toolkit_version": __version__})
 
 
 def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:

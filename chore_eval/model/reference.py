@@ -33,8 +33,7 @@ from typing import Any
 
 import torch
 
-from chore_eval.common.atomic import atomic_path
-from chore_eval.model.checkpoint import list_checkpoints, load_checkpoint
+from chore_eval.model.checkpoint import list_checkpoints, load_checkpoint, write_torch_atomic
 from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
 REFERENCE_DIR = Path(__file__).resolve().parent / "checkpoints"
@@ -68,17 +67,14 @@ def reference_checkpoint(name: str = DEPTH_AWARE) -> Path:
 def export_checkpoint(source: str | Path, destination: str | Path,
                       dtype: torch.dtype = STORAGE_DTYPE) -> Path:
     """Write the inference part of training checkpoint ``source`` to ``destination`` (atomically):
-    weights cast to ``dtype`` (floating tensors only), configuration, variant, seed and step."""
+    weights cast to ``dtype`` (floating tensors only), configuration, variant, seed and step; the bytes
+    depend on these only (:func:`~chore_eval.model.checkpoint.write_torch_atomic`)."""
     state = load_checkpoint(source)
     weights = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state["model"].items()}
     slim = {"model": weights, "config": state["config"], "variant": state.get("variant", DEPTH_AWARE),
             "seed": state.get("seed"), "step": state.get("step"), "total_steps": state.get("total_steps"),
             "toolkit_version": state.get("toolkit_version"), "weights_dtype": str(dtype).split(".")[-1]}
-    destination = Path(destination)
-    destination.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(destination) as tmp:
-        torch.save(slim, tmp)
-    return destination
+    return write_torch_atomic(destination, slim)
 
 
 def read_recipe(path: str | Path = RECIPE_FILE) -> dict[str, Any]:
