@@ -1,6 +1,7 @@
 """The fit frame of each network variant: the camera the fields live in, and the way back to the real one.
 
-FITTER.md §3.1. The network's fields live in a frame that depends on the variant it was trained on:
+``docs/fitter.md#fitter-variant-frames``. The network's fields live in a frame that depends on the
+variant it was trained on:
 
 - depth-aware: crop zoomed to side r·S, queried with ``K_eff`` + (cc, r·S); fit in CHORE's virtual
   frame; 2D through ``K_eff``; back to the real camera by the rigid ``t_fix``;

@@ -1,5 +1,6 @@
-"""One view's CHORE fit, end to end (FITTER.md §3.4): field estimates → body init → human stage →
-object init → object stage → the rigid map back to the real camera; and the outputs it writes.
+"""One view's CHORE fit, end to end (``docs/fitter.md#fitter-overview``): field estimates → body init →
+human stage → object init → object stage → the rigid map back to the real camera; and the outputs it
+writes.
 
 :func:`fit_view` is pure computation on arrays (the fields, the camera, the masks, OpenPose and the
 FrankMocap estimate); :func:`to_prediction` turns its :class:`ViewFit` into the prediction record
@@ -61,7 +62,7 @@ def fit_view(fields: FieldQuery, camera: FitCamera, model, template: FitTemplate
              mocap_pose: np.ndarray, mocap_betas: np.ndarray, config: FitConfig, rng: np.random.Generator,
              rotation_target: str = "pca", pose_prior: tuple[np.ndarray, np.ndarray] | None = None
              ) -> ViewFit:
-    """Fit one view (FITTER.md §3.4).
+    """Fit one view (``docs/fitter.md#fitter-overview``).
 
     ``fields`` in the fit frame of ``camera``; ``model`` the body model (``--body-model``); ``template``
     the category's template (None: human only); masks (H, W) in the pixels ``camera.K`` describes,

@@ -1,7 +1,7 @@
 """The CHORE fitter's configuration: loss weights, stage schedules, release quirks, ablation switches.
 
 Every number defaults to CHORE's release (``recon/recon_fit_behave.py``, ``recon_fit_base.py``; the
-account is ``FITTER.md`` §1) unless its comment says otherwise. Three named profiles
+account is ``docs/fitter.md#fitter-energy-terms``) unless its comment says otherwise. Three named profiles
 (:func:`fit_profile`):
 
 - ``release``: the release's step counts, vertex counts and quirks (GPU runs, fidelity checks);
@@ -150,7 +150,7 @@ class ObjectSchedule:
     is |ΔL|/L < ``release_tol``·L on the decayed total, every step (the release's ``it > 25`` always
     holds there); ``plateau`` and ``none`` as :class:`HumanSchedule`'s, over O3's steps. ``fast``
     runs all of O3 (``none``): the release's rule is not scale-free and the plateau rule takes O3's
-    loss rising as contact pairs change for a plateau (README, "Why fast deviates").
+    loss rising as contact pairs change for a plateau (``docs/fitter.md#fitter-deviations``).
     """
 
     udf_steps: int = 200
@@ -188,8 +188,8 @@ class ObjectSchedule:
 
 @dataclass(frozen=True)
 class FitQuirks:
-    """The release's oddities (FITTER.md §1.13), each a switch. Defaults are the ``fast`` profile's;
-    :meth:`release` gives the release's values (``--chore-release-quirks``).
+    """The release's oddities (``docs/fitter.md#fitter-quirks``), each a switch. Defaults are the
+    ``fast`` profile's; :meth:`release` gives the release's values (``--chore-release-quirks``).
 
     - ``accumulate_grad_human`` / ``accumulate_grad_object``: one ``zero_grad`` per 10 steps, so
       gradients accumulate (release: on). ``fast`` turns both off: the accumulated sum acts as a 10-step
@@ -199,8 +199,9 @@ class FitQuirks:
       Chamfer 1.5–1.9 cm without against 2.3–3.6 cm with it over 3 views (and rotation errors of
       0.7–3.8° against 5–20° from an exact start).
     - ``uniform_decay_human`` / ``uniform_decay_object``: every term multiplied by 1/(1+d) per phase
-      (§1.9); under Adam an implicit learning-rate decay. ``fast`` turns it off in the human stage: with
-      250 instead of 1 530 steps it would cut the distance Adam travels to a third (FITTER.md §4 risk 2).
+      (``docs/fitter.md#fitter-schedule``); under Adam an implicit learning-rate decay. ``fast`` turns it
+      off in the human stage: with 250 instead of 1 530 steps it would cut the distance Adam travels to a
+      third (``docs/fitter.md#fitter-deviations``).
     - ``drop_lower_betas``: the release optimises betas[2:] and then discards them (``copy_smpl_params``).
     - ``scale_multiplies_init_t``: the release poses the object as s·(R·v + t), so its initial centre is
       s0·(ĥ + ō); off: t0 = (ĥ + ō)/s0, the centre the fields predict.
@@ -266,10 +267,10 @@ class FitQuirks:
 
 @dataclass(frozen=True)
 class FitAblation:
-    """The paper's ablation switches (FITTER.md §2): row d = ``rotation_init="identity"``, row e =
-    ``translation_init="body", ocent=False``, row f = ``contact=False``. ``field-best4`` (try the four
-    180° turns about the template's PCA axes, keep the lowest object + mask loss) is an option of this
-    toolkit, not CHORE's."""
+    """The paper's ablation switches (``docs/fitter.md#fitter-ablation-rows``): row d =
+    ``rotation_init="identity"``, row e = ``translation_init="body", ocent=False``, row f =
+    ``contact=False``. ``field-best4`` (try the four 180° turns about the template's PCA axes, keep the
+    lowest object + mask loss) is an option of this toolkit, not CHORE's."""
 
     rotation_init: str = "field"
     translation_init: str = "field"
@@ -345,7 +346,8 @@ class FitConfig:
 
 
 def fit_profile(name: str = "fast") -> FitConfig:
-    """The named profile (FITTER.md §4 "Profiles"): ``fast`` (default), ``fast-paper`` or ``release``."""
+    """The named profile (``docs/fitter.md#fitter-profiles``): ``fast`` (default), ``fast-paper`` or
+    ``release``."""
     _check(name, PROFILES, "fitter profile")
     if name == "release":
         return FitConfig(name="release", human=HumanSchedule(), obj=ObjectSchedule(),

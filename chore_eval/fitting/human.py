@@ -1,5 +1,5 @@
-"""The human stage (FITTER.md §1.6, §3.4.4): the body model fitted to the predicted human UDF and parts,
-the 2D keypoints, the body-centre depth and the FrankMocap pose, in three phases.
+"""The human stage (``docs/fitter.md#fitter-human-stage``): the body model fitted to the predicted human
+UDF and parts, the 2D keypoints, the body-centre depth and the FrankMocap pose, in three phases.
 
 - H1: Adam(trans, betas[:2]) at lr 0.02;
 - H2: a new Adam(trans, global orientation, body pose, betas[:2], betas[2:]) at lr 0.006;

@@ -1,4 +1,5 @@
-"""The CHORE fitter's loss terms as pure torch functions (camera frame, metres; FITTER.md §1.6, §1.8).
+"""The CHORE fitter's loss terms as pure torch functions (camera frame, metres;
+``docs/fitter.md#fitter-energy-terms``).
 
 Each function returns the *unweighted* term; the caller multiplies by the release weight
 (``FitWeights``) and the phase's decay. Points are (N, 3) tensors; gradients flow to every tensor
@@ -22,7 +23,7 @@ def clamped_udf(udf: torch.Tensor, clamp: float) -> torch.Tensor:
     return udf.clamp(max=clamp).mean()
 
 
-# ---- human stage (FITTER.md §1.6) -------------------------------------------------------------------
+# ---- human stage (docs/fitter.md#fitter-human-stage) -------------------------------------------------
 
 def part_term(logits: torch.Tensor, labels: torch.Tensor, reference_count: int = 6890) -> torch.Tensor:
     """``reference_count``·mean cross-entropy of (N, 14) part logits against the (N,) vertex labels.
@@ -64,7 +65,7 @@ def gaussian_pose_prior(body_pose: torch.Tensor, mean: torch.Tensor, factor: tor
     return (d * d).sum()
 
 
-# ---- object stage (FITTER.md §1.8) ------------------------------------------------------------------
+# ---- object stage (docs/fitter.md#fitter-object-stage) -----------------------------------------------
 
 def scale_prior(scale: torch.Tensor, target: float = 1.0) -> torch.Tensor:
     """mean (s − target)²: CHORE pulls the object scale toward 1, not toward its initial value; ()."""
@@ -121,7 +122,7 @@ def contact_term(body_points: torch.Tensor, body_labels: np.ndarray | torch.Tens
                  body_contact: np.ndarray | torch.Tensor, object_points: torch.Tensor,
                  object_labels: np.ndarray | torch.Tensor, object_contact: np.ndarray | torch.Tensor,
                  margin: float = 0.0) -> tuple[torch.Tensor | None, ContactInfo]:
-    """CHORE's part-grouped contact term (FITTER.md §1.8.2).
+    """CHORE's part-grouped contact term (``docs/fitter.md#fitter-contacts``).
 
     body_points (Nb, 3) with their own part labels (Nb,) and contact flags (Nb,) (predicted object UDF
     < 0.08 m); object_points (No, 3) with the argmax of the predicted part field (No,) and contact flags
@@ -170,7 +171,8 @@ def collision_loss(obj_vertices: torch.Tensor, body_query: MeshQuery,
     surface point of each inside point is exact (Open3D) and held fixed, so the gradient pushes it out; ().
 
     Used by the PHOSA-style baseline (weight 100 on its vertices) and by CHORE's contact phase, where it
-    stands in for the release's BVH triangle-penetration term (weight 9; FITTER.md §4 risk 8)."""
+    stands in for the release's BVH triangle-penetration term (weight 9;
+    ``docs/fitter.md#fitter-collision``)."""
     scale = torch.as_tensor(person_scale, dtype=obj_vertices.dtype)
     with torch.no_grad():
         pts = (obj_vertices / scale).numpy()

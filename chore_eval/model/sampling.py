@@ -7,14 +7,14 @@ A point's normalised crop coordinate a = (u − (cx − side/2)) / side lies in 
 and maps to ``grid_sample``'s [−1, 1] with ``align_corners=False`` as g = 2a − 1. Preprocessing
 (image crops) and the test-time crop follow the same rule.
 
-Test-time virtual camera (depth-aware variant, FITTER.md §3.1). At test time the crop is zoomed by the
-ratio r = crop_side_at_test_time / base_crop_side so that the person appears as a body of metric size at
-depth z0, but CHORE projects query points as if the crop still had the base side S (the zoomed crop is
-*treated* as a crop of side S). A point p of this virtual frame lands on the real image pixel
-u = cc + r·(π_K(p) − cc), with cc the crop centre; that is the projection by the effective intrinsics
-``K_eff = virtual_intrinsics(K, cc, r)``, and ``crop_grid(p, K_eff, (cc, r·S))`` equals
-``crop_grid(p, K, (cc, S))``. Passing (K, (cc, r·S)) instead would give an effective focal length f/r
-and stretch every reconstruction by r sideways.
+Test-time virtual camera (depth-aware variant, ``docs/fitter.md#fitter-virtual-camera``). At test time
+the crop is zoomed by the ratio r = crop_side_at_test_time / base_crop_side so that the person appears as
+a body of metric size at depth z0, but CHORE projects query points as if the crop still had the base side
+S (the zoomed crop is *treated* as a crop of side S). A point p of this virtual frame lands on the real
+image pixel u = cc + r·(π_K(p) − cc), with cc the crop centre; that is the projection by the effective
+intrinsics ``K_eff = virtual_intrinsics(K, cc, r)``, and ``crop_grid(p, K_eff, (cc, r·S))`` equals
+``crop_grid(p, K, (cc, S))``. Passing (K, (cc, r·S)) instead would give an effective focal length f/r and
+stretch every reconstruction by r sideways.
 
 Projection: ``perspective`` is the pinhole u = fx·x/z + cx (depth-aware and direct-perspective
 variants); ``orthographic`` is the weak-perspective variant u = fx·x/z0 + cx, i.e. orthographic with
