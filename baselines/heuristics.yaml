@@ -12,7 +12,7 @@
 # interactions: alternative contact sets (the one with the lowest part-interaction loss after the object
 # initialisation is used, PHOSA's hand-made pairs generalised to "sit on it or carry it"). A pair
 # [object_part, [body parts]] pulls the nearest points of that object part and of those body parts
-# together. Body parts are the 14 CHORE parts (docs/body-models.md#body-models-parts): head, left_foot, left_forearm (hand
+# together. Body parts are the 14 CHORE parts (docs/body-models.md#the-14-chore-body-parts): head, left_foot, left_forearm (hand
 # and wrist), left_leg, left_midarm, left_upperarm, right_foot, right_forearm, right_leg, right_midarm,
 # right_upperarm, torso, upper_left_leg, upper_right_leg.
 #

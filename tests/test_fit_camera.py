@@ -1,4 +1,4 @@
-"""The test-time virtual camera (docs/fitter.md#fitter-virtual-camera): K_eff, the crop grid, map back."""
+"""The test-time virtual camera (docs/fitter.md#the-virtual-camera): K_eff, the crop grid, map back."""
 
 from __future__ import annotations
 

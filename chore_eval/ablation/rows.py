@@ -1,6 +1,6 @@
 """What each ablation row and baseline runs: method, checkpoint variant, the fitter options it changes.
 
-Rows follow the paper's ablation table (``docs/fitter.md#fitter-ablation-rows``; folder names and paper
+Rows follow the paper's ablation table (``docs/fitter.md#the-ablation-rows``; folder names and paper
 numbers in :data:`chore_eval.reports.paper.ABLATION_ROWS`). Each fitted row is one
 ``chore-eval run --method chore`` with the listed options added to the common ones (profile, checkpoint,
 split, view, seed); row a fits nothing and scores the neural points that row g saved. The definitions
@@ -36,7 +36,7 @@ ROWS: tuple[RowSpec, ...] = (
         "no fitting: the neural point clouds that row g's fit saved (`k<view>.neural.npz`, "
         "`--chore-save-neural`), moved onto the ground truth by the Procrustes transform of g's fitted "
         "meshes (body + object vertices), Chamfer against the protocol's GT surface samples; the points "
-        "are used as saved (docs/fitter.md#fitter-ablation-rows, row a)"), method="", checkpoint_option=None),
+        "are used as saved (docs/fitter.md#the-ablation-rows, row a)"), method="", checkpoint_option=None),
     RowSpec("b", "weak-perspective", definition=(
         "the weak-perspective checkpoint (items translated so the body centre sits at z0, orthographic "
         "projection with scale), fitted in that variant's frame with its training crop rule (no zoom), "
@@ -50,7 +50,7 @@ ROWS: tuple[RowSpec, ...] = (
     RowSpec("e", "depth-aware", ("--chore-translation-init", "body", "--chore-no-ocent"), definition=(
         "no predicted object translation: the object starts at the fitted body centre (offset 0) and "
         "the object-centre term is off, the literal reading of \"w/o f^c\" for the object; the human "
-        "initialisation still uses the centre field's x, y (docs/fitter.md#fitter-ablation-rows, row e)")),
+        "initialisation still uses the centre field's x, y (docs/fitter.md#the-ablation-rows, row e)")),
     RowSpec("f", "depth-aware", ("--chore-no-contact",), definition=(
         "the contact term removed from the last object phase, which is otherwise unchanged")),
     RowSpec("g", "depth-aware", ("--chore-save-neural",), definition=(

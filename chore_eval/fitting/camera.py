@@ -1,6 +1,6 @@
 """The fit frame of each network variant: the camera the fields live in, and the way back to the real one.
 
-``docs/fitter.md#fitter-variant-frames``. The network's fields live in a frame that depends on the
+``docs/fitter.md#the-fit-frame-of-each-variant``. The network's fields live in a frame that depends on the
 variant it was trained on:
 
 - depth-aware: crop zoomed to side r·S, queried with ``K_eff`` + (cc, r·S); fit in CHORE's virtual

@@ -1,4 +1,4 @@
-"""One view's CHORE fit, end to end (``docs/fitter.md#fitter-overview``): field estimates → body init →
+"""One view's CHORE fit, end to end (``docs/fitter.md#one-view-end-to-end``): field estimates → body init →
 human stage → object init → object stage → the rigid map back to the real camera; and the outputs it
 writes.
 
@@ -62,7 +62,7 @@ def fit_view(fields: FieldQuery, camera: FitCamera, model, template: FitTemplate
              mocap_pose: np.ndarray, mocap_betas: np.ndarray, config: FitConfig, rng: np.random.Generator,
              rotation_target: str = "pca", pose_prior: tuple[np.ndarray, np.ndarray] | None = None
              ) -> ViewFit:
-    """Fit one view (``docs/fitter.md#fitter-overview``).
+    """Fit one view (``docs/fitter.md#one-view-end-to-end``).
 
     ``fields`` in the fit frame of ``camera``; ``model`` the body model (``--body-model``); ``template``
     the category's template (None: human only); masks (H, W) in the pixels ``camera.K`` describes,

@@ -1,7 +1,7 @@
 """The CHORE fitter's configuration: loss weights, stage schedules, release quirks, ablation switches.
 
 Every number defaults to CHORE's release (``recon/recon_fit_behave.py``, ``recon_fit_base.py``; the
-account is ``docs/fitter.md#fitter-energy-terms``) unless its comment says otherwise. Three named profiles
+account is ``docs/fitter.md#energy-terms``) unless its comment says otherwise. Three named profiles
 (:func:`fit_profile`):
 
 - ``release``: the release's step counts, vertex counts and quirks (GPU runs, fidelity checks);
@@ -150,7 +150,7 @@ class ObjectSchedule:
     is |ΔL|/L < ``release_tol``·L on the decayed total, every step (the release's ``it > 25`` always
     holds there); ``plateau`` and ``none`` as :class:`HumanSchedule`'s, over O3's steps. ``fast``
     runs all of O3 (``none``): the release's rule is not scale-free and the plateau rule takes O3's
-    loss rising as contact pairs change for a plateau (``docs/fitter.md#fitter-deviations``).
+    loss rising as contact pairs change for a plateau (``docs/fitter.md#deviations-from-the-release``).
     """
 
     udf_steps: int = 200
@@ -188,7 +188,7 @@ class ObjectSchedule:
 
 @dataclass(frozen=True)
 class FitQuirks:
-    """The release's oddities (``docs/fitter.md#fitter-quirks``), each a switch. Defaults are the
+    """The release's oddities (``docs/fitter.md#release-quirks-as-switches``), each a switch. Defaults are the
     ``fast`` profile's; :meth:`release` gives the release's values (``--chore-release-quirks``).
 
     - ``accumulate_grad_human`` / ``accumulate_grad_object``: one ``zero_grad`` per 10 steps, so
@@ -199,9 +199,9 @@ class FitQuirks:
       Chamfer 1.5–1.9 cm without against 2.3–3.6 cm with it over 3 views (and rotation errors of
       0.7–3.8° against 5–20° from an exact start).
     - ``uniform_decay_human`` / ``uniform_decay_object``: every term multiplied by 1/(1+d) per phase
-      (``docs/fitter.md#fitter-schedule``); under Adam an implicit learning-rate decay. ``fast`` turns it
+      (``docs/fitter.md#schedules``); under Adam an implicit learning-rate decay. ``fast`` turns it
       off in the human stage: with 250 instead of 1 530 steps it would cut the distance Adam travels to a
-      third (``docs/fitter.md#fitter-deviations``).
+      third (``docs/fitter.md#deviations-from-the-release``).
     - ``drop_lower_betas``: the release optimises betas[2:] and then discards them (``copy_smpl_params``).
     - ``scale_multiplies_init_t``: the release poses the object as s·(R·v + t), so its initial centre is
       s0·(ĥ + ō); off: t0 = (ĥ + ō)/s0, the centre the fields predict.
@@ -267,7 +267,7 @@ class FitQuirks:
 
 @dataclass(frozen=True)
 class FitAblation:
-    """The paper's ablation switches (``docs/fitter.md#fitter-ablation-rows``): row d =
+    """The paper's ablation switches (``docs/fitter.md#the-ablation-rows``): row d =
     ``rotation_init="identity"``, row e = ``translation_init="body", ocent=False``, row f =
     ``contact=False``. ``field-best4`` (try the four 180° turns about the template's PCA axes, keep the
     lowest object + mask loss) is an option of this toolkit, not CHORE's."""
@@ -346,7 +346,7 @@ class FitConfig:
 
 
 def fit_profile(name: str = "fast") -> FitConfig:
-    """The named profile (``docs/fitter.md#fitter-profiles``): ``fast`` (default), ``fast-paper`` or
+    """The named profile (``docs/fitter.md#profiles``): ``fast`` (default), ``fast-paper`` or
     ``release``."""
     _check(name, PROFILES, "fitter profile")
     if name == "release":

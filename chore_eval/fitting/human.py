@@ -1,4 +1,4 @@
-"""The human stage (``docs/fitter.md#fitter-human-stage``): the body model fitted to the predicted human
+"""The human stage (``docs/fitter.md#the-human-stage``): the body model fitted to the predicted human
 UDF and parts, the 2D keypoints, the body-centre depth and the FrankMocap pose, in three phases.
 
 - H1: Adam(trans, betas[:2]) at lr 0.02;

@@ -1,5 +1,5 @@
 """Initialisation of a view's fit: field estimates, the body's start, the object's start
-(``docs/fitter.md#fitter-initialisation``).
+(``docs/fitter.md#initialisation``).
 
 - :func:`field_estimates`: the body centre, object offset and rotation-field means, taken over points
   on the predicted surfaces. ``rays`` (the ``fast`` profiles): mask pixels lifted along the camera rays

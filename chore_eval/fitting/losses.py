@@ -1,5 +1,5 @@
 """The CHORE fitter's loss terms as pure torch functions (camera frame, metres;
-``docs/fitter.md#fitter-energy-terms``).
+``docs/fitter.md#energy-terms``).
 
 Each function returns the *unweighted* term; the caller multiplies by the release weight
 (``FitWeights``) and the phase's decay. Points are (N, 3) tensors; gradients flow to every tensor
@@ -23,7 +23,7 @@ def clamped_udf(udf: torch.Tensor, clamp: float) -> torch.Tensor:
     return udf.clamp(max=clamp).mean()
 
 
-# ---- human stage (docs/fitter.md#fitter-human-stage) -------------------------------------------------
+# ---- human stage (docs/fitter.md#the-human-stage) -------------------------------------------------
 
 def part_term(logits: torch.Tensor, labels: torch.Tensor, reference_count: int = 6890) -> torch.Tensor:
     """``reference_count``·mean cross-entropy of (N, 14) part logits against the (N,) vertex labels.
@@ -65,7 +65,7 @@ def gaussian_pose_prior(body_pose: torch.Tensor, mean: torch.Tensor, factor: tor
     return (d * d).sum()
 
 
-# ---- object stage (docs/fitter.md#fitter-object-stage) -----------------------------------------------
+# ---- object stage (docs/fitter.md#the-object-stage) -----------------------------------------------
 
 def scale_prior(scale: torch.Tensor, target: float = 1.0) -> torch.Tensor:
     """mean (s − target)²: CHORE pulls the object scale toward 1, not toward its initial value; ()."""
@@ -122,7 +122,7 @@ def contact_term(body_points: torch.Tensor, body_labels: np.ndarray | torch.Tens
                  body_contact: np.ndarray | torch.Tensor, object_points: torch.Tensor,
                  object_labels: np.ndarray | torch.Tensor, object_contact: np.ndarray | torch.Tensor,
                  margin: float = 0.0) -> tuple[torch.Tensor | None, ContactInfo]:
-    """CHORE's part-grouped contact term (``docs/fitter.md#fitter-contacts``).
+    """CHORE's part-grouped contact term (``docs/fitter.md#contacts-o3``).
 
     body_points (Nb, 3) with their own part labels (Nb,) and contact flags (Nb,) (predicted object UDF
     < 0.08 m); object_points (No, 3) with the argmax of the predicted part field (No,) and contact flags
@@ -172,7 +172,7 @@ def collision_loss(obj_vertices: torch.Tensor, body_query: MeshQuery,
 
     Used by the PHOSA-style baseline (weight 100 on its vertices) and by CHORE's contact phase, where it
     stands in for the release's BVH triangle-penetration term (weight 9;
-    ``docs/fitter.md#fitter-collision``)."""
+    ``docs/fitter.md#collision-o3``)."""
     scale = torch.as_tensor(person_scale, dtype=obj_vertices.dtype)
     with torch.no_grad():
         pts = (obj_vertices / scale).numpy()

@@ -71,7 +71,7 @@ def default_checkpoint() -> Path | None:
 
 @dataclass(frozen=True)
 class ChoreOptions:
-    """Options of ``--method chore`` (``docs/fitter.md#fitter-options``); ``None`` counts and modes keep
+    """Options of ``--method chore`` (``docs/fitter.md#command-line-options``); ``None`` counts and modes keep
     the profile's.
 
     ``checkpoint`` the network (its variant and rotation target come from it); ``profile``
@@ -250,7 +250,7 @@ class ViewProblem:
 def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: int,
                  calibration: ViewCalibration, options: ChoreOptions) -> ViewProblem:
     """Read one view's inputs, cut its test-time crop (the checkpoint variant's rule), build its fit
-    camera and encode it (``docs/fitter.md#fitter-overview``, steps 1 and 2)."""
+    camera and encode it (``docs/fitter.md#one-view-end-to-end``, steps 1 and 2)."""
     if options.checkpoint is None:
         raise ValueError("no --chore-checkpoint given and this installation has no reference checkpoint "
                          f"({reference.reference_path(reference.FITTER_CHECKPOINT)})")

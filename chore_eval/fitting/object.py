@@ -1,4 +1,4 @@
-"""CHORE's object stage (``docs/fitter.md#fitter-object-stage``): the template's rotation R, translation t and
+"""CHORE's object stage (``docs/fitter.md#the-object-stage``): the template's rotation R, translation t and
 scale s fitted to the predicted object UDF, the object-centre field, the occlusion-aware silhouette and
 the contacts with the fitted body, which is held fixed.
 

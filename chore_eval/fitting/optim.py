@@ -1,6 +1,6 @@
 """One optimisation phase as the release runs it: Adam steps over weighted terms, with the release's
 gradient accumulation, uniform loss decay and early-stop rules as switches
-(``docs/fitter.md#fitter-schedule``).
+(``docs/fitter.md#schedules``).
 
 Every stage of the fitter (H1–H3, O1–O3) is a call of :func:`run_phase` with a closure that returns the
 phase's *weighted* terms for the current parameters. The runner sums them, multiplies the sum by the

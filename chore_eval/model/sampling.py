@@ -7,7 +7,7 @@ A point's normalised crop coordinate a = (u − (cx − side/2)) / side lies in 
 and maps to ``grid_sample``'s [−1, 1] with ``align_corners=False`` as g = 2a − 1. Preprocessing
 (image crops) and the test-time crop follow the same rule.
 
-Test-time virtual camera (depth-aware variant, ``docs/fitter.md#fitter-virtual-camera``). At test time
+Test-time virtual camera (depth-aware variant, ``docs/fitter.md#the-virtual-camera``). At test time
 the crop is zoomed by the ratio r = crop_side_at_test_time / base_crop_side so that the person appears as
 a body of metric size at depth z0, but CHORE projects query points as if the crop still had the base side
 S (the zoomed crop is *treated* as a crop of side S). A point p of this virtual frame lands on the real
