@@ -18,6 +18,11 @@ from chore_eval.model.variants import DEFAULT_Z0, VARIANT_PROJECTION
 #: resolved by ``chore_eval.model.precision.choose_precision`` into one of :data:`ARITHMETICS`.
 PRECISIONS = ("auto", "float32", "bfloat16")
 ARITHMETICS = ("float32", "bfloat16")
+#: ModelConfig.hourglass_upsample choices (``F.interpolate`` modes).
+UPSAMPLE_MODES = ("bilinear", "bicubic")
+#: ChoreConfig.weights_format values: the toolkit's own checkpoints, or the CHORE release's trainer files
+#: (``chore_eval.model.release_weights``).
+WEIGHTS_FORMATS = ("toolkit", "chore-release")
 
 
 @dataclass(frozen=True)
@@ -36,6 +41,19 @@ class ModelConfig:
     z0: float = DEFAULT_Z0  # metres; the point feature is (x, y, z − z0)
     projection: str = "perspective"  # "perspective" or "orthographic" (weak-perspective variant)
     outside_udf: float = 5.0  # UDF (metres) assigned to points that project outside the crop
+    # How each hourglass level is upsampled back (``F.interpolate``): the toolkit's networks were trained
+    # with bilinear, align_corners=False; the CHORE release uses bicubic, align_corners=True.
+    hourglass_upsample: str = "bilinear"
+    hourglass_align_corners: bool = False
+    # ``grid_sample``'s align_corners when point features are read (the toolkit False, the release True).
+    sample_align_corners: bool = False
+
+    def __post_init__(self) -> None:
+        if self.hourglass_upsample not in UPSAMPLE_MODES:
+            raise ValueError(
+                f"unknown hourglass_upsample {self.hourglass_upsample!r}; "
+                f"choose one of {list(UPSAMPLE_MODES)}"
+            )
 
     @property
     def point_feature_size(self) -> int:
@@ -108,12 +126,21 @@ class TrainConfig:
 
 @dataclass(frozen=True)
 class ChoreConfig:
-    """A named, complete configuration."""
+    """A named, complete configuration. ``weights_format`` says where the weights came from: ``toolkit``
+    (``chore-train``) or ``chore-release`` (the CHORE release's trainer files, read by
+    ``chore_eval.model.checkpoint``), which selects the release's test-time input."""
 
     name: str
     model: ModelConfig = field(default_factory=ModelConfig)
     loss: LossConfig = field(default_factory=LossConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    weights_format: str = "toolkit"
+
+    def __post_init__(self) -> None:
+        if self.weights_format not in WEIGHTS_FORMATS:
+            raise ValueError(
+                f"unknown weights_format {self.weights_format!r}; choose one of {list(WEIGHTS_FORMATS)}"
+            )
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (tuples become lists)."""
@@ -123,8 +150,8 @@ class ChoreConfig:
         """A copy with some fields changed, e.g. ``replace(train={"batch_size": 2})``."""
         updates = {}
         for section, values in sections.items():
-            if section == "name":
-                updates["name"] = values
+            if section in ("name", "weights_format"):
+                updates[section] = values
                 continue
             current = getattr(self, section)
             updates[section] = dataclasses.replace(current, **values)
@@ -147,7 +174,8 @@ LEGACY_POSE_REDUCTION = "masked_points"
 def config_from_dict(data: dict[str, Any]) -> ChoreConfig:
     """Inverse of :meth:`ChoreConfig.to_dict`; raises ValueError on unknown keys. A saved ``loss``
     section without ``pose_reduction`` (runs made before it existed) gets the reduction those runs
-    trained with, :data:`LEGACY_POSE_REDUCTION`."""
+    trained with, :data:`LEGACY_POSE_REDUCTION`; fields saved before they existed (the model's
+    interpolation, ``weights_format``) get their defaults, which are what those runs used."""
     loss = dict(data.get("loss", {}))
     if "loss" in data:
         loss.setdefault("pose_reduction", LEGACY_POSE_REDUCTION)
@@ -156,6 +184,7 @@ def config_from_dict(data: dict[str, Any]) -> ChoreConfig:
         model=_build(ModelConfig, data.get("model", {})),
         loss=_build(LossConfig, loss),
         train=_build(TrainConfig, data.get("train", {})),
+        weights_format=str(data.get("weights_format", "toolkit")),
     )
 
 

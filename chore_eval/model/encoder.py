@@ -46,18 +46,25 @@ class ConvBlock(nn.Module):
 
 
 class Hourglass(nn.Module):
-    """Recursive hourglass of ``depth`` levels at constant width (average-pool down, bilinear up)."""
+    """Recursive hourglass of ``depth`` levels at constant width: average-pool down, ``F.interpolate``
+    up with ``upsample`` (``ModelConfig.hourglass_upsample``) and ``align_corners``."""
 
-    def __init__(self, depth: int, channels: int):
+    def __init__(self, depth: int, channels: int, upsample: str = "bilinear", align_corners: bool = False):
         super().__init__()
+        self.upsample, self.align_corners = upsample, align_corners
         self.skip = ConvBlock(channels, channels)
         self.down = ConvBlock(channels, channels)
-        self.inner: nn.Module = Hourglass(depth - 1, channels) if depth > 1 else ConvBlock(channels, channels)
+        self.inner: nn.Module
+        if depth > 1:
+            self.inner = Hourglass(depth - 1, channels, upsample, align_corners)
+        else:
+            self.inner = ConvBlock(channels, channels)
         self.up = ConvBlock(channels, channels)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         low = self.up(self.inner(self.down(F.avg_pool2d(x, 2, stride=2))))
-        return self.skip(x) + F.interpolate(low, size=x.shape[-2:], mode="bilinear", align_corners=False)
+        up = F.interpolate(low, size=x.shape[-2:], mode=self.upsample, align_corners=self.align_corners)
+        return self.skip(x) + up
 
 
 @dataclass
@@ -83,7 +90,8 @@ class StackedHourglass(nn.Module):
         self.block2 = ConvBlock(m, m)
         self.block3 = ConvBlock(m, c)
         self.hourglasses = nn.ModuleList(
-            Hourglass(config.hourglass_depth, c) for _ in range(config.num_stacks)
+            Hourglass(config.hourglass_depth, c, config.hourglass_upsample, config.hourglass_align_corners)
+            for _ in range(config.num_stacks)
         )
         self.tails = nn.ModuleList(
             nn.Sequential(ConvBlock(c, c), nn.Conv2d(c, c, 1), group_norm(c), nn.ReLU())

@@ -73,13 +73,14 @@ class ChoreNet(nn.Module):
         """
         cfg = self.config
         grid, inside = crop_grid(points, K.to(points.dtype), crop.to(points.dtype), cfg.projection, cfg.z0)
-        skip = sample_features(encoded.skip, grid)
+        aligned = cfg.sample_align_corners
+        skip = sample_features(encoded.skip, grid, aligned)
         offset = points.new_tensor([0.0, 0.0, cfg.z0])
         coords = points - offset
         maps = encoded.stacks if stacks == "all" else encoded.stacks[-1:]
         outputs = []
         for stack_map in maps:
-            features = torch.cat([sample_features(stack_map, grid), skip, coords], dim=-1)
+            features = torch.cat([sample_features(stack_map, grid, aligned), skip, coords], dim=-1)
             out = self.decoders(features, heads)
             udf = out.get("udf")
             if mask_outside and udf is not None:

@@ -79,9 +79,16 @@ def crop_grid(
     return 2 * a - 1, inside
 
 
-def sample_features(feature_map: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
-    """Bilinear samples (B, N, C) of a (B, C, H, W) map at (B, N, 2) grid coordinates (zero outside)."""
+def sample_features(
+    feature_map: torch.Tensor, grid: torch.Tensor, align_corners: bool = False
+) -> torch.Tensor:
+    """Bilinear samples (B, N, C) of a (B, C, H, W) map at (B, N, 2) grid coordinates (zero outside).
+
+    ``align_corners=False`` (the toolkit's networks) reads g = ±1 at the map's outer edges, as the crop
+    convention above says; ``True`` (``ModelConfig.sample_align_corners``, the CHORE release's networks)
+    reads it at the centres of the corner cells, up to half a feature cell nearer the centre.
+    """
     sampled = F.grid_sample(
-        feature_map, grid[:, :, None, :], mode="bilinear", padding_mode="zeros", align_corners=False
+        feature_map, grid[:, :, None, :], mode="bilinear", padding_mode="zeros", align_corners=align_corners
     )
     return sampled[..., 0].transpose(1, 2)
