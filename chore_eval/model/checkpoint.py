@@ -3,6 +3,14 @@
 Everything stored is a tensor, number, string, list or dict, so ``torch.load(weights_only=True)``
 reads it. Files are written atomically (temporary name, then rename), so a killed run never leaves a
 half-written checkpoint.
+
+The readers (:func:`load_checkpoint`, :func:`model_from_checkpoint`) also take the CHORE release's
+weights: its experiment folder (``experiments/chore-release`` of ``chore-pretrained.zip``; the file is
+chosen as the release chooses it, :func:`release_checkpoint_file`) or one of its trainer's ``.tar``
+files (``{training_time, epoch, model_state_dict, optimizer_state_dict}``, names prefixed ``module.``).
+The format is told by the file's keys; a release file is returned in the toolkit's layout, its weights
+renamed by :mod:`chore_eval.model.release_weights` and its configuration that module's
+``release_config`` (``weights_format`` ``chore-release``).
 """
 
 from __future__ import annotations
@@ -12,14 +20,26 @@ import re
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 from chore_eval import __version__
 from chore_eval.common.atomic import write_bytes_atomic
 from chore_eval.model.config import ChoreConfig, config_from_dict
 from chore_eval.model.network import ChoreNet
+from chore_eval.model.release_weights import (
+    RELEASE_VARIANT,
+    ReleaseWeightsError,
+    is_release_state,
+    release_config,
+    release_model_config,
+    release_to_toolkit,
+    strip_ddp_prefix,
+)
 
 _NAME = re.compile(r"^step_(\d{7,})\.pt$")
+#: The release trainer's file names: ``checkpoint_{h}h:{m}m:{s}s_{training seconds}.tar``.
+_RELEASE_NAME = re.compile(r"^checkpoint_\d+h:\d+m:\d+s_(\d+(?:\.\d*)?(?:[eE][+-]?\d+)?)\.tar$")
 
 
 class CheckpointError(ValueError):
@@ -45,18 +65,98 @@ def save_checkpoint(path: str | Path, state: dict[str, Any]) -> Path:
     return write_torch_atomic(path, {**state, "toolkit_version": __version__})
 
 
-def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
-    """Read a checkpoint with ``weights_only=True``; raises CheckpointError naming the file."""
+def _val_min_choice(experiment: Path) -> str | None:
+    """The checkpoint file name the experiment's ``val_min=*`` file records (the release's trainer
+    writes ``np.save`` of [epoch, validation loss, file name]), or None when there is none."""
+    files = sorted(experiment.glob("val_min=*"))
+    if not files:
+        return None
+    if len(files) > 1:
+        names = ", ".join(f.name for f in files)
+        raise CheckpointError(f"{experiment}: {len(files)} val_min files ({names}); the release keeps one, "
+                              "naming the checkpoint to use: remove the others")
+    try:
+        record = np.load(files[0], allow_pickle=False)
+        return str(record[2])
+    except Exception as exc:  # not an .npy, an object array, too short
+        raise CheckpointError(f"{files[0]}: not the release's val_min record [epoch, loss, checkpoint file] "
+                              f"({type(exc).__name__}: {exc})") from None
+
+
+def release_checkpoint_file(folder: str | Path) -> Path:
+    """The ``.tar`` the CHORE release's trainer and generator load from an experiment folder
+    (``experiments/<name>``, or its ``checkpoints`` folder): the file under ``checkpoints/`` that the
+    folder's ``val_min=*`` record names, when that file exists, else the one with the longest training
+    time ``t`` of ``checkpoint_{h}h:{m}m:{s}s_{t}.tar``. Raises CheckpointError naming the folder."""
+    folder = Path(folder)
+    experiment, checkpoints = folder, folder / "checkpoints"
+    if not checkpoints.is_dir() and folder.name == "checkpoints":
+        experiment, checkpoints = folder.parent, folder
+    found = sorted((float(m.group(1)), p.name) for p in checkpoints.glob("*.tar")
+                   if (m := _RELEASE_NAME.match(p.name))) if checkpoints.is_dir() else []
+    if not found:
+        raise CheckpointError(f"{folder}: a folder with no checkpoint (expected the CHORE release's "
+                              "checkpoints/checkpoint_{h}h:{m}m:{s}s_{t}.tar, or pass a .pt/.tar file)")
+    chosen = _val_min_choice(experiment)
+    if chosen is not None and (checkpoints / chosen).is_file():
+        return checkpoints / chosen
+    return checkpoints / found[-1][1]
+
+
+def checkpoint_file(path: str | Path) -> Path:
+    """The file a checkpoint argument means: ``path`` itself, or for a folder the release's choice
+    (:func:`release_checkpoint_file`). Raises CheckpointError when there is none."""
     path = Path(path)
+    if path.is_dir():
+        return release_checkpoint_file(path)
+    if not path.exists():
+        raise CheckpointError(f"{path}: no such checkpoint")
+    return path
+
+
+def _holds(state: Any) -> str:
+    """A few words on what a loaded object is, for error messages."""
+    if not isinstance(state, dict):
+        return f"a {type(state).__name__}"
+    keys = sorted(map(str, state))
+    return f"a dict of {len(keys)} keys ({', '.join(keys[:5])}{', …' if len(keys) > 5 else ''})"
+
+
+def _from_release(state: dict[str, Any], path: Path) -> dict[str, Any]:
+    """A release trainer file in the toolkit's checkpoint layout (weights renamed, the release's
+    configuration, its variant; ``release`` records epoch, training time and the file)."""
+    weights = state["model_state_dict"]
+    if not isinstance(weights, dict) or not is_release_state(strip_ddp_prefix(weights)):
+        raise CheckpointError(f"{path}: has 'model_state_dict' but not the CHORE release network's weights "
+                              f"(holds {_holds(weights)})")
+    try:
+        stripped = strip_ddp_prefix(weights)
+        model = release_model_config(stripped)
+        mapped = release_to_toolkit(stripped, model)
+        config = release_config(model)
+    except (ReleaseWeightsError, ValueError) as exc:
+        raise CheckpointError(f"{path}: not the CHORE release network's weights: {exc}") from None
+    return {"model": mapped, "config": config.to_dict(), "variant": RELEASE_VARIANT,
+            "release": {"file": str(path), "epoch": state.get("epoch"),
+                        "training_time": state.get("training_time")}}
+
+
+def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Read a checkpoint with ``weights_only=True`` (a toolkit ``.pt``, a CHORE release ``.tar`` or
+    experiment folder: the module docstring); raises CheckpointError naming the file."""
+    path = checkpoint_file(path)
     try:
         state = torch.load(path, map_location=map_location, weights_only=True)
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no such checkpoint") from None
     except Exception as exc:  # corrupt file, foreign pickle, …
         raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
-    if not isinstance(state, dict) or "model" not in state or "config" not in state:
-        raise CheckpointError(f"{path}: not a CHORE checkpoint (needs 'model' and 'config')")
-    return state
+    if isinstance(state, dict) and "model" in state and "config" in state:
+        return state
+    if isinstance(state, dict) and "model_state_dict" in state:
+        return _from_release(state, path)
+    raise CheckpointError(f"{path}: not a CHORE checkpoint (a toolkit checkpoint has 'model' and 'config', "
+                          f"a CHORE release one 'model_state_dict'; this holds {_holds(state)})")
 
 
 def list_checkpoints(folder: str | Path) -> list[tuple[int, Path]]:
@@ -79,10 +179,41 @@ def model_from_checkpoint(
 ) -> tuple[ChoreNet, ChoreConfig]:
     """The network of a checkpoint (eval mode, on ``device``) and its configuration."""
     state = load_checkpoint(path, map_location=device)
+    path = state.get("release", {}).get("file", path)
     try:
         config = config_from_dict(state["config"])
         model = ChoreNet(config.model)
-        model.load_state_dict(state["model"])
-    except (ValueError, RuntimeError, TypeError) as exc:
-        raise CheckpointError(f"{path}: configuration and weights do not match ({exc})") from None
+    except (ValueError, TypeError) as exc:
+        raise CheckpointError(f"{path}: not a valid configuration ({exc})") from None
+    weights = state["model"]
+    if not isinstance(weights, dict):
+        raise CheckpointError(f"{path}: its weights are {_holds(weights)}, not a state dict")
+    problem = _strict_mismatch(model, weights)
+    if problem:
+        raise CheckpointError(f"{path}: configuration and weights do not match ({problem})")
+    model.load_state_dict(weights)
     return model.to(device).eval(), config
+
+
+def _names(names: list[str]) -> str:
+    return ", ".join(names[:3]) + (", …" if len(names) > 3 else "")
+
+
+def _strict_mismatch(model: torch.nn.Module, weights: dict[str, Any]) -> str:
+    """What keeps ``weights`` from a strict load into ``model`` (counts and the first names), or ''."""
+    expected = model.state_dict()
+    missing = sorted(set(expected) - set(weights))
+    unexpected = sorted(set(weights) - set(expected))
+    shapes = sorted(k for k in set(expected) & set(weights)
+                    if not isinstance(weights[k], torch.Tensor) or weights[k].shape != expected[k].shape)
+    problems = []
+    if missing:
+        problems.append(f"{len(missing)} missing keys: {_names(missing)}")
+    if unexpected:
+        problems.append(f"{len(unexpected)} unexpected keys: {_names(unexpected)}")
+    if shapes:
+        first = shapes[0]
+        got = getattr(weights[first], "shape", type(weights[first]).__name__)
+        problems.append(f"{len(shapes)} shape mismatches: {_names(shapes)} "
+                        f"({first} is {tuple(got)}, the network's {tuple(expected[first].shape)})")
+    return "; ".join(problems)
