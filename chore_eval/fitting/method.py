@@ -111,8 +111,8 @@ class ChoreOptions:
         if self.device == "cuda" and not torch.cuda.is_available():
             raise ValueError("--chore-device cuda: torch sees no CUDA device (torch.cuda.is_available() is "
                              "False); use --chore-device auto or cpu")
-        if self.checkpoint is not None and not Path(self.checkpoint).is_file():
-            raise ValueError(f"{self.checkpoint}: no such checkpoint file (--chore-checkpoint)")
+        if self.checkpoint is not None and not Path(self.checkpoint).exists():
+            raise ValueError(f"{self.checkpoint}: no such checkpoint file or folder (--chore-checkpoint)")
 
     def fit_config(self) -> FitConfig:
         """The profile with this run's overrides applied."""
@@ -166,7 +166,8 @@ def _network(path: str, device: str, precision: str) -> _Network:
     variant = str(state.get("variant") or "depth-aware")
     target = str(state["config"].get("train", {}).get("rotation_target", "pca"))
     predictor = ChorePredictor.from_checkpoint(path, device=device, precision=precision)
-    return _Network(predictor, variant, target, path)
+    # A release experiment folder is recorded as the .tar file chosen from it.
+    return _Network(predictor, variant, target, str(state.get("release", {}).get("file", path)))
 
 
 @functools.lru_cache(maxsize=32)
@@ -314,9 +315,10 @@ def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
     fast = fit_profile("fast")
     add = parser.add_argument
     add("--chore-checkpoint", default=None, metavar="CKPT",
-        help="trained CHORE network (chore-train checkpoint); its variant and rotation target are read from "
-             "it (default: the committed depth-aware-1008 reference checkpoint, a depth-aware network "
-             "trained on 1 008 synthetic sequences, when installed)")
+        help="trained CHORE network: a chore-train checkpoint, or the CHORE release's experiment folder "
+             "(experiments/chore-release of chore-pretrained.zip) or one of its .tar files; its variant and "
+             "rotation target are read from it (default: the committed depth-aware-1008 reference "
+             "checkpoint, a depth-aware network trained on 1 008 synthetic sequences, when installed)")
     add("--chore-profile", choices=PROFILES, default="fast",
         help="fitter profile: fast (default, about 30 s per view on 2 CPU cores), fast-paper (for the "
              "paper-size network), release (CHORE's step counts and quirks)")
