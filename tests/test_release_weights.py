@@ -190,3 +190,34 @@ def test_the_toolkit_files_keep_todays_configuration() -> None:
     assert config_from_dict(old) == paper_config()
     with pytest.raises(ValueError, match="hourglass_upsample"):
         config_from_dict({**saved, "model": {**saved["model"], "hourglass_upsample": "nearest"}})
+
+
+def test_a_photo_through_the_cli_with_the_release_experiment_folder(synth_root, tmp_path) -> None:
+    """The user's path on the fixture's network: ``chore-eval run --method chore --chore-checkpoint
+    experiments/chore-release --images DIR --object NAME`` writes the prediction, the fit record (naming
+    the .tar the folder rule chose) and the pictures."""
+    from chore_eval.behave.demo_layout import find_demo_images
+    from chore_eval.behave.predictions import read_prediction
+    from chore_eval.cli.eval import main
+
+    photos = tmp_path / "photos"
+    assert main(["export-demo-layout", str(synth_root), "-o", str(photos), "--split", "all"]) == 0
+    view = json.loads((photos / "export.json").read_text())["views"][0]
+    images = tmp_path / "images"
+    shutil.copytree(photos / view["folder"], images / view["folder"])
+    experiment = experiment_folder(FIXTURE, tmp_path / "experiments")
+    out = tmp_path / "out"
+    assert main(["run", "--method", "chore", "--chore-checkpoint", str(experiment), "--images", str(images),
+                 "--object", view["category"], "--gender", view["gender"], "-o", str(out), "--workers", "1",
+                 "--chore-device", "cpu", "--chore-human-steps", "2,2,2",
+                 "--chore-object-steps", "2,2,2"]) == 0
+    record = json.loads((out / "run.json").read_text())
+    assert record["failures"] == [] and record["written"] == 1
+    image = find_demo_images(images)[0]
+    fit = json.loads((out / image.name / "k1.chore.json").read_text())
+    assert fit["checkpoint"]["path"] == str(experiment / "checkpoints" / "checkpoint_0h:0m:1s_1.tar")
+    assert fit["checkpoint"]["variant"] == "depth-aware" and fit["checkpoint"]["rotation_target"] == "pca"
+    prediction = read_prediction(out, "", image.name, 1)
+    assert np.isfinite(prediction.person.vertices).all() and np.isfinite(prediction.obj.vertices).all()
+    for name in ("overlay.png", "side.png", "panel.png", "scene.glb"):
+        assert (out / image.name / f"k1.{name}").is_file(), name
