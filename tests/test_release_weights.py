@@ -192,7 +192,7 @@ def test_the_toolkit_files_keep_todays_configuration() -> None:
         config_from_dict({**saved, "model": {**saved["model"], "hourglass_upsample": "nearest"}})
 
 
-def test_a_photo_through_the_cli_with_the_release_experiment_folder(synth_root, tmp_path) -> None:
+def test_a_photo_through_the_cli_with_the_release_experiment_folder(synth_root, tmp_path, capsys) -> None:
     """The user's path on the fixture's network: ``chore-eval run --method chore --chore-checkpoint
     experiments/chore-release --images DIR --object NAME`` writes the prediction, the fit record (naming
     the .tar the folder rule chose) and the pictures."""
@@ -221,3 +221,11 @@ def test_a_photo_through_the_cli_with_the_release_experiment_folder(synth_root, 
     assert np.isfinite(prediction.person.vertices).all() and np.isfinite(prediction.obj.vertices).all()
     for name in ("overlay.png", "side.png", "panel.png", "scene.glb"):
         assert (out / image.name / f"k1.{name}").is_file(), name
+    # A folder without a checkpoint, or a file that is not one, stops the run before any view.
+    (tmp_path / "empty").mkdir()
+    for bad, reason in ((tmp_path / "empty", "a folder with no checkpoint"),
+                        (FIXTURE / "outputs.npz", "not a readable checkpoint")):
+        capsys.readouterr()
+        assert main(["run", "--method", "chore", "--chore-checkpoint", str(bad), "--images", str(images),
+                     "--object", view["category"], "-o", str(tmp_path / "bad")]) == 2
+        assert reason in capsys.readouterr().err and not (tmp_path / "bad").exists()

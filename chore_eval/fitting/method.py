@@ -52,7 +52,7 @@ from chore_eval.fitting.config import (
 from chore_eval.fitting.fields import predictor_fields
 from chore_eval.fitting.init import FitTemplate, fit_template
 from chore_eval.model import reference
-from chore_eval.model.checkpoint import load_checkpoint
+from chore_eval.model.checkpoint import checkpoint_file, load_checkpoint, model_from_checkpoint
 from chore_eval.model.inputs import prepare_test_view
 from chore_eval.model.predictor import ChorePredictor
 from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
@@ -113,6 +113,8 @@ class ChoreOptions:
                              "False); use --chore-device auto or cpu")
         if self.checkpoint is not None and not Path(self.checkpoint).exists():
             raise ValueError(f"{self.checkpoint}: no such checkpoint file or folder (--chore-checkpoint)")
+        if self.checkpoint is not None:
+            checkpoint_file(self.checkpoint)  # a release folder without a checkpoint: CheckpointError
 
     def fit_config(self) -> FitConfig:
         """The profile with this run's overrides applied."""
@@ -138,6 +140,8 @@ class ChoreOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> ChoreOptions:
         checkpoint = args.chore_checkpoint or default_checkpoint()
+        if checkpoint is not None:  # a file that is not a network stops the run before any view
+            model_from_checkpoint(checkpoint)
         return cls(checkpoint=None if checkpoint is None else str(checkpoint), profile=args.chore_profile,
                    device=args.chore_device, precision=args.chore_precision, init=args.chore_init,
                    rotation_init=args.chore_rotation_init, translation_init=args.chore_translation_init,
