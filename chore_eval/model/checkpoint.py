@@ -177,8 +177,9 @@ def prune_checkpoints(folder: str | Path, keep: int) -> None:
 def model_from_checkpoint(
     path: str | Path, device: str | torch.device = "cpu"
 ) -> tuple[ChoreNet, ChoreConfig]:
-    """The network of a checkpoint (eval mode, on ``device``) and its configuration."""
-    state = load_checkpoint(path, map_location=device)
+    """The network of a checkpoint (eval mode, on ``device``) and its configuration. The file is read
+    onto the CPU (the release's tensors were saved on ``cuda:0``) and the network then moved."""
+    state = load_checkpoint(path, map_location="cpu")
     path = state.get("release", {}).get("file", path)
     try:
         config = config_from_dict(state["config"])
