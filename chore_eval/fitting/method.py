@@ -52,7 +52,7 @@ from chore_eval.fitting.config import (
 from chore_eval.fitting.fields import predictor_fields
 from chore_eval.fitting.init import FitTemplate, fit_template
 from chore_eval.model import reference
-from chore_eval.model.checkpoint import load_checkpoint
+from chore_eval.model.checkpoint import checkpoint_file, load_checkpoint, model_from_checkpoint
 from chore_eval.model.inputs import prepare_test_view
 from chore_eval.model.predictor import ChorePredictor
 from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
@@ -112,8 +112,10 @@ class ChoreOptions:
         if self.device == "cuda" and not torch.cuda.is_available():
             raise ValueError("--chore-device cuda: torch sees no CUDA device (torch.cuda.is_available() is "
                              "False); use --chore-device auto or cpu")
-        if self.checkpoint is not None and not Path(self.checkpoint).is_file():
-            raise ValueError(f"{self.checkpoint}: no such checkpoint file (--chore-checkpoint)")
+        if self.checkpoint is not None and not Path(self.checkpoint).exists():
+            raise ValueError(f"{self.checkpoint}: no such checkpoint file or folder (--chore-checkpoint)")
+        if self.checkpoint is not None:
+            checkpoint_file(self.checkpoint)  # a release folder without a checkpoint: CheckpointError
 
     def fit_config(self) -> FitConfig:
         """The profile with this run's overrides applied."""
@@ -139,6 +141,8 @@ class ChoreOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> ChoreOptions:
         checkpoint = args.chore_checkpoint or default_checkpoint()
+        if checkpoint is not None:  # a file that is not a network stops the run before any view
+            model_from_checkpoint(checkpoint)
         return cls(checkpoint=None if checkpoint is None else str(checkpoint), profile=args.chore_profile,
                    device=args.chore_device, precision=args.chore_precision, init=args.chore_init,
                    rotation_init=args.chore_rotation_init, translation_init=args.chore_translation_init,
@@ -167,7 +171,8 @@ def _network(path: str, device: str, precision: str) -> _Network:
     variant = str(state.get("variant") or "depth-aware")
     target = str(state["config"].get("train", {}).get("rotation_target", "pca"))
     predictor = ChorePredictor.from_checkpoint(path, device=device, precision=precision)
-    return _Network(predictor, variant, target, path)
+    # A release experiment folder is recorded as the .tar file chosen from it.
+    return _Network(predictor, variant, target, str(state.get("release", {}).get("file", path)))
 
 
 @functools.lru_cache(maxsize=32)
@@ -315,9 +320,10 @@ def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
     fast = fit_profile("fast")
     add = parser.add_argument
     add("--chore-checkpoint", default=None, metavar="CKPT",
-        help="trained CHORE network (chore-train checkpoint); its variant and rotation target are read from "
-             "it (default: the committed depth-aware-1008 reference checkpoint, a depth-aware network "
-             "trained on 1 008 synthetic sequences, when installed)")
+        help="trained CHORE network: a chore-train checkpoint, or the CHORE release's experiment folder "
+             "(experiments/chore-release of chore-pretrained.zip) or one of its .tar files; its variant and "
+             "rotation target are read from it (default: the committed depth-aware-1008 reference "
+             "checkpoint, a depth-aware network trained on 1 008 synthetic sequences, when installed)")
     add("--chore-profile", choices=PROFILES, default="fast",
         help="fitter profile: fast (default, about 30 s per view on 2 CPU cores), fast-paper (for the "
              "paper-size network), release (CHORE's step counts and quirks)")
