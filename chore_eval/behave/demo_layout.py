@@ -34,7 +34,7 @@ from chore_eval.geometry.camera import (
     chore_image_intrinsics,
     intrinsics_matrix,
 )
-from chore_eval.geometry.masks import mask_box
+from chore_eval.geometry.masks import mask_box_center
 
 __all__ = [
     "DEMO_KINECT", "DemoImage", "DemoView", "ImageCamera", "NotDemoLayoutError", "PhotoSet",
@@ -147,11 +147,7 @@ def read_demo_view(image: DemoImage) -> DemoView:
 def mask_union_center(person_mask: np.ndarray, obj_mask: np.ndarray) -> tuple[int, int] | None:
     """CHORE's crop centre ``(bmin + bmax) // 2`` of the union of two (H, W) masks' boxes (``bmax`` one
     past the last pixel), integer pixels; None when both masks are empty."""
-    box = mask_box(np.asarray(person_mask, dtype=bool) | np.asarray(obj_mask, dtype=bool))
-    if box is None:
-        return None
-    x0, y0, x1, y1 = box  # inclusive
-    return (x0 + x1 + 1) // 2, (y0 + y1 + 1) // 2
+    return mask_box_center(np.asarray(person_mask, dtype=bool) | np.asarray(obj_mask, dtype=bool))
 
 
 @dataclass(frozen=True)

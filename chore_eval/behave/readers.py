@@ -21,7 +21,7 @@ from chore_eval.behave.errors import BehaveFormatError
 from chore_eval.behave.safe_pickle import PickleReadError, UnsafePickleError, load_pickle
 
 __all__ = [
-    "read_color", "read_mask", "read_depth", "read_openpose", "read_mocap", "read_person_fit",
+    "read_color", "read_mask", "read_mask_values", "read_depth", "read_openpose", "read_mocap", "read_person_fit",
     "read_object_fit", "read_mesh", "read_json", "load_fit_pickle", "fit_value", "fit_array",
 ]
 
@@ -59,8 +59,12 @@ def read_color(path: str | Path) -> np.ndarray:
 
 def read_mask(path: str | Path) -> np.ndarray:
     """The binary mask at ``path`` as an (H, W) bool array (grey value > 127)."""
-    image = _imread(path, cv2.IMREAD_GRAYSCALE)
-    return image > MASK_THRESHOLD
+    return read_mask_values(path) > MASK_THRESHOLD
+
+
+def read_mask_values(path: str | Path) -> np.ndarray:
+    """The mask at ``path`` as its (H, W) uint8 grey values (a JPEG mask's soft edges kept)."""
+    return _imread(path, cv2.IMREAD_GRAYSCALE)
 
 
 def read_depth(path: str | Path) -> np.ndarray:

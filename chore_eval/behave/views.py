@@ -14,7 +14,7 @@ import numpy as np
 from chore_eval.behave.calibration import ViewCalibration
 from chore_eval.behave.errors import BehaveFormatError
 from chore_eval.behave.layout import FrameRef
-from chore_eval.behave.readers import read_mask, read_mocap, read_openpose
+from chore_eval.behave.readers import read_mask, read_mask_values, read_mocap, read_openpose
 
 __all__ = ["ViewInputs", "read_view_inputs", "read_view_masks"]
 
@@ -37,11 +37,13 @@ class ViewInputs:
     K: np.ndarray
 
 
-def read_view_masks(frame: FrameRef, kinect: int) -> tuple[np.ndarray, np.ndarray]:
-    """(person, visible object) (H, W) bool masks of one view; BehaveFormatError when a file is missing
-    or unreadable, or the two differ in size."""
-    person_mask = read_mask(frame.view_file("person_mask", kinect))
-    obj_mask = read_mask(frame.view_file("obj_mask", kinect))
+def read_view_masks(frame: FrameRef, kinect: int, values: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """(person, visible object) (H, W) bool masks of one view (``values``: their uint8 grey values, for
+    the release's soft-mask input); BehaveFormatError when a file is missing or unreadable, or the two
+    differ in size."""
+    read = read_mask_values if values else read_mask
+    person_mask = read(frame.view_file("person_mask", kinect))
+    obj_mask = read(frame.view_file("obj_mask", kinect))
     if person_mask.shape != obj_mask.shape:
         raise BehaveFormatError(frame.view_file("obj_mask", kinect), "wrong shape",
                                 f"mask is {obj_mask.shape}, the person mask {person_mask.shape}")

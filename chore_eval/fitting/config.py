@@ -29,6 +29,10 @@ from chore_eval.model.variants import DEFAULT_Z0
 PROFILES = ("fast", "fast-paper", "release")
 #: Initialisations of the field estimates (``FitConfig.init``).
 INIT_MODES = ("rays", "neural")
+#: Neural-reconstruction generators (``EstimateSchedule.generator``): the toolkit's
+#: (:func:`chore_eval.model.reconstruction.surface_points`) or the release's
+#: (:func:`chore_eval.model.reconstruction.release_surface_points`).
+GENERATORS = ("toolkit", "release")
 #: Early-stop rules (``HumanSchedule.early_stop``, ``ObjectSchedule.early_stop``).
 EARLY_STOP_RULES = ("release", "plateau", "none")
 ROTATION_INITS = ("field", "identity", "field-best4")
@@ -291,8 +295,13 @@ class EstimateSchedule:
     best depth per ray kept when its UDF is below ``ray_keep``; those points are projected onto the zero
     level in ``steps`` steps and kept below ``threshold`` (at least the ``min_points`` lowest). A mask
     of fewer than ``min_mask_pixels`` pixels is replaced by the union of both masks.
-    ``neural``: the release's generator (:func:`chore_eval.model.reconstruction.surface_points`) with
-    ``neural_points`` points per target from ``neural_initial`` seeds, ``neural_steps`` steps.
+    ``neural``: the neural reconstruction with ``neural_points`` points per target from
+    ``neural_initial`` seeds, ``neural_steps`` steps, by ``generator`` (:data:`GENERATORS`): ``toolkit``
+    (:func:`chore_eval.model.reconstruction.surface_points`: the filter after the last step, the fields
+    read at exactly ``neural_points`` kept points) or ``release`` (the ``release`` profile;
+    :func:`chore_eval.model.reconstruction.release_surface_points`: the filter and the fields read
+    before the last step, round 0 discarded, 20 000 seeds per round around the kept start points with
+    σ = 2/3 m, the means over every collected point).
     """
 
     pixels: int = 1500
@@ -308,6 +317,10 @@ class EstimateSchedule:
     neural_points: int = 5000
     neural_initial: int = 30000
     neural_steps: int = 10
+    generator: str = "toolkit"
+
+    def __post_init__(self) -> None:
+        _check(self.generator, GENERATORS, "neural-reconstruction generator")
 
 
 @dataclass(frozen=True)
@@ -349,7 +362,8 @@ def fit_profile(name: str = "fast") -> FitConfig:
     _check(name, PROFILES, "fitter profile")
     if name == "release":
         return FitConfig(name="release", human=HumanSchedule(), obj=ObjectSchedule(),
-                         quirks=FitQuirks.release(), init="neural")
+                         quirks=FitQuirks.release(), init="neural",
+                         estimates=EstimateSchedule(generator="release"))
     human = HumanSchedule(kpt_steps=230, body_points=1500, early_stop="plateau")
     obj = ObjectSchedule(udf_steps=100, sil_steps=150, contact_steps=150, object_points=1000,
                          sil_resolution=128, sil_resolution_large=96, early_stop="none")

@@ -32,7 +32,13 @@ from chore_eval.geometry.camera import backproject
 from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.rotations import project_to_so3, rotation_from_pca_axes
 from chore_eval.geometry.sampling import sample_surface
-from chore_eval.model.reconstruction import DEFAULT_BOX, project_to_zero_level, surface_points
+from chore_eval.model.reconstruction import (
+    DEFAULT_BOX,
+    GeneratedSurface,
+    project_to_zero_level,
+    release_surface_points,
+    surface_points,
+)
 from chore_eval.model.variants import DEFAULT_Z0, DIRECT_PERSPECTIVE
 
 
@@ -163,20 +169,28 @@ def _ray_surface_points(fields: FieldQuery, channel: str, camera: FitCamera, uv:
     return projected[on], {"rays": len(uv), "kept": int(keep.sum()), "surface": int(on.sum())}
 
 
-def _neural_surface_points(fields: FieldQuery, channel: str, camera: FitCamera,
-                           schedule: EstimateSchedule, rng: np.random.Generator) -> np.ndarray:
+def _neural_surface_points(fields: FieldQuery, channel: str, camera: FitCamera, schedule: EstimateSchedule,
+                           rng: np.random.Generator) -> tuple[np.ndarray, GeneratedSurface | None]:
+    """The ``schedule.generator``'s surface points of one UDF; the release's also returns the fields it
+    read (before its last step), the toolkit's None (the fields are read at its points)."""
     lo, hi = (np.array(b, dtype=np.float64) for b in DEFAULT_BOX)
     if camera.variant == DIRECT_PERSPECTIVE:
         lo[2], hi[2] = schedule.direct_range
     else:  # the release's box is around the default z0; follow the fit's z0
         lo[2], hi[2] = lo[2] - DEFAULT_Z0 + camera.z0, hi[2] - DEFAULT_Z0 + camera.z0
 
+    box = (tuple(lo), tuple(hi))
+    if schedule.generator == "release":
+        surface = release_surface_points(fields, channel, rng, count=schedule.neural_points,
+                                         initial=schedule.neural_initial, box=box,
+                                         threshold=schedule.threshold, steps=schedule.neural_steps)
+        return surface.points, surface
+
     def udf(p: torch.Tensor) -> torch.Tensor:
         return getattr(fields(p, ("udf",)), channel)
 
     return surface_points(udf, rng, count=schedule.neural_points, initial=schedule.neural_initial,
-                          box=(tuple(lo), tuple(hi)), threshold=schedule.threshold,
-                          steps=schedule.neural_steps)
+                          box=box, threshold=schedule.threshold, steps=schedule.neural_steps), None
 
 
 def field_estimates(fields: FieldQuery, camera: FitCamera, person_mask: np.ndarray, obj_mask: np.ndarray,
@@ -184,35 +198,48 @@ def field_estimates(fields: FieldQuery, camera: FitCamera, person_mask: np.ndarr
     """The :class:`FieldEstimates` of one view by ``config.init`` (``rays`` or ``neural``).
 
     Masks are (H, W) in the pixels ``camera.K`` describes. A ``neural`` target that finds no surface
-    point falls back to ``rays`` (``counts`` says so).
+    point falls back to ``rays`` (``counts`` says so). With the release's generator the means run over
+    the fields it read before its last step (:func:`release_surface_points`), otherwise over the fields
+    at the points.
     """
     schedule = config.estimates
     union = (np.asarray(person_mask) > 0.5) | (np.asarray(obj_mask) > 0.5)
     counts: dict[str, int] = {}
-    clouds = {}
+    clouds, read = {}, {}
     for target, channel, mask in (("human", "udf_human", person_mask), ("object", "udf_object", obj_mask)):
-        points = np.zeros((0, 3))
+        points, surface = np.zeros((0, 3)), None
         if config.init == "neural":
-            points = _neural_surface_points(fields, channel, camera, schedule, rng)
+            points, surface = _neural_surface_points(fields, channel, camera, schedule, rng)
             counts[f"{target}_neural"] = len(points)
+            if surface is not None:
+                counts[f"{target}_rounds"] = surface.rounds
         if not len(points):
+            surface = None
             uv = _pixels(mask, union, schedule.pixels, schedule.min_mask_pixels, rng)
             points, stats = _ray_surface_points(fields, channel, camera, uv, schedule)
             counts.update({f"{target}_{k}": v for k, v in stats.items()})
         clouds[target] = points
-    with torch.no_grad():
-        h = fields(torch.as_tensor(clouds["human"], dtype=torch.float32), ("parts", "centers"))
-        o = fields(torch.as_tensor(clouds["object"], dtype=torch.float32), ("rotation", "centers"))
+        read[target] = None if surface is None else {k: torch.as_tensor(v) for k, v in surface.fields.items()}
+    human = read["human"] or _fields_at(fields, clouds["human"], ("parts", "centers"))
+    obj = read["object"] or _fields_at(fields, clouds["object"], ("rotation", "centers"))
     return FieldEstimates(
-        body_center=h.body_center.mean(dim=0).cpu().numpy().astype(np.float64),
-        object_offset=o.object_offset.mean(dim=0).cpu().numpy().astype(np.float64),
-        rotation_mean=o.rotation.mean(dim=0).cpu().numpy().astype(np.float64),
+        body_center=human["body_center"].mean(dim=0).cpu().numpy().astype(np.float64),
+        object_offset=obj["object_offset"].mean(dim=0).cpu().numpy().astype(np.float64),
+        rotation_mean=obj["rotation"].mean(dim=0).cpu().numpy().astype(np.float64),
         human_points=clouds["human"],
         object_points=clouds["object"],
-        human_parts=h.part_logits.argmax(dim=-1).cpu().numpy(),
+        human_parts=human["part_logits"].argmax(dim=-1).cpu().numpy(),
         counts=counts,
         mode=config.init,
     )
+
+
+def _fields_at(fields: FieldQuery, points: np.ndarray, heads: tuple[str, ...]) -> dict[str, torch.Tensor]:
+    """The fields of ``heads`` at (N, 3) points, by :class:`PointFields` name."""
+    with torch.no_grad():
+        out = fields(torch.as_tensor(points, dtype=torch.float32), heads)
+    names = ("part_logits", "rotation", "body_center", "object_offset")
+    return {name: getattr(out, name) for name in names if getattr(out, name) is not None}
 
 
 def body_center_target(estimates: FieldEstimates, camera: FitCamera) -> np.ndarray:

@@ -35,7 +35,7 @@ from chore_eval.behave import (
 )
 from chore_eval.behave.predictions import Prediction, prediction_paths
 from chore_eval.behave.templates import TemplateLibrary
-from chore_eval.behave.views import read_view_inputs
+from chore_eval.behave.views import read_view_inputs, read_view_masks
 from chore_eval.common.argtypes import count, counts
 from chore_eval.common.atomic import save_npz_atomic, write_json_atomic
 from chore_eval.fitting.camera import camera_from_view
@@ -55,6 +55,7 @@ from chore_eval.model import reference
 from chore_eval.model.checkpoint import load_checkpoint
 from chore_eval.model.inputs import prepare_test_view
 from chore_eval.model.predictor import ChorePredictor
+from chore_eval.model.release_input import TEST_INPUT_CHOICES, resolve_test_input
 from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
 
 DEVICES = ("auto", "cpu", "cuda")
@@ -74,7 +75,9 @@ class ChoreOptions:
     """Options of ``--method chore`` (FITTER.md §3.5); ``None`` counts and modes keep the profile's.
 
     ``checkpoint`` the network (its variant and rotation target come from it); ``profile``
-    ``fast``/``fast-paper``/``release``; ``device`` and ``precision`` for the network; ``init``
+    ``fast``/``fast-paper``/``release``; ``device`` and ``precision`` for the network; ``test_input``
+    the network input (:data:`chore_eval.model.release_input.TEST_INPUT_CHOICES`: ``auto`` is the
+    release's for release weights, the toolkit's otherwise; the release's runs in float32); ``init``
     ``rays``/``neural``; ablation switches ``rotation_init``, ``translation_init``, ``ocent``,
     ``contact``, ``silhouette``; ``human_steps`` (H1, H2, H3) and ``object_steps`` (O1, O2, O3);
     ``body_points`` (0 = every vertex), ``object_points``, ``sil_resolution``; ``pose_prior`` a user
@@ -86,6 +89,7 @@ class ChoreOptions:
     profile: str = "fast"
     device: str = "auto"
     precision: str = "auto"
+    test_input: str = "auto"
     init: str | None = None
     rotation_init: str = "field"
     translation_init: str = "field"
@@ -111,6 +115,9 @@ class ChoreOptions:
         if self.device == "cuda" and not torch.cuda.is_available():
             raise ValueError("--chore-device cuda: torch sees no CUDA device (torch.cuda.is_available() is "
                              "False); use --chore-device auto or cpu")
+        if self.test_input not in TEST_INPUT_CHOICES:
+            raise ValueError(f"unknown --chore-test-input {self.test_input!r}; choose one of "
+                             f"{', '.join(TEST_INPUT_CHOICES)}")
         if self.checkpoint is not None and not Path(self.checkpoint).is_file():
             raise ValueError(f"{self.checkpoint}: no such checkpoint file (--chore-checkpoint)")
 
@@ -139,7 +146,8 @@ class ChoreOptions:
     def from_args(cls, args: argparse.Namespace) -> ChoreOptions:
         checkpoint = args.chore_checkpoint or default_checkpoint()
         return cls(checkpoint=None if checkpoint is None else str(checkpoint), profile=args.chore_profile,
-                   device=args.chore_device, precision=args.chore_precision, init=args.chore_init,
+                   device=args.chore_device, precision=args.chore_precision,
+                   test_input=args.chore_test_input, init=args.chore_init,
                    rotation_init=args.chore_rotation_init, translation_init=args.chore_translation_init,
                    ocent=not args.chore_no_ocent, contact=not args.chore_no_contact,
                    silhouette=not args.chore_no_silhouette, human_steps=args.chore_human_steps,
@@ -158,15 +166,31 @@ class _Network:
     variant: str
     rotation_target: str
     path: str
+    test_input: str = "toolkit"
+
+
+def network_precision(test_input: str, requested: str) -> str:
+    """The precision the network runs in for a resolved ``test_input``: the release's input runs in
+    float32 (``auto`` may pick bfloat16, which moves outputs far more than 1e-4); ValueError for an
+    explicit ``bfloat16`` with it."""
+    if test_input != "release":
+        return requested
+    if requested == "bfloat16":
+        raise ValueError("--chore-precision bfloat16: the release's test input runs in float32; use "
+                         "--chore-precision auto or float32, or --chore-test-input toolkit")
+    return "float32"
 
 
 @functools.lru_cache(maxsize=2)
-def _network(path: str, device: str, precision: str) -> _Network:
+def _network(path: str, device: str, precision: str, test_input: str = "auto") -> _Network:
     state = load_checkpoint(path)
+    config = state["config"]
     variant = str(state.get("variant") or "depth-aware")
-    target = str(state["config"].get("train", {}).get("rotation_target", "pca"))
-    predictor = ChorePredictor.from_checkpoint(path, device=device, precision=precision)
-    return _Network(predictor, variant, target, path)
+    target = str(config.get("train", {}).get("rotation_target", "pca"))
+    resolved = resolve_test_input(test_input, str(config.get("weights_format", "toolkit")))
+    predictor = ChorePredictor.from_checkpoint(path, device=device,
+                                               precision=network_precision(resolved, precision))
+    return _Network(predictor, variant, target, path, resolved)
 
 
 @functools.lru_cache(maxsize=32)
@@ -254,7 +278,7 @@ def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: in
         raise ValueError("no --chore-checkpoint given and this installation has no reference checkpoint "
                          f"({reference.reference_path(reference.FITTER_CHECKPOINT)})")
     config = options.fit_config()
-    net = _network(options.checkpoint, options.device, options.precision)
+    net = _network(options.checkpoint, options.device, options.precision, options.test_input)
     inputs = read_view_inputs(frame, kinect, calibration)
     color = read_color(frame.view_file("color", kinect))
     if color.shape[:2] != inputs.person_mask.shape:  # masks stored at another size: follow the masks
@@ -262,9 +286,13 @@ def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: in
     model = options.body.load(frame.sequence.gender)
     mocap = model.pose_arrays(inputs.pose, inputs.betas)
     mocap_b25 = model.body25(mocap.vertices, mocap.joints)
-    view = prepare_test_view(color, inputs.person_mask, inputs.obj_mask, inputs.K, inputs.openpose,
-                             mocap.vertices, mocap_b25, net.predictor.resolution, config.z0, net.variant,
-                             crop_anchor=config.quirks.crop_anchor)
+    masks = (inputs.person_mask, inputs.obj_mask)
+    if net.test_input == "release":  # soft masks: the files' grey values
+        masks = read_view_masks(frame, kinect, values=True)
+    view = prepare_test_view(color, *masks, inputs.K, inputs.openpose, mocap.vertices, mocap_b25,
+                             net.predictor.resolution, config.z0, net.variant,
+                             crop_anchor=config.quirks.crop_anchor, test_input=net.test_input,
+                             mean_center=isinstance(root, TemplateLibrary))
     camera = camera_from_view(view, config.z0)
     encoded = net.predictor.encode_prepared(view)
     fields = predictor_fields(net.predictor, encoded, all_heads=config.quirks.all_heads)
@@ -289,7 +317,8 @@ def run_chore(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
         record.update(view={"sequence": frame.sequence.name, "frame": frame.name, "kinect": kinect},
                       checkpoint={"path": net.path, "variant": net.variant,
                                   "rotation_target": net.rotation_target,
-                                  "precision": net.predictor.precision.to_dict()},
+                                  "precision": net.predictor.precision.to_dict(),
+                                  "test_input": net.test_input},
                       body_model=dataclasses.asdict(options.body), toolkit_version=__version__,
                       seconds=round(time.perf_counter() - start, 3))
         if options.save_neural:
@@ -322,7 +351,13 @@ def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
              "paper-size network), release (CHORE's step counts and quirks)")
     add("--chore-device", choices=DEVICES, default="auto", help="device of the network (default auto)")
     add("--chore-precision", choices=("auto", "float32", "bfloat16"), default="auto",
-        help="network arithmetic (default auto: bfloat16 only where the CPU/GPU has it natively)")
+        help="network arithmetic (default auto: bfloat16 only where the CPU/GPU has it natively; "
+             "float32 with the release's test input)")
+    add("--chore-test-input", choices=TEST_INPUT_CHOICES, default="auto",
+        help="how the network's input is cut: release (CHORE's data/test_data.py: soft masks, sliced "
+             "crop, plain bilinear resize, vertex-mean zoom, float32), toolkit (the input the toolkit's "
+             "own checkpoints were trained with: binary masks, anti-aliased warp), or auto (default: "
+             "release for the authors' weights, toolkit otherwise)")
     add("--chore-init", choices=INIT_MODES, default=None,
         help="field estimates from mask rays near z0 (rays) or from the neural reconstruction (neural; "
              "default: the profile's, rays for fast, neural for release)")

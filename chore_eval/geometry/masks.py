@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["mask_box", "mask_bbox"]
+__all__ = ["mask_box", "mask_bbox", "mask_box_center"]
 
 
 def mask_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
@@ -27,3 +27,13 @@ def mask_bbox(mask: np.ndarray) -> tuple[float, float, float, float] | None:
         return None
     x0, y0, x1, y1 = box
     return x0 - 0.5, y0 - 0.5, x1 + 0.5, y1 + 0.5
+
+
+def mask_box_center(mask: np.ndarray) -> tuple[int, int] | None:
+    """CHORE's integer box centre ``(bmin + bmax) // 2`` of a (H, W) mask, ``bmax`` one past the last
+    pixel (``x0 + x1_inclusive + 1``), in pixels; None when the mask is empty."""
+    box = mask_box(mask)
+    if box is None:
+        return None
+    x0, y0, x1, y1 = box
+    return (x0 + x1 + 1) // 2, (y0 + y1 + 1) // 2

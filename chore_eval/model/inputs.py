@@ -16,6 +16,7 @@ import numpy as np
 from chore_eval.body.keypoints import BODY25_NAMES
 from chore_eval.geometry.camera import project
 from chore_eval.model.crop import base_crop_side, camera_crop_side, network_input, training_crop
+from chore_eval.model.release_input import TEST_INPUTS, release_network_input
 from chore_eval.model.sampling import virtual_intrinsics
 from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE, VARIANTS
 
@@ -119,7 +120,8 @@ def crop_side_at_test_time(
 class PreparedView:
     """One test view ready for the network (pixels of the original image, metres).
 
-    ``image`` (5, R, R) uint8 network input cut from ``crop`` = [cx, cy, side]: for the depth-aware
+    ``image`` (5, R, R) network input cut from ``crop`` = [cx, cy, side] (uint8 for the ``toolkit``
+    ``test_input``, float32 in [0, 1] for the ``release``'s, :mod:`chore_eval.model.release_input`): for the depth-aware
     variant the zoomed crop of side ``ratio·base_side``; for the direct- and weak-perspective variants
     the training crop (side ``base_side``, no zoom; ``ratio`` is still the crop rule's, which the weak
     variant needs to place its fit in depth). ``K`` the view's intrinsics; ``K_eff`` the intrinsics to
@@ -135,6 +137,7 @@ class PreparedView:
     base_side: float
     ratio: float
     variant: str = DEPTH_AWARE
+    test_input: str = "toolkit"
 
 
 def prepare_test_view(
@@ -149,16 +152,26 @@ def prepare_test_view(
     z0: float = DEFAULT_Z0,
     variant: str = DEPTH_AWARE,
     crop_anchor: str = "mid-hip",
+    test_input: str = "toolkit",
+    mean_center: bool = False,
 ) -> PreparedView:
     """The network input and virtual camera of one test view (see :class:`PreparedView`).
 
-    The crop centre is the training rule's; its side follows :func:`crop_side_at_test_time` (with
-    ``crop_anchor``) for the depth-aware variant and stays the base side for the others (their training
-    crops were never zoomed). Raises :class:`InputError` when the masks are empty or the keypoints
-    cannot size the crop.
+    ``toolkit`` ``test_input`` (masks (H, W) bool): the crop centre is the training rule's; its side
+    follows :func:`crop_side_at_test_time` (with ``crop_anchor``) for the depth-aware variant and stays
+    the base side for the others (their training crops were never zoomed). ``release`` (masks (H, W)
+    uint8 grey values; depth-aware only): the release's crop, zoom (the ``vertex-mean`` anchor, whatever
+    ``crop_anchor`` says) and soft masks (:func:`chore_eval.model.release_input.release_network_input`;
+    ``mean_center`` for photos, as its photo runs do). Raises :class:`InputError` when the masks are empty
+    or the keypoints cannot size the crop.
     """
     if variant not in VARIANTS:
         raise ValueError(f"unknown variant {variant!r}")
+    if test_input == "release":
+        return _release_view(color, person_mask, obj_mask, K, openpose, mocap_vertices, mocap_body25,
+                             resolution, z0, variant, mean_center)
+    if test_input != "toolkit":
+        raise ValueError(f"unknown test input {test_input!r}; choose one of {', '.join(TEST_INPUTS)}")
     try:
         crop = training_crop(person_mask, obj_mask)  # the centre rule is the training one
         K = np.asarray(K, dtype=np.float64)
@@ -178,3 +191,25 @@ def prepare_test_view(
         raise InputError(str(exc)) from None
     return PreparedView(image=image, crop=crop, K=K, K_eff=K_eff, base_side=base, ratio=ratio,
                         variant=variant)
+
+
+def _release_view(color: np.ndarray, person_mask: np.ndarray, obj_mask: np.ndarray, K: np.ndarray,
+                  openpose: np.ndarray, mocap_vertices: np.ndarray, mocap_body25: np.ndarray,
+                  resolution: int, z0: float, variant: str, mean_center: bool) -> PreparedView:
+    """:func:`prepare_test_view` with the release's input (see there)."""
+    if variant != DEPTH_AWARE:
+        raise ValueError(f"the release's test input is the depth-aware variant's (the release's); this "
+                         f"network is {variant}: use the toolkit's test input")
+    try:
+        K = np.asarray(K, dtype=np.float64)
+        base = camera_crop_side(K)
+        ratio = crop_side_at_test_time(openpose, mocap_vertices, mocap_body25, K, z0,
+                                       anchor="vertex-mean") / base
+        image, crop = release_network_input(color, person_mask, obj_mask, ratio, resolution, mean_center)
+    except InputError:
+        raise
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    ratio = float(crop[2]) / base  # the side actually cut, in the image's pixels
+    return PreparedView(image=image, crop=crop, K=K, K_eff=virtual_intrinsics(K, crop[:2], ratio),
+                        base_side=base, ratio=ratio, variant=variant, test_input="release")

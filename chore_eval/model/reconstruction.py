@@ -7,18 +7,26 @@ points with Gaussian noise and project again until ``count`` points are collecte
 the human and the object. The object rotation and offset are the means of the pose fields over the
 object points (the rotation projected to SO(3) by SVD), the body centre the mean of its field over
 the human points. All in the view's camera frame, metres.
+
+Two versions. :func:`surface_points` (the toolkit's): the filter on f after the last step, every round
+collected, 5 cm resampling noise around the kept (projected) points, exactly ``count`` points, the
+fields then read at those points. :func:`release_surface_points` (the release's ``recon/generator.py``,
+as read from its code): the filter on f read *before* the last step, and the other fields read there
+too, while the points stored are the ones after it; round 0 never collected; 20 000 new seeds drawn
+around the kept points' *start* positions with noise of std clamp/3 (0.67 m); every collected point
+kept (at least ``count``), so the means run over all of them.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
 from chore_eval.geometry.rotations import project_to_so3
-from chore_eval.model.predictor import ChorePredictor, EncodedView
+from chore_eval.model.predictor import ChorePredictor, EncodedView, PointFields
 
 UdfFunction = Callable[[torch.Tensor], torch.Tensor]  # (N, 3) points → (N,) unsigned distances
 
@@ -82,6 +90,90 @@ def surface_points(
     if len(pool) > count:
         pool = pool[np.sort(rng.choice(len(pool), size=count, replace=False))]
     return pool
+
+
+FieldFunction = Callable[[torch.Tensor, Collection[str]], PointFields]  # (N, 3) points, heads → fields
+
+#: The release generator's seeds per round after the first, and its fallback noise (metres) around
+#: uniform seeds when a round keeps fewer than two points.
+RELEASE_RESAMPLE, RELEASE_FALLBACK_NOISE, RELEASE_MAX_ROUNDS = 20000, 0.5, 100
+#: The per-point fields the release generator keeps (read before the last step).
+RELEASE_FIELDS = ("part_logits", "rotation", "body_center", "object_offset")
+
+
+@dataclass
+class GeneratedSurface:
+    """The release generator's output for one UDF: ``points`` (M, 3) float64 after the last step;
+    ``fields`` per point (float32 ``part_logits`` (M, 14), ``rotation`` (M, 3, 3), ``body_center`` and
+    ``object_offset`` (M, 3)) read before it; ``rounds`` projection rounds run, round 0 included."""
+
+    points: np.ndarray
+    fields: dict[str, np.ndarray]
+    rounds: int
+
+
+def _release_round(query: FieldFunction, channel: str, start: torch.Tensor, steps: int, clamp: float
+                   ) -> tuple[torch.Tensor, torch.Tensor, PointFields]:
+    """One round: ``steps`` moves p ← p − min(f, clamp)·∇f/‖∇f‖; returns the end points, the clamped f
+    and every field read at the positions before the last move."""
+    p, f, out = start, None, None
+    for step in range(steps):
+        p = p.detach().requires_grad_(True)
+        last = step == steps - 1
+        out = query(p, ("udf", "parts", "rotation", "centers") if last else ("udf",))
+        f = getattr(out, channel).clamp(max=clamp)
+        (grad,) = torch.autograd.grad(f.sum(), p)
+        with torch.no_grad():
+            p = p - f[:, None] * grad / grad.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+    return p.detach(), f.detach(), out
+
+
+def release_surface_points(
+    query: FieldFunction,
+    channel: str,
+    rng: np.random.Generator,
+    count: int = 5000,
+    initial: int = 30000,
+    box: tuple[tuple[float, ...], tuple[float, ...]] = DEFAULT_BOX,
+    threshold: float = 0.004,
+    steps: int = 10,
+    clamp: float = 2.0,
+    resample: int = RELEASE_RESAMPLE,
+    max_rounds: int = RELEASE_MAX_ROUNDS,
+) -> GeneratedSurface:
+    """The release's generator on the UDF ``channel`` (``udf_human`` or ``udf_object``) of ``query``
+    (see the module docstring). Stops once at least ``count`` points are collected, or after
+    ``max_rounds`` rounds with fewer (the release raises there; the caller decides)."""
+    if steps < 1:
+        raise ValueError("the release generator needs at least one projection step")
+    lo, hi = np.asarray(box[0]), np.asarray(box[1])
+    first = rng.uniform(lo, hi, size=(initial, 3))
+    start = first
+    points: list[np.ndarray] = []
+    fields: dict[str, list[np.ndarray]] = {name: [] for name in RELEASE_FIELDS}
+    total, rounds = 0, 0
+    while total < count and rounds < max_rounds:
+        end, f, out = _release_round(query, channel, torch.as_tensor(start, dtype=torch.float32), steps,
+                                     clamp)
+        kept = (f < threshold).cpu().numpy()
+        if rounds > 0:
+            points.append(end[kept].cpu().numpy().astype(np.float64))
+            for name in RELEASE_FIELDS:
+                fields[name].append(getattr(out, name).detach()[kept].cpu().numpy())
+            total += int(kept.sum())
+        good = start[kept]
+        if len(good) > 1:
+            start = good[rng.integers(0, len(good), size=resample)] + rng.normal(
+                scale=clamp / 3.0, size=(resample, 3))
+        else:
+            start = first[rng.integers(0, initial, size=resample)] + rng.normal(
+                scale=RELEASE_FALLBACK_NOISE, size=(resample, 3))
+        rounds += 1
+    empty = {"part_logits": (0, 0), "rotation": (0, 3, 3), "body_center": (0, 3), "object_offset": (0, 3)}
+    return GeneratedSurface(
+        points=np.concatenate(points) if points else np.zeros((0, 3)),
+        fields={name: np.concatenate(v) if v else np.zeros(empty[name], np.float32) for name, v in fields.items()},
+        rounds=rounds)
 
 
 @dataclass
