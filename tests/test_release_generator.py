@@ -37,8 +37,8 @@ class SphereField:
         udf = self.k * ((points - c).norm(dim=-1) - RADIUS).abs()
         n = len(points)
         return PointFields(udf_human=udf, udf_object=udf, part_logits=points @ torch.ones(3, 14),
-                           rotation=torch.eye(3).expand(n, 3, 3), body_center=points, object_offset=2 * points,
-                           inside=torch.ones(n, dtype=torch.bool))
+                           rotation=torch.eye(3).expand(n, 3, 3), body_center=points,
+                           object_offset=2 * points, inside=torch.ones(n, dtype=torch.bool))
 
     def starts(self, round_index: int) -> np.ndarray:
         return self.calls[round_index * STEPS][0]

@@ -158,7 +158,8 @@ def test_auto_rule_option_and_float32() -> None:
         resolve_test_input("paper", "toolkit")
     assert network_precision("release", "auto") == "float32"
     assert network_precision("release", "float32") == "float32"
-    assert network_precision("toolkit", "auto") == "auto" and network_precision("toolkit", "bfloat16") == "bfloat16"
+    assert network_precision("toolkit", "auto") == "auto"
+    assert network_precision("toolkit", "bfloat16") == "bfloat16"
     with pytest.raises(ValueError, match="float32"):
         network_precision("release", "bfloat16")
     parser = argparse.ArgumentParser()
@@ -175,8 +176,8 @@ def test_auto_rule_option_and_float32() -> None:
 def test_auto_follows_the_checkpoint_and_release_weights_run_in_float32(tiny_checkpoint, tmp_path) -> None:
     state = load_checkpoint(tiny_checkpoint)
     assert state["config"]["weights_format"] == "toolkit"
-    release_like = save_checkpoint(tmp_path / "release_like.pt",
-                                   {**state, "config": {**state["config"], "weights_format": "chore-release"}})
+    config = {**state["config"], "weights_format": "chore-release"}
+    release_like = save_checkpoint(tmp_path / "release_like.pt", {**state, "config": config})
     auto = choose_precision("auto", torch.device("cpu")).precision
     toolkit = _network(str(tiny_checkpoint), "cpu", "auto", "auto")
     assert toolkit.test_input == "toolkit" and toolkit.predictor.precision.precision == auto
@@ -185,3 +186,46 @@ def test_auto_follows_the_checkpoint_and_release_weights_run_in_float32(tiny_che
     forced = _network(str(tiny_checkpoint), "cpu", "auto", "release")
     assert forced.test_input == "release" and forced.predictor.precision.precision == "float32"
     assert _network(str(release_like), "cpu", "auto", "toolkit").test_input == "toolkit"
+
+
+@pytest.mark.slow
+def test_run_with_the_release_input_records_it(synth_root, tiny_checkpoint, tmp_path) -> None:
+    """``chore-eval run --method chore --chore-test-input release`` on a BEHAVE-format tree: it fits,
+    writes the predictions, and the record says which input and precision the network had."""
+    import json
+
+    from chore_eval.cli.eval import main as eval_main
+
+    pred = tmp_path / "pred"
+    assert eval_main(["run", "--method", "chore", str(synth_root), "-o", str(pred), "--chore-checkpoint",
+                      str(tiny_checkpoint), "--chore-human-steps", "2,2,3", "--chore-object-steps", "2,2,2",
+                      "--chore-test-input", "release", "--workers", "1"]) == 0
+    records = sorted(pred.rglob("k1.chore.json"))
+    assert records
+    checkpoint = json.loads(records[0].read_text())["checkpoint"]
+    assert checkpoint["test_input"] == "release" and checkpoint["precision"]["precision"] == "float32"
+    assert (records[0].parent / "k1.object.pkl").is_file()
+
+
+@pytest.mark.slow
+def test_photos_with_the_release_input(synth_root, tiny_checkpoint, tmp_path) -> None:
+    """``--images`` with ``--chore-test-input release``: photos (not at BEHAVE's size, CHORE's camera
+    rule) are brought to BEHAVE's colour space and the mean crop centre, fitted and written."""
+    import json
+
+    from chore_eval.behave.demo_layout import find_demo_images
+    from chore_eval.cli.eval import main as eval_main
+
+    photos = tmp_path / "photos"
+    assert eval_main(["export-demo-layout", str(synth_root), "-o", str(photos), "--split", "all",
+                      "--person-margin", "0.3", "--scale", "0.9"]) == 0
+    view = json.loads((photos / "export.json").read_text())["views"][0]
+    assert tuple(view["image_size"]) not in {(2048, 1536), (1536, 2048)}
+    out = tmp_path / "chore"
+    assert eval_main(["run", "--method", "chore", "--images", str(photos / view["folder"]), "--object",
+                      view["category"], "-o", str(out), "--workers", "1", "--no-render", "--chore-checkpoint",
+                      str(tiny_checkpoint), "--chore-human-steps", "2,2,2", "--chore-object-steps", "2,2,2",
+                      "--chore-test-input", "release"]) == 0
+    image = find_demo_images(photos / view["folder"])[0]
+    fit = json.loads((out / image.name / "k1.chore.json").read_text())
+    assert fit["checkpoint"]["test_input"] == "release"

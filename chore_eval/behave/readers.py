@@ -21,8 +21,9 @@ from chore_eval.behave.errors import BehaveFormatError
 from chore_eval.behave.safe_pickle import PickleReadError, UnsafePickleError, load_pickle
 
 __all__ = [
-    "read_color", "read_mask", "read_mask_values", "read_depth", "read_openpose", "read_mocap", "read_person_fit",
-    "read_object_fit", "read_mesh", "read_json", "load_fit_pickle", "fit_value", "fit_array",
+    "read_color", "read_mask", "read_mask_values", "read_depth", "read_openpose", "read_mocap",
+    "read_person_fit", "read_object_fit", "read_mesh", "read_json", "load_fit_pickle", "fit_value",
+    "fit_array",
 ]
 
 MASK_THRESHOLD = 127  # BEHAVE masks are jpgs: a pixel is inside when its grey value is > 127

@@ -121,13 +121,14 @@ class PreparedView:
     """One test view ready for the network (pixels of the original image, metres).
 
     ``image`` (5, R, R) network input cut from ``crop`` = [cx, cy, side] (uint8 for the ``toolkit``
-    ``test_input``, float32 in [0, 1] for the ``release``'s, :mod:`chore_eval.model.release_input`): for the depth-aware
-    variant the zoomed crop of side ``ratio·base_side``; for the direct- and weak-perspective variants
-    the training crop (side ``base_side``, no zoom; ``ratio`` is still the crop rule's, which the weak
-    variant needs to place its fit in depth). ``K`` the view's intrinsics; ``K_eff`` the intrinsics to
-    query the network with (:func:`chore_eval.model.sampling.virtual_intrinsics` for depth-aware, ``K``
-    otherwise). ``encode(image, K_eff, crop)`` is CHORE's test camera: the network sees the person as a
-    body of metric size at z0, and ``project(p, K_eff)`` is the real image pixel of a fit-frame point.
+    ``test_input``, float32 in [0, 1] for the ``release``'s, :mod:`chore_eval.model.release_input`):
+    for the depth-aware variant the zoomed crop of side ``ratio·base_side``; for the direct- and
+    weak-perspective variants the training crop (side ``base_side``, no zoom; ``ratio`` is still the
+    crop rule's, which the weak variant needs to place its fit in depth). ``K`` the view's intrinsics;
+    ``K_eff`` the intrinsics to query the network with (:func:`chore_eval.model.sampling.virtual_intrinsics`
+    for depth-aware, ``K`` otherwise). ``encode(image, K_eff, crop)`` is CHORE's test camera: the network
+    sees the person as a body of metric size at z0, and ``project(p, K_eff)`` is the real image pixel of
+    a fit-frame point.
     """
 
     image: np.ndarray

@@ -41,15 +41,20 @@ def project_to_zero_level(
     p = points.detach().clone()
     for _ in range(steps):
         p.requires_grad_(True)
-        f = udf(p).clamp(max=clamp)
-        (grad,) = torch.autograd.grad(f.sum(), p)
-        with torch.no_grad():
-            norm = grad.norm(dim=-1, keepdim=True).clamp(min=1e-12)
-            p = p - f.detach()[:, None] * grad / norm
+        p = _move(p, udf(p).clamp(max=clamp))
     p = p.detach()
     with torch.no_grad():
         f = udf(p)
     return p, f
+
+
+def _move(p: torch.Tensor, f: torch.Tensor) -> torch.Tensor:
+    """One projection step p − f·∇f/‖∇f‖ of (N, 3) points ``p`` (requiring grad) by their (N,) values
+    ``f`` (∇f zero where f is clamped: those points stay)."""
+    (grad,) = torch.autograd.grad(f.sum(), p)
+    with torch.no_grad():
+        norm = grad.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+        return p - f.detach()[:, None] * grad / norm
 
 
 def surface_points(
@@ -122,9 +127,7 @@ def _release_round(query: FieldFunction, channel: str, start: torch.Tensor, step
         last = step == steps - 1
         out = query(p, ("udf", "parts", "rotation", "centers") if last else ("udf",))
         f = getattr(out, channel).clamp(max=clamp)
-        (grad,) = torch.autograd.grad(f.sum(), p)
-        with torch.no_grad():
-            p = p - f[:, None] * grad / grad.norm(dim=-1, keepdim=True).clamp(min=1e-12)
+        p = _move(p, f)
     return p.detach(), f.detach(), out
 
 
@@ -172,7 +175,8 @@ def release_surface_points(
     empty = {"part_logits": (0, 0), "rotation": (0, 3, 3), "body_center": (0, 3), "object_offset": (0, 3)}
     return GeneratedSurface(
         points=np.concatenate(points) if points else np.zeros((0, 3)),
-        fields={name: np.concatenate(v) if v else np.zeros(empty[name], np.float32) for name, v in fields.items()},
+        fields={name: np.concatenate(v) if v else np.zeros(empty[name], np.float32)
+                for name, v in fields.items()},
         rounds=rounds)
 
 
