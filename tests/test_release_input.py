@@ -171,6 +171,8 @@ def test_auto_rule_option_and_float32() -> None:
     assert ChoreOptions().test_input == "auto"
     with pytest.raises(ValueError, match="--chore-test-input"):
         ChoreOptions(test_input="paper")
+    with pytest.raises(ValueError, match="runs in float32"):
+        ChoreOptions(test_input="release", precision="bfloat16")
 
 
 def test_auto_follows_the_checkpoint_and_release_weights_run_in_float32(tiny_checkpoint, tmp_path) -> None:

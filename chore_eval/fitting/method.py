@@ -118,6 +118,8 @@ class ChoreOptions:
         if self.test_input not in TEST_INPUT_CHOICES:
             raise ValueError(f"unknown --chore-test-input {self.test_input!r}; choose one of "
                              f"{', '.join(TEST_INPUT_CHOICES)}")
+        if self.test_input == "release":
+            network_precision(self.test_input, self.precision)  # bfloat16 with it: an error up front
         if self.checkpoint is not None and not Path(self.checkpoint).is_file():
             raise ValueError(f"{self.checkpoint}: no such checkpoint file (--chore-checkpoint)")
 
