@@ -22,7 +22,9 @@ ARITHMETICS = ("float32", "bfloat16")
 UPSAMPLE_MODES = ("bilinear", "bicubic")
 #: ChoreConfig.weights_format values: the toolkit's own checkpoints, or the CHORE release's trainer files
 #: (``chore_eval.model.release_weights``).
-WEIGHTS_FORMATS = ("toolkit", "chore-release")
+#: ``weights_format`` of a checkpoint read from the release's ``.tar`` files.
+RELEASE_WEIGHTS_FORMAT = "chore-release"
+WEIGHTS_FORMATS = ("toolkit", RELEASE_WEIGHTS_FORMAT)
 
 
 @dataclass(frozen=True)

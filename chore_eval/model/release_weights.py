@@ -36,7 +36,7 @@ from collections.abc import Mapping
 
 import torch
 
-from chore_eval.model.config import ChoreConfig, LossConfig, ModelConfig, TrainConfig
+from chore_eval.model.config import RELEASE_WEIGHTS_FORMAT, ChoreConfig, LossConfig, ModelConfig, TrainConfig
 from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE
 
 #: The release's variant (its items are depth-aware scaled) and rotation target.
@@ -254,5 +254,5 @@ def release_config(model: ModelConfig) -> ChoreConfig:
         model=model,
         loss=LossConfig(),
         train=TrainConfig(rotation_target=RELEASE_ROTATION_TARGET, precision="float32"),
-        weights_format="chore-release",
+        weights_format=RELEASE_WEIGHTS_FORMAT,
     )
