@@ -1,6 +1,7 @@
 # Two commands do all set-up on a fresh Debian machine (as root):
 #   make demo   run the main job on the embedded synthetic default
-#   make test   run the whole test suite (make test-fast: without the slow end-to-end tests)
+#   make test   run the whole test suite and build the manual (make test-fast: without the slow
+#               end-to-end tests and the manual)
 # Both install the system packages and the locked Python environment (requirements/lock.txt) first;
 # re-running skips finished set-up. `make lock` regenerates the lock (see the README, "Locked environment").
 
@@ -21,7 +22,11 @@ APT_PACKAGES := libusb-1.0-0 libgomp1
 TORCH_WHEELS := $(if $(wildcard /opt/wheels),--find-links /opt/wheels,--extra-index-url https://download.pytorch.org/whl/cpu)
 PIP_INSTALL := $(PY) -m pip install -q --disable-pip-version-check
 
-.PHONY: demo test test-fast lint setup lock clean-setup
+# The manual (Sphinx; docs/conf.py): warnings, broken cross-references included, are errors.
+DOCS_BUILD := docs/_build
+SPHINX := $(PY) -m sphinx -c docs -W --keep-going -n -q -j auto -b html
+
+.PHONY: demo test test-fast lint docs setup lock clean-setup
 
 $(SYSTEM_STAMP):
 	@if command -v apt-get >/dev/null 2>&1 && ! dpkg -s $(APT_PACKAGES) >/dev/null 2>&1; then \
@@ -49,6 +54,11 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q -ra
+	$(SPHINX) . $(DOCS_BUILD)/html
+
+docs: $(STAMP)
+	$(SPHINX) . $(DOCS_BUILD)/html
+	@echo "docs: $(DOCS_BUILD)/html/docs/index.html"
 
 test-fast: $(STAMP)
 	$(PY) -m ruff check .

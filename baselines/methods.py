@@ -201,7 +201,9 @@ def add_phosa_arguments(parser: argparse.ArgumentParser) -> None:
                         help="recompute views whose prediction files exist (default: resume, keep them)")
 
 
+#: The PHOSA-style baseline (entry point ``phosa``).
 PHOSA = MethodSpec(run=run_phosa, help="PHOSA-style heuristic baseline (object + human, CPU)",
                    add_arguments=add_phosa_arguments, make_options=PhosaOptions.from_args)
+#: The naive floor (entry point ``naive``).
 NAIVE = MethodSpec(run=run_naive, help="floor: identity-rotation object at the mask box, placed mocap human",
                    add_arguments=add_phosa_arguments, make_options=PhosaOptions.from_args)

@@ -1,5 +1,7 @@
 """``chore-prep``: validate a BEHAVE-format root (``--dry-run``) or turn it into CHORE training items.
 
+Usage::
+
     chore-prep BEHAVE_ROOT --dry-run [--json] [--split train|test|all] [--kinects 0,1,2,3]
     chore-prep BEHAVE_ROOT [-o OUT] [--split ...] [--kinects ...] [--variant ...] [--z0 2.2]
                [--points 10000,49000,50000] [--resolution 512] [--workers N] [--seed S] [--overwrite]

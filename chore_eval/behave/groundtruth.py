@@ -5,7 +5,7 @@ fitter's checks all read a frame's GT here: the person fit's mesh and parameters
 that poses them, its joints and the body centre), the object fit (mesh, pose, template) and optionally
 the view's masks, everything moved from BEHAVE's world frame (Kinect 1's colour camera) into the
 view's colour camera frame, metres. The loader reads and transforms; the callers decide what a
-mismatch means (:attr:`ViewGroundTruth.body_fit_gap`, :attr:`ObjectGroundTruth.fit_gap`).
+mismatch means (``ViewGroundTruth.body_fit_gap``, ``ObjectGroundTruth.fit_gap``).
 """
 
 from __future__ import annotations

@@ -35,7 +35,7 @@ class PickleReadError(ValueError):
 
 
 class ChumpyStandIn:
-    """Stands in for any chumpy object; :func:`_unwrap` turns it into its array ``x``."""
+    """Stands in for any chumpy object; ``_unwrap`` turns it into its array ``x``."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.state: Any = None

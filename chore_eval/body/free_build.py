@@ -4,6 +4,7 @@ Only ``chore-body build-free`` and the rebuild test import this module; normal u
 ``data/free_smplh_<gender>.npz`` and needs neither ``anny`` nor ``warp-lang``.
 
 Recipe (every step deterministic for a seed):
+
 1. Sample adult phenotypes per gender (``sample_phenotypes``) from anny's own population model
    (``anny.shape_distribution.SimpleShapeDistribution``: height, weight, muscle and proportions drawn
    from Beta distributions conditioned on age, calibrated on WHO height-for-age data), with the

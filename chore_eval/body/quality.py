@@ -31,12 +31,12 @@ LEFT_ARM_PARTS = tuple(PART_NAMES.index(n) for n in ("left_upperarm", "left_mida
 
 
 def skinning_row_sum_error(model: BodyModel) -> float:
-    """Largest |Σ_j w_vj − 1| over vertices."""
+    """Largest ``|Σ_j w_vj − 1|`` over vertices."""
     return float(np.abs(model.skinning_weights.sum(axis=1) - 1.0).max())
 
 
 def regressor_row_sum_error(model: BodyModel) -> float:
-    """Largest |Σ_v R_jv − 1| over joints."""
+    """Largest ``|Σ_v R_jv − 1|`` over joints."""
     return float(np.abs(model.joint_regressor.sum(axis=1) - 1.0).max())
 
 

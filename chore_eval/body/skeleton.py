@@ -90,6 +90,7 @@ SMPL_PARENTS: np.ndarray = np.array(_BODY_PARENTS + (20, 21), dtype=np.int64)
 SMPLH_RIGHT_INDEX1 = 37
 EVALUATION_JOINT_IDS: np.ndarray = np.array(list(range(23)) + [SMPLH_RIGHT_INDEX1], dtype=np.int64)
 
+#: CHORE's 14 body parts in label order (a part label is an index into this tuple).
 PART_NAMES: tuple[str, ...] = (
     "head",
     "left_foot",

@@ -41,7 +41,7 @@ LOCK_FILE = ROOT / "requirements" / "lock.txt"
 #: Requirements the lock adds to pyproject.toml's (the installers, torch's CPU build).
 LOCK_INPUT = ROOT / "requirements" / "lock.in"
 #: Every optional-dependency set of pyproject.toml; the Makefile installs the whole lock.
-LOCKED_EXTRAS = ("dev", "anny", "ray", "bench")
+LOCKED_EXTRAS = ("dev", "anny", "ray", "bench", "docs")
 PROJECT = "chore-toolkit"
 PYTHON_VERSION = "3.11"
 #: open3d-cpu 0.20 ships manylinux_2_35 wheels only, so the lock targets glibc >= 2.35.

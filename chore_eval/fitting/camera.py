@@ -13,7 +13,7 @@ In the virtual frame a body of metric size sits near depth z0, and a point p pro
 onto its real image pixel (``chore_eval.model.sampling`` explains the camera). :func:`map_back`
 returns the rigid translation that carries a fit to the real camera: it keeps the metric size, so the
 pose, shape, rotation and contacts stay valid, and it is exact at the body centre's depth. Off that
-depth a point at image offset o from the centre moves by about o·Δz·|1/z0 − 1/z_real| (second order):
+depth a point at image offset o from the centre moves by about ``o·Δz·|1/z0 − 1/z_real|`` (second order):
 for a body at 3.1 m (r = 0.71) about 1 % of its image height at the feet, 5 px at 2048 wide.
 :func:`map_to_fit` is its inverse, used to put GT geometry into the fit frame (oracle fields).
 """
@@ -128,7 +128,7 @@ def map_points_back(camera: FitCamera, points_fit: np.ndarray, t_fix: np.ndarray
     ``t_fix``'s z: the inverse of what a pixel-aligned network sees (its fields put a surface on the rays
     of the pixels showing it, at the depth relative to the body it predicts in metres). Equal to
     ``points + t_fix`` at the body centre. Off the centre's depth the rigid ``points + t_fix`` is off by
-    about o·Δz·|1/z0 − 1/z_real| at image offset o (module docstring), which is small for a body but
+    about ``o·Δz·|1/z0 − 1/z_real|`` at image offset o (module docstring), which is small for a body but
     not for an object away from it: the fit frame shows an object 0.4–0.5 m in front of a body at
     2.7 m 0.92–0.94 times its size, its centre 3–5 cm off (synthetic train views). Direct and weak
     perspective: ``points + t_fix``.

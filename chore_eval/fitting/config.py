@@ -93,7 +93,7 @@ class HumanSchedule:
     ``part_reference_vertices``: the part term is ``w·6890·mean CE``, so its weight stays CHORE's
     (which sums over SMPL's 6 890 vertices) whatever the number of vertices queried or the topology.
     ``j2d_reference``: keypoint residuals are measured in pixels of a crop resized to this side (CHORE's
-    512² network input). ``early_stop``: ``release`` (|ΔL|/L < ``release_tol``·L on the decayed total,
+    512² network input). ``early_stop``: ``release`` (``|ΔL|/L < release_tol·L`` on the decayed total,
     checked every step from H3 step ``release_start``), ``plateau`` (every 10 steps, the undecayed mean
     of the last block against the one before; stop when the relative decrease is below ``plateau_tol``
     ``plateau_patience`` times in a row, after ``plateau_min_fraction`` of H3), or ``none``.
@@ -147,7 +147,7 @@ class ObjectSchedule:
     ``tests/test_fit_object.make_scene``, 6 categories: rotation error 0.4–2.8° against 1.8–5.7°, mean
     vertex error 0.2–2.8 against 0.6–3.1 cm) and a render costs about half (fewer pixel–triangle
     pairs). ``early_stop`` applies to O3 only (the release never stops O1 or O2 early): ``release``
-    is |ΔL|/L < ``release_tol``·L on the decayed total, every step (the release's ``it > 25`` always
+    is ``|ΔL|/L < release_tol·L`` on the decayed total, every step (the release's ``it > 25`` always
     holds there); ``plateau`` and ``none`` as :class:`HumanSchedule`'s, over O3's steps. ``fast``
     runs all of O3 (``none``): the release's rule is not scale-free and the plateau rule takes O3's
     loss rising as contact pairs change for a plateau (README, "Why fast deviates").

@@ -49,7 +49,7 @@ def release_decay(phase: str) -> Callable[[int], float]:
 class EarlyStop:
     """An early-stop rule for one phase.
 
-    ``release``: stop when |L_prev − L|/L_prev < ``tol``·L_prev, L the decayed total of consecutive
+    ``release``: stop when ``|L_prev − L|/L_prev < tol·L_prev``, L the decayed total of consecutive
     steps, checked at every step from step ``start`` (the release's rule; not scale-free).
     ``plateau``: every ``block`` steps compare the mean undecayed total of the last block with the
     block before; stop when the relative decrease is below ``tol`` ``patience`` times in a row, once

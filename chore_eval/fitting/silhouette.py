@@ -53,7 +53,7 @@ class RenderBox:
     def around(cls, bbox: tuple[float, float, float, float], expand: float = 1.2, resolution: int = 256,
                min_side: int = 8) -> RenderBox:
         """A square box centred on ``bbox`` = (u0, v0, u1, v1) image pixels, its side ``expand`` × the
-        longer bbox side, rendered at ``resolution``²."""
+        longer bbox side, rendered at ``resolution`` × ``resolution`` pixels."""
         u0, v0, u1, v1 = (float(b) for b in bbox)
         side = max(int(math.ceil(expand * max(u1 - u0, v1 - v0))), min_side)
         cx, cy = 0.5 * (u0 + u1), 0.5 * (v0 + v1)

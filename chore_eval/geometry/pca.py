@@ -25,13 +25,13 @@ def pca_axes(vertices: np.ndarray) -> np.ndarray:
     return pca_sign_rule(vt, centred)
 
 
-#: Projections within this fraction of an axis's largest |projection| count as tied (float32 storage
+#: Projections within this fraction of an axis's largest ``|projection|`` count as tied (float32 storage
 #: of vertices metres from the camera rounds projections by ~1e-6 of an object's size).
 PCA_TIE_TOLERANCE = 1e-5
 
 
 def pca_sign_rule(axes: np.ndarray, centred_vertices: np.ndarray) -> np.ndarray:
-    """(3, 3) axes (one per row) signed so that, on each axis, the vertex of largest |projection|
+    """(3, 3) axes (one per row) signed so that, on each axis, the vertex of largest ``|projection|``
     projects positively; ``centred_vertices`` (V, 3) are the vertices minus their mean.
 
     This is scikit-learn <= 1.4's ``svd_flip(U, Vt, u_based_decision=True)`` (``U·S`` holds the

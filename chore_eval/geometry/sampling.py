@@ -22,9 +22,9 @@ def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
     return 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
 
 
-#: Entries of :func:`_guide_table` per CDF entry, at least (a power of two in all).
+#: Entries of ``_guide_table`` per CDF entry, at least (a power of two in all).
 GUIDE_PER_ENTRY = 2
-#: Steps of :func:`_search_right`'s linear walk before the stragglers are binary-searched.
+#: Steps of ``_search_right``'s linear walk before the stragglers are binary-searched.
 GUIDE_STEPS = 8
 
 

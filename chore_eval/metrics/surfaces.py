@@ -140,7 +140,7 @@ def v2v_error(x: np.ndarray, y: np.ndarray) -> float:
     """Mean per-vertex Euclidean distance between corresponding (V, 3) ``x`` and ``y`` (same topology).
 
     No alignment is done here; the paper's v2v aligns ``x`` to ``y`` first (Procrustes on the body),
-    which the scoring layer does with :func:`chore_eval.metrics.similarity_transform`.
+    which the scoring layer does with :func:`chore_eval.geometry.procrustes.similarity_transform`.
     """
     x, y = _points(x, "x"), _points(y, "y")
     if x.shape != y.shape:

@@ -17,6 +17,7 @@ from chore_eval.model.variants import DEFAULT_Z0, VARIANT_PROJECTION
 #: Precisions a run may ask for (``TrainConfig.precision``, ``chore-train --precision``); ``auto`` is
 #: resolved by ``chore_eval.model.precision.choose_precision`` into one of :data:`ARITHMETICS`.
 PRECISIONS = ("auto", "float32", "bfloat16")
+#: The arithmetics a precision resolves to.
 ARITHMETICS = ("float32", "bfloat16")
 
 

@@ -59,7 +59,8 @@ def training_crop(
 
 
 def to_crop_pixels(uv: np.ndarray, crop: np.ndarray, resolution: int) -> np.ndarray:
-    """Map (..., 2) original-image pixels to pixels of the ``resolution``² crop (same convention)."""
+    """Map (..., 2) original-image pixels to pixels of the ``resolution`` × ``resolution`` crop (same
+    convention)."""
     cx, cy, side = (float(c) for c in crop)
     factor = resolution / side
     origin = np.array([cx - side / 2.0, cy - side / 2.0])

@@ -1,7 +1,8 @@
 """Held-out evaluation of the network on prep items: losses and the field metrics of the targets.
 
 Metrics (last stack, points drawn like training points, metres):
-- ``udf_l1_human`` / ``udf_l1_object``: mean |min(pred, 0.1) − min(gt, 0.1)| per point, and the same
+
+- ``udf_l1_human`` / ``udf_l1_object``: mean ``|min(pred, 0.1) − min(gt, 0.1)|`` per point, and the same
   for the best constant predictor (the median of the clamped targets of the evaluated points, which is
   the constant with the lowest L1 on them, so the ratio is a conservative one);
 - ``part_accuracy``: argmax part = label, over points within 2 cm of the body;

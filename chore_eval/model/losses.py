@@ -28,6 +28,7 @@ import torch.nn.functional as F
 from chore_eval.model.config import LossConfig
 from chore_eval.model.network import FieldOutput
 
+#: The loss terms of one stack, in log order.
 LOSS_TERMS = ("udf_human", "udf_object", "parts", "rotation", "object_offset", "body_center")
 
 
@@ -55,10 +56,10 @@ class Targets:
 
 
 def clamped_l1(pred: torch.Tensor, target: torch.Tensor, clamp: float) -> torch.Tensor:
-    """Σ over points of |min(pred, c) − min(target, c)| for (B, N) inputs, averaged over B → scalar.
+    """Σ over points of ``|min(pred, c) − min(target, c)|`` for (B, N) inputs, averaged over B → scalar.
 
     The value is the release's clamped L1 except where the prediction exceeds the clamp and the
-    target does not: there the unclamped |pred − min(target, c)| (≥ the clamped value) is used, because
+    target does not: there the unclamped ``|pred − min(target, c)|`` (≥ the clamped value) is used, because
     the clamped form has zero gradient in that case and a head whose outputs drift above c for all
     points never recovers (we saw exactly that in short CPU runs). Points with both ≥ c cost nothing.
     """

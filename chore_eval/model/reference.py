@@ -1,6 +1,7 @@
 """The committed reference checkpoints: ``tiny`` networks, and their recipe.
 
 Files (package data, ``chore_eval/model/checkpoints/``), each ``<name>.pt``:
+
 - ``depth-aware``, ``direct-perspective`` and ``weak-perspective``: one network per preprocessing
   variant, all trained alike on the same 752 items (the ablation's checkpoints, rows b-g);
 - ``depth-aware-1008`` (:data:`FITTER_CHECKPOINT`, the CHORE fitter's default network): the
@@ -36,10 +37,13 @@ import torch
 from chore_eval.model.checkpoint import list_checkpoints, load_checkpoint, write_torch_atomic
 from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
+#: Folder of the committed reference checkpoints (package data).
 REFERENCE_DIR = Path(__file__).resolve().parent / "checkpoints"
 RECIPE_FILE = REFERENCE_DIR / "recipe.json"
-FITTER_CHECKPOINT = "depth-aware-1008"  # the CHORE fitter's default network (depth-aware variant)
-REFERENCE_NAMES = (*VARIANTS, FITTER_CHECKPOINT)  # one file per name: VARIANTS are the ablation's
+#: The CHORE fitter's default network (depth-aware variant).
+FITTER_CHECKPOINT = "depth-aware-1008"
+#: The reference checkpoints, one file per name: the variants are the ablation's.
+REFERENCE_NAMES = (*VARIANTS, FITTER_CHECKPOINT)
 STORAGE_DTYPE = torch.float16  # 10 mantissa bits: weight rounding far below the fields' errors
 
 

@@ -1,6 +1,7 @@
 """The training loop behind ``chore-train``: data, optimisation, validation, checkpoints, resume, DDP.
 
-Run folder (RUN_DIR):
+Run folder (RUN_DIR)::
+
   config.json            the full configuration (model, loss, training; the resolved precision), the
                          run settings, and ``precision``: requested, chosen and why
   provenance.json        command, configuration, toolkit version, seed

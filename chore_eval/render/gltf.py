@@ -26,6 +26,7 @@ from chore_eval.common.atomic import write_bytes_atomic
 from chore_eval.metrics import Reconstruction
 from chore_eval.render.colors import RGB, Palette
 
+#: Name of the scene's root node, whose matrix turns the OpenCV camera frame upright for viewers.
 ROOT_NODE = "opencv_camera"
 #: OpenCV camera frame (y down, z forward) → glTF (y up, the viewer looking along −z).
 OPENCV_TO_GLTF = np.diag([1.0, -1.0, -1.0, 1.0])

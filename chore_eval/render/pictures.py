@@ -1,7 +1,7 @@
 """Pictures of a reconstruction: an overlay on the input image and a side view (pure: arrays in, arrays out).
 
 Both are ray cast (:mod:`chore_eval.render.raycast`) with a head light: each hit pixel gets its mesh's
-colour × (ambient + (1 − ambient)·|n·d|), n the face normal, d the unit ray direction. The overlay
+colour × (ambient + ``(1 − ambient)·|n·d|``), n the face normal, d the unit ray direction. The overlay
 blends the shaded human and object over the image with a fixed opacity, so the photo stays visible
 through them; the side view shows the same meshes turned 90° about the vertical (camera y) axis through
 the centre of the prediction's bounding box, seen from the camera's right (the camera is on the left of
@@ -31,7 +31,7 @@ from chore_eval.render.raycast import MISS, camera_directions, cast_pixels, mesh
 AMBIENT = 0.35
 OVERLAY_OPACITY = 0.7
 SIDE_BACKGROUND = (0.94, 0.94, 0.94)
-#: Labels of :attr:`Rendering.label`.
+#: Labels of ``Rendering.label``.
 NOTHING, HUMAN, OBJECT = 0, 1, 2
 #: Object surface samples tested for contact in a picture.
 CONTACT_SAMPLES = 2000

@@ -202,6 +202,7 @@ def run_mocap(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
     return Prediction(person=PersonPrediction(**params, vertices=vertices, faces=faces))
 
 
+#: The built-in methods (``mocap``); the others come from the ``chore_eval.methods`` entry points.
 METHODS: dict[str, MethodSpec] = {
     "mocap": MethodSpec(run=run_mocap, help="FrankMocap human only (the paper's Table 2 baseline)",
                         add_arguments=add_body_model_arguments, make_options=BodyModelOptions.from_args),
