@@ -37,13 +37,10 @@ ROTATION_PARAMS = ("matrix", "delta")
 #: The release's inner steps per outer iteration (one ``zero_grad`` per block when accumulating).
 STEPS_PER_ITERATION = 10
 #: ``pinit`` weight (distance to the FrankMocap pose) of ``fast`` and ``fast-paper``; the release's is 25.
-#: At 25 a FrankMocap pose far from the truth holds the fit (on exact fields a backpack view ends at
-#: 2.96 cm SMPL Chamfer, 1.70 without the term: the term alone is 69 at the GT body). The one other value
-#: measured, on the 39 mixed synthetic train views (trained network, paired, with the object's pixel map
-#: back): body-only SMPL Chamfer 3.88 → 3.60 cm (−0.29 ± 0.09, 95 % −0.48 to −0.12), v2v 4.03 → 3.74, MPJPE
-#: 4.77 → 4.51, object Chamfer 8.04 → 7.46 (−0.58 ± 0.51); oracle fields, 20 train views: SMPL
-#: 2.00 → 1.84 cm mean. The simulated FrankMocap's error (6–8 cm v2v) is set by chore-synth, so how
-#: much to trust it is partly a property of the simulator: real FrankMocap may want more.
+#: At 25 a FrankMocap pose far from the truth holds the body away from the fields; 8, the one other value
+#: measured, fitted the bodies better on train views and oracle fields
+#: (reports/chore_fitter/train_views.md). The simulated FrankMocap's error is chore-synth's choice, so
+#: real FrankMocap output may want more: ``FitWeights(pinit=25.0)`` or the ``release`` profile.
 FAST_PINIT = 8.0
 
 
@@ -193,11 +190,8 @@ class FitQuirks:
 
     - ``accumulate_grad_human`` / ``accumulate_grad_object``: one ``zero_grad`` per 10 steps, so
       gradients accumulate (release: on). ``fast`` turns both off: the accumulated sum acts as a 10-step
-      lagged momentum that keeps Adam circling the optimum. Measured on oracle fields (exact fields from
-      the GT, synthetic test views): body v2v 1.7 cm without against 2.0–2.6 cm with it over 4 views
-      (250 human steps, with or without the decay), a 6 cm drift when started *at* the GT body; object
-      Chamfer 1.5–1.9 cm without against 2.3–3.6 cm with it over 3 views (and rotation errors of
-      0.7–3.8° against 5–20° from an exact start).
+      lagged momentum that keeps Adam circling the optimum (measured on oracle fields:
+      reports/chore_fitter/train_views.md).
     - ``uniform_decay_human`` / ``uniform_decay_object``: every term multiplied by 1/(1+d) per phase
       (§1.9); under Adam an implicit learning-rate decay. ``fast`` turns it off in the human stage: with
       250 instead of 1 530 steps it would cut the distance Adam travels to a third (FITTER.md §4 risk 2).
@@ -220,18 +214,15 @@ class FitQuirks:
       A contact point is one the network puts within the threshold of the other surface, so at the
       right pose its distance to the other side's contacts is anywhere up to the threshold; d² pulls
       such pairs together and the object into the body (at the GT-relative pose in 58 of 58 train
-      views, ``reports/chore_fitter/diagnose_object.md``). ``fast`` (on): object Chamfer 8.96 → 8.13 cm
-      on 39 mixed train views (paired −0.83 ± 0.49, 95 % −1.86 to −0.02; 24 better), 9.18 → 8.80 on the
-      14 backpack/yogamat train views.
+      views, ``reports/chore_fitter/diagnose_object.md``). ``fast`` turns it on; the paired measurement
+      is in reports/chore_fitter/train_views.md.
     - ``object_pixel_map_back``: the object comes back to the real camera point by point (each posed
       vertex on its own pixel's ray, :func:`chore_eval.fitting.camera.map_points_back`) and its
       similarity pose is refitted to those points (:func:`chore_eval.fitting.chore.object_prediction`);
       off (the release): moved by the body's rigid ``t_fix``, exact only at the body centre's depth.
       The fit frame is the one a pixel-aligned network sees, in which an object 0.4–0.5 m in front of
-      the body appears 6–8 % small and 3–5 cm off; the fit itself is unchanged. Oracle fields, 20 train
-      views: object Chamfer 2.94 → 2.37 cm mean (17 of 20 better; 15 → 16 within 3 cm). Trained network,
-      39 mixed train views, paired: object Chamfer 8.13 → 8.04 cm (−0.08 ± 0.12, 95 % −0.31 to +0.16),
-      MSSD −0.43 cm (−0.73 to −0.15), MSPD −0.98 px (−1.50 to −0.50), rotation error −0.25°.
+      the body appears 6–8 % small and 3–5 cm off; the fit itself is unchanged. Measured on oracle
+      fields and train views: reports/chore_fitter/train_views.md.
     """
 
     accumulate_grad_human: bool = False

@@ -172,10 +172,10 @@ def tiny_config() -> ChoreConfig:
     sees the whole person: telling a body's left from its right needs its facing direction), a
     32-channel stem, 64-channel middle blocks, 5 000 points per image, batch 4, ``auto`` precision
     (bfloat16 on CPUs with native bfloat16, float32 elsewhere).
-    128² steps are 1.5–1.8× faster than 256² ones, and steps are what a 20-minute run is short of: at
-    equal wall time 1 600 steps at 128² reached 74 % held-out part accuracy, 900 at 256² 61 %. The
-    decay points sit late because short runs need the full learning rate for most of their steps.
-    Each choice was measured (reports/training/README.md).
+    128² because steps are what a 20-minute run is short of, and a 128² step is much cheaper than a
+    256² one; the decay points sit late because short runs need the full learning rate for most of
+    their steps. Each choice was measured (reports/training/README.md, "What was measured to choose the
+    configuration").
     """
     return ChoreConfig(
         name="tiny",
@@ -185,13 +185,12 @@ def tiny_config() -> ChoreConfig:
         # Centre terms a tenth of the paper's, rotation a hundredth: with 5 000 points they would
         # otherwise outweigh the UDF terms about tenfold and steer the shared encoder during the few
         # hundred steps a CPU run has. The PCA rotation target of item format 1 (largest-entry sign
-        # rule, which jumps as the object turns) never went to zero: even at a tenth, after 600 steps
-        # its gradient on the encoder was 2.4x the part term's and 7x the human UDF's
-        # (reports/training/README.md), so it got another factor ten; not re-measured with format 2.
+        # rule, which jumps as the object turns) never went to zero: even at a tenth its gradient on the
+        # encoder outweighed every other term's (reports/training/README.md), so it got another factor
+        # ten; not re-measured with format 2.
         # Parts are learnt only within 5 cm of the body (where the fitter uses them and where they are
-        # evaluated) at ten times the paper's weight: measured runs learnt parts faster at 0.02 and
-        # 0.06 than at 0.006, 0.15 was no better than 0.06, and the UDFs kept a wide margin over their
-        # target.
+        # evaluated) at ten times the paper's weight, the best of the weights measured
+        # (reports/training/README.md).
         # Pose terms averaged over the masked points ("masked_points"), not the release's all-entries
         # mean: the weights above were tuned under this reduction; not compared with "release" at scale.
         loss=LossConfig(

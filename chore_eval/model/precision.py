@@ -3,9 +3,9 @@
 ``auto`` picks bfloat16 only where the hardware does it natively: a CPU with AMX or AVX-512 BF16
 instructions (``amx_bf16`` / ``avx512_bf16``; Intel Sapphire Rapids and later, Cooper Lake, AMD Zen 4),
 or a CUDA GPU with native bfloat16 (compute capability 8.0 and up). Everywhere else it picks float32:
-on an AVX2-only CPU (most laptops, older EPYCs) oneDNN emulates bfloat16 and a ``tiny`` training step
-was measured 10x slower than in float32 (0.098 against 0.944 steps/s, AMD EPYC, 2 threads), while on
-this project's AMX Xeon bfloat16 was 1.08-1.5x faster than float32 (README, ``chore-train``).
+on an AVX2-only CPU (most laptops, older EPYCs) oneDNN emulates bfloat16, which makes a training step
+several times slower than float32, while native bfloat16 is faster than float32
+(reports/training/README.md, "bfloat16 against float32").
 
 Under bfloat16 the network's convolutions and the decoders' hidden layers run under ``torch.autocast``;
 the decoders' input and output layers, the losses and the weights stay float32
