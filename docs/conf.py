@@ -35,7 +35,7 @@ extensions = [
 ]
 
 root_doc = "docs/index"
-include_patterns = ["docs/**", "reports/**/*.md"]
+include_patterns = ["docs/**", "reports/*.md", "reports/**/*.md"]
 exclude_patterns = ["docs/_build", "docs/_build/**", ".venv", "work-data", "**/.ipynb_checkpoints"]
 source_suffix = {".md": "markdown", ".rst": "restructuredtext"}
 templates_path = ["docs/_templates"]
