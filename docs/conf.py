@@ -88,6 +88,9 @@ nitpick_ignore_regex += [
     (r"py:class", r"'.*"),  # a fragment of a quoted annotation
 ]
 
+# Option names keep their two hyphens ("--gt", not an en dash).
+smartquotes = False
+
 html_theme = "furo"
 html_title = f"CHORE toolkit {release}"
 html_static_path: list[str] = []
@@ -169,7 +172,10 @@ def _plain_help(items, markdown_help, settings=None):
     (``--help`` prints them as they are), so show them as written: a ``g_...`` is not a link target."""
     rendered = []
     for element in items:
-        if isinstance(element, str):
+        if isinstance(element, str) and element.startswith("Default: ``") and element.endswith("``"):
+            value = element[len("Default: ``"):-2]
+            rendered.append(nodes.paragraph("", "", nodes.Text("Default: "), nodes.literal(value, value)))
+        elif isinstance(element, str):
             rendered += [nodes.paragraph(block, block) for block in element.split("\n\n") if block.strip()]
         elif isinstance(element, nodes.definition):
             rendered += element
