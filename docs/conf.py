@@ -54,6 +54,7 @@ suppress_warnings = [
 # one section per module.
 autodoc_default_options = {"members": True, "ignore-module-all": True}
 autodoc_member_order = "bysource"
+add_module_names = False
 # Functions and classes stay out of the navigation tree: with them the theme's sidebar, built for every
 # page, was most of the build's time.
 toc_object_entries = False
@@ -185,5 +186,15 @@ def _plain_help(items, markdown_help, settings=None):
 sphinxarg.ext.render_list = _plain_help
 
 
+def _reports_as_orphans(app, docname, source):
+    """A report's generated tables (``report.md``, ``targets.md``, ...) are pages a README links to, not
+    chapters: mark them orphan, so they stay out of the navigation and need no toctree, without
+    touching the files ``make demo`` must write byte for byte."""
+    name = docname.rsplit("/", 1)[-1]
+    if docname.startswith("reports/") and name not in ("README", "HISTORY"):
+        source[0] = "---\norphan: true\n---\n" + source[0]
+
+
 def setup(app):
     app.connect("missing-reference", _resolve_by_suffix)
+    app.connect("source-read", _reports_as_orphans)
