@@ -1,5 +1,6 @@
 # Two commands do all set-up on a fresh Debian machine (as root):
-#   make demo   run the main job on the embedded synthetic default
+#   make demo   run the main job on the embedded synthetic default into work-data/demo (make demo
+#               OUT=DIR: into DIR) and compare its tables with the committed reference in reports/
 #   make test   run the whole test suite (make test-fast: without the slow end-to-end tests)
 # Both install the system packages and the locked Python environment (requirements/lock.txt) first;
 # re-running skips finished set-up. `make lock` regenerates the lock (see the README, "Locked environment").
@@ -21,7 +22,7 @@ APT_PACKAGES := libusb-1.0-0 libgomp1
 TORCH_WHEELS := $(if $(wildcard /opt/wheels),--find-links /opt/wheels,--extra-index-url https://download.pytorch.org/whl/cpu)
 PIP_INSTALL := $(PY) -m pip install -q --disable-pip-version-check
 
-.PHONY: demo test test-fast lint setup lock clean-setup
+.PHONY: demo reference test test-fast lint setup lock clean-setup
 
 $(SYSTEM_STAMP):
 	@if command -v apt-get >/dev/null 2>&1 && ! dpkg -s $(APT_PACKAGES) >/dev/null 2>&1; then \
@@ -43,8 +44,18 @@ $(STAMP): $(LOCK_STAMP) pyproject.toml
 
 setup: $(STAMP)
 
+# Everything the demo writes goes under OUT (git-ignored by default); it ends with one verdict per
+# table against the committed reference and exits non-zero when one differs beyond its tolerance.
+OUT ?= work-data/demo
 demo: $(STAMP)
-	$(PY) -m chore_eval.demo
+	$(PY) -m chore_eval.demo --out $(OUT)
+
+# Maintainers only: regenerate the committed reference (reports/demo, reports/ablation) from a fresh
+# run, with the machine it ran on in machine.json (docs/demo.md, "Regenerating the reference").
+REFERENCE_WORK := work-data/reference
+reference: $(STAMP)
+	rm -rf $(REFERENCE_WORK)
+	$(PY) -m chore_eval.demo --out $(REFERENCE_WORK) --write-reference
 
 test: $(STAMP)
 	$(PY) -m ruff check .

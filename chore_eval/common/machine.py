@@ -61,6 +61,45 @@ def native_cpu_bfloat16(flags: frozenset[str] | None = None) -> list[str]:
     return [flag for flag, probe in probes.items() if getattr(torch.cpu, probe, lambda: False)()]
 
 
+#: Environment variables that pick a library's CPU code path (MKL, OpenBLAS, ATen, oneDNN) or its threads.
+CODE_PATH_VARIABLES = ("MKL_CBWR", "MKL_ENABLE_INSTRUCTIONS", "MKL_DEBUG_CPU_TYPE", "OPENBLAS_CORETYPE",
+                       "OPENBLAS_L2_SIZE", "ATEN_CPU_CAPABILITY", "ONEDNN_MAX_CPU_ISA", "DNNL_MAX_CPU_ISA",
+                       "OMP_NUM_THREADS")
+#: The /proc/cpuinfo flags that decide the kernels: vector width, bfloat16 and matrix units.
+ISA_FLAGS = ("avx2", "fma", "avx512f", "avx512_vnni", "avx512_bf16", "amx_tile", "amx_bf16")
+
+
+def machine_record() -> dict:
+    """What decides this machine's kernels, for a report's ``machine.json``: CPU model, cores, the
+    :data:`ISA_FLAGS` it has, torch's build (version, ATen capability, MKL and oneDNN versions), the
+    BLAS libraries loaded for numpy/scipy (threadpoolctl: library, version, OpenBLAS core type) and the
+    :data:`CODE_PATH_VARIABLES` that are set."""
+    import numpy  # noqa: F401  (loads the BLAS that threadpoolctl reports)
+    import scipy.linalg  # noqa: F401
+    import torch
+    from threadpoolctl import threadpool_info
+
+    from chore_eval.common.parallel import default_workers
+
+    flags = cpu_flags() or frozenset()
+    build = [line.strip(" -") for line in torch.__config__.show().splitlines()
+             if "Math Kernel Library" in line or "MKL-DNN" in line]
+    blas = [{"library": Path(info["filepath"]).name, "api": info.get("internal_api"),
+             "version": info.get("version"), "core": info.get("architecture"),
+             "threading": info.get("threading_layer")}
+            for info in threadpool_info() if info.get("user_api") == "blas"]
+    return {
+        "cpu": cpu_model(),
+        "cores": default_workers(),
+        "instruction_sets": [f for f in ISA_FLAGS if f in flags],
+        "torch": {"version": torch.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+                  "blas": "MKL" if torch.backends.mkl.is_available() else "other", "libraries": build},
+        "numpy_scipy_blas": blas,
+        "environment": {k: os.environ[k] for k in CODE_PATH_VARIABLES if k in os.environ},
+        "python": platform.python_version(),
+    }
+
+
 def machine_line() -> str:
     """``CPU <model>, <n> cores, torch <capability>, native bf16: <flags>, load average <x>``."""
     from chore_eval.common.parallel import default_workers
