@@ -28,7 +28,7 @@ import pandas as pd
 
 from chore_eval.common.atomic import write_text_atomic
 
-#: The metric of frame, pair and sequence counts.
+#: The metric of frame, pair and sequence counts (in a long table: ``"<metric> count"``).
 COUNT = "count"
 #: Column names ending so hold counts.
 COUNT_SUFFIXES = ("frames", "pairs", "pair_sequences")
@@ -112,6 +112,11 @@ class TableResult:
         return self.status == BEYOND
 
 
+def unit_of(units: Mapping[str, str], metric: str) -> str:
+    """The unit of ``metric`` in ``units`` (metric -> unit, from the long tables); counts are counts."""
+    return COUNT if metric.endswith(COUNT) else units.get(metric, "")
+
+
 def _fmt(x: float) -> str:
     return f"{x:.4g}" if isinstance(x, float) else str(x)
 
@@ -128,8 +133,8 @@ def read_table(path: str | Path) -> pd.DataFrame:
 
 def cell_metric(spec: TableSpec, column: str, row: pd.Series) -> str | None:
     """The metric a numeric cell belongs to; None for a column outside every metric's group."""
-    if column.endswith(COUNT_SUFFIXES):
-        return COUNT
+    if column.endswith(COUNT_SUFFIXES):  # a long table's counts are per metric: contacts exist or not
+        return f"{row['metric']} {COUNT}" if not spec.prefixes and "metric" in row.index else COUNT
     if not spec.prefixes:
         return str(row["metric"]) if "metric" in row.index else None
     for prefix, metric in spec.prefixes:
@@ -237,7 +242,7 @@ def compare_reports(run_root: str | Path, reference_root: str | Path,
         else:
             results.append(compare_table(spec, reference, read_table(run_path), tolerances))
     for result in results:  # wide tables name their metrics' units nowhere; the long tables do
-        result.units = {**units, COUNT: COUNT}
+        result.units = units
     return results
 
 
@@ -251,9 +256,9 @@ def verdict_lines(results: Sequence[TableResult]) -> list[str]:
             largest = max(r.diffs, key=lambda d: d.difference)
             line += f"; {len(r.diffs)} values differ"
             if r.status == WITHIN:
-                line += (f", the closest to its tolerance {worst.describe(r.units.get(worst.metric, ''))}")
+                line += (f", the closest to its tolerance {worst.describe(unit_of(r.units, worst.metric))}")
             elif largest is not worst:
-                line += f", the largest {largest.describe(r.units.get(largest.metric, ''))}"
+                line += f", the largest {largest.describe(unit_of(r.units, largest.metric))}"
         if r.flips:
             runs = f"a {r.sequences}-sequence run" if r.sequences else "a run on the demo's few sequences"
             line += (f"; {len(r.flips)} verdicts flipped ({'; '.join(r.flips)}): expected noise of {runs}, "
@@ -263,7 +268,7 @@ def verdict_lines(results: Sequence[TableResult]) -> list[str]:
         lines.append(line)
         if r.failed:
             beyond = sorted((d for d in r.diffs if d.beyond), key=lambda d: -d.difference)
-            lines += [f"    {d.describe(r.units.get(d.metric, ''))}" for d in beyond[:LISTED]]
+            lines += [f"    {d.describe(unit_of(r.units, d.metric))}" for d in beyond[:LISTED]]
             if len(beyond) > LISTED:
                 lines.append(f"    ... and {len(beyond) - LISTED} more values beyond tolerance")
             lines += [f"    {p}" for p in r.problems[:LISTED]]
@@ -291,7 +296,7 @@ def measure_spread(roots: Sequence[str | Path], names: Sequence[str] | None = No
     frames = {name: {s.path: read_table(Path(root) / s.path) for s in tables}
               for name, root in zip(names, roots, strict=True)}
     best: dict[tuple[str, str], tuple[float, str, str]] = {}
-    units = {COUNT: COUNT}
+    units: dict[str, str] = {}
     for spec in tables:
         for name in names:
             units.update(_units(frames[name][spec.path]))
@@ -301,7 +306,7 @@ def measure_spread(roots: Sequence[str | Path], names: Sequence[str] | None = No
                 key = (spec.path, d.metric)
                 if math.isfinite(d.difference) and d.difference > best[key][0]:  # empty: a failure, no spread
                     best[key] = (d.difference, f"{a} / {b}", f"{d.row} {d.column}")
-    rows = [{"table": t, "metric": m, "unit": units.get(m, ""),
+    rows = [{"table": t, "metric": m, "unit": unit_of(units, m),
              "spread": v[0], "between": v[1], "where": v[2]} for (t, m), v in best.items()]
     return pd.DataFrame(rows, columns=["table", "metric", "unit", "spread", "between", "where"])
 
