@@ -40,8 +40,8 @@ def test_the_committed_reference_matches_itself_and_a_changed_copy_does_not(tmp_
     assert demo.compare_with_reference(run, ref) == 0
     out = capsys.readouterr().out.splitlines()
     n = len(TABLES)
-    assert out[-1] == (f"demo: these numbers match the committed reference ({n} identical, 0 within tolerance, "
-                       f"0 different beyond tolerance of {n} tables)")
+    assert out[-1] == (f"demo: these numbers match the committed reference ({n} identical, "
+                       f"0 within tolerance, 0 different beyond tolerance of {n} tables)")
     assert sum(line.endswith(": identical") for line in out) == len(TABLES)
 
     summary = pd.read_csv(run / "demo/summary.csv")

@@ -85,8 +85,8 @@ def test_beyond_tolerance_lists_the_largest_differences(tmp_path):
     summary, ablation = compare_reports(run, ref, TOLERANCES, TABLES)
     assert summary.status == BEYOND and ablation.status == BEYOND
     # the frame count has no tolerance: any change is beyond it
-    assert {(d.column, d.metric) for d in summary.diffs if d.beyond} == {("mean", "chamfer_object"),
-                                                                         ("frames", f"chamfer_object {COUNT}")}
+    beyond = {(d.column, d.metric) for d in summary.diffs if d.beyond}
+    assert beyond == {("mean", "chamfer_object"), ("frames", f"chamfer_object {COUNT}")}
     lines = verdict_lines([summary, ablation])
     assert lines[0].startswith("demo/summary.csv: different beyond tolerance")
     assert any("chore chamfer_object mean: 6.782 -> 8" in line for line in lines[1:3])
