@@ -132,7 +132,7 @@ def _machine(folder: Path) -> str:
         record = json.loads((folder / MACHINE_FILE).read_text())
         return f"{record['cpu']} ({', '.join(record['instruction_sets']) or 'no AVX2'})"
     except (OSError, ValueError, KeyError, TypeError):
-        return "an unrecorded CPU"
+        return f"a CPU it does not record (no {MACHINE_FILE})"
 
 
 def compare_with_reference(run_root: Path, reference: Path) -> int:
