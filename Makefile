@@ -1,5 +1,6 @@
 # Two commands do all set-up on a fresh Debian machine (as root):
-#   make demo   run the main job on the embedded synthetic default
+#   make demo   run the main job on the embedded synthetic default into work-data/demo (make demo
+#               OUT=DIR: into DIR) and compare its tables with the committed reference in reports/
 #   make test   run the whole test suite and build the manual (make test-fast: without the slow
 #               end-to-end tests and the manual)
 # Both install the system packages and the locked Python environment (requirements/lock.txt) first;
@@ -26,7 +27,7 @@ PIP_INSTALL := $(PY) -m pip install -q --disable-pip-version-check
 DOCS_BUILD := docs/_build
 SPHINX := $(PY) -m sphinx -c docs -W --keep-going -n -q -j auto -b html
 
-.PHONY: demo test test-fast lint docs setup lock clean-setup
+.PHONY: demo reference test test-fast lint docs setup lock clean-setup
 
 $(SYSTEM_STAMP):
 	@if command -v apt-get >/dev/null 2>&1 && ! dpkg -s $(APT_PACKAGES) >/dev/null 2>&1; then \
@@ -48,8 +49,18 @@ $(STAMP): $(LOCK_STAMP) pyproject.toml
 
 setup: $(STAMP)
 
+# Everything the demo writes goes under OUT (git-ignored by default); it ends with one verdict per
+# table against the committed reference and exits non-zero when one differs beyond its tolerance.
+OUT ?= work-data/demo
 demo: $(STAMP)
-	$(PY) -m chore_eval.demo
+	$(PY) -m chore_eval.demo --out $(OUT)
+
+# Maintainers only: regenerate the committed reference (reports/demo, reports/ablation) from a fresh
+# run, with the machine it ran on in machine.json (docs/demo.md, "Regenerating the reference").
+REFERENCE_WORK := work-data/reference
+reference: $(STAMP)
+	rm -rf $(REFERENCE_WORK)
+	$(PY) -m chore_eval.demo --out $(REFERENCE_WORK) --write-reference
 
 test: $(STAMP)
 	$(PY) -m ruff check .
