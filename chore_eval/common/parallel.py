@@ -13,13 +13,22 @@ A run-wide record that every task needs (a method's options, a scoring configura
 task, and tasks then get it as a second argument, ``fn(task, shared)``. Workers never see the driver's
 memory otherwise (a Ray worker may be on another machine), so whatever a task needs must be in the task
 or in ``shared``.
+
+Workers die with their parent: each pool worker asks the kernel for SIGKILL when its parent process
+exits (Linux ``prctl(PR_SET_PDEATHSIG)``), or elsewhere watches the parent's pid from a thread, so a
+``kill -9`` of the command leaves no idle workers behind. Ray's workers are not ours: the raylet of
+their node owns them (see :mod:`chore_eval.common.ray_executor`).
 """
 
 from __future__ import annotations
 
 import argparse
+import ctypes
 import os
+import signal
 import sys
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -56,10 +65,42 @@ def single_thread() -> None:
 
 
 _WORKER_SHARED: Any = None
+#: ``prctl`` option that sends the calling process a signal when its parent exits (linux/prctl.h).
+PR_SET_PDEATHSIG = 1
+#: How often the fallback watchdog looks at the parent's pid, in seconds.
+WATCHDOG_PERIOD_S = 0.5
 
 
-def _pool_initializer(shared: Any) -> None:
+def _parent_death_signal() -> bool:
+    """Ask the kernel to SIGKILL this process when its parent exits; False where prctl is not there."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
+
+
+def _watch_parent(parent: int) -> None:
+    """Exit this process as soon as its parent is no longer ``parent`` (it died; we were re-parented)."""
+    while os.getppid() == parent:
+        time.sleep(WATCHDOG_PERIOD_S)
+    os._exit(1)
+
+
+def die_with_parent(parent: int) -> None:
+    """Make this worker process end when its parent ``parent`` (a pid) dies: the parent-death signal,
+    else a daemon thread on the parent's pid; the process ends now when the parent is already gone."""
+    if not _parent_death_signal():
+        threading.Thread(target=_watch_parent, args=(parent,), name="parent-watchdog", daemon=True).start()
+    if os.getppid() != parent:  # the parent died before the signal was asked for
+        os._exit(1)
+
+
+def _pool_initializer(shared: Any, parent: int) -> None:
     global _WORKER_SHARED
+    die_with_parent(parent)
     single_thread()
     _WORKER_SHARED = shared
 
@@ -97,7 +138,7 @@ def parallel_map(
             return
         max_pending = max_pending or 4 * workers
         with ProcessPoolExecutor(max_workers=workers, initializer=_pool_initializer,
-                                 initargs=(shared,)) as pool:
+                                 initargs=(shared, os.getpid())) as pool:
             pending: dict[Any, int] = {}
             next_index = 0
             while next_index < len(tasks) or pending:
