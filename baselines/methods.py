@@ -201,7 +201,14 @@ def add_phosa_arguments(parser: argparse.ArgumentParser) -> None:
                         help="recompute views whose prediction files exist (default: resume, keep them)")
 
 
+def preflight_phosa(options: PhosaOptions) -> None:
+    """Read the heuristics table once, before the first view (HeuristicsError names the file)."""
+    _heuristics(options.heuristics_path)
+
+
 PHOSA = MethodSpec(run=run_phosa, help="PHOSA-style heuristic baseline (object + human, CPU)",
-                   add_arguments=add_phosa_arguments, make_options=PhosaOptions.from_args)
+                   add_arguments=add_phosa_arguments, make_options=PhosaOptions.from_args,
+                   preflight=preflight_phosa)
 NAIVE = MethodSpec(run=run_naive, help="floor: identity-rotation object at the mask box, placed mocap human",
-                   add_arguments=add_phosa_arguments, make_options=PhosaOptions.from_args)
+                   add_arguments=add_phosa_arguments, make_options=PhosaOptions.from_args,
+                   preflight=preflight_phosa)

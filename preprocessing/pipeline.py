@@ -19,7 +19,7 @@ from pathlib import Path
 from chore_eval.behave import BehaveFormatError, BehaveRoot, read_mesh
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.parallel import ExecutionOptions
-from chore_eval.common.provenance import write_provenance
+from chore_eval.common.provenance import changed_settings, describe_changes, write_provenance
 from chore_eval.model.items import read_splits
 from preprocessing.manifest import manifest_row, read_manifest, row_key, write_manifest
 from preprocessing.prepare import KEPT_REASON, RECOMPUTED_PREFIX, ItemTask, PrepConfig, prepare_item
@@ -86,9 +86,9 @@ def _check_resumable(out: Path, config: PrepConfig, overwrite: bool) -> None:
     except (OSError, ValueError, KeyError, TypeError):
         raise PrepInputError(f"{path}: unreadable; use --overwrite or another output folder") from None
     current = config.content_settings()
-    changed = [key for key in current if previous.get(key) != current[key]]
+    changed = changed_settings({key: previous.get(key) for key in current}, current)  # new keys only
     if changed:
-        what = ", ".join(f"{key} {previous.get(key)} → {current[key]}" for key in changed)
+        what = describe_changes(previous, current, changed, width=200)
         raise PrepInputError(
             f"{out} was prepared with other settings ({what}); use --overwrite or another -o"
         )

@@ -197,7 +197,8 @@ def test_chore_eval_run_phosa_and_naive_write_resumable_predictions(synth_root, 
                  *fast]) == 0
     assert "0 failed" in capsys.readouterr().out
     assert path.read_bytes() == before
-    # --phosa-overwrite fits again (and so reaches the patched initialisation, which fails the views).
+    # --phosa-overwrite fits again (and so reaches the patched initialisation, which fails the views: a
+    # run that predicted nothing exits 1).
     assert main(["run", "--method", "phosa", str(synth_root), "-o", str(outputs["phosa"]), "--workers", "1",
-                 "--phosa-overwrite", *fast]) == 0
+                 "--phosa-overwrite", *fast]) == 1
     assert "2 failed" in capsys.readouterr().out

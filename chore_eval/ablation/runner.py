@@ -48,7 +48,7 @@ from chore_eval.ablation import checkpoints as ckpt
 from chore_eval.ablation.rows import BASELINES, ROWS, BaselineSpec, RowSpec
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
 from chore_eval.common.parallel import ExecutionOptions, default_workers
-from chore_eval.common.provenance import file_sha256, write_provenance
+from chore_eval.common.provenance import changed_settings, file_sha256, write_provenance
 from chore_eval.model.variants import DEPTH_AWARE
 from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
 from chore_eval.reports.paper import ABLATION_BY_KEY
@@ -511,8 +511,7 @@ class AblationRun:
         if entry and entry.get("fingerprint") != fingerprint and stage.guarded and stage.output is not None \
                 and stage.output.exists():
             if not self.options.overwrite:
-                changed = sorted(k for k in set(inputs) | set(entry.get("inputs", {}))
-                                 if inputs.get(k) != entry.get("inputs", {}).get(k))
+                changed = changed_settings(entry.get("inputs", {}), inputs)
                 raise AblationError(f"{stage.output} was made with another configuration (changed: "
                                     f"{', '.join(changed) or 'unknown'}): pass --overwrite to redo it, or "
                                     "use another -o")

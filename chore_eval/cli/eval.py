@@ -13,7 +13,6 @@ Bad input ends with a one-line error and exit status 2.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -30,13 +29,14 @@ from chore_eval.behave import (
     UnsafePickleError,
 )
 from chore_eval.behave.demo_layout import DEMO_KINECT, PhotoSet, parse_intrinsics
-from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
-from chore_eval.common.provenance import write_provenance
 from chore_eval.metrics import PROTOCOLS, get_protocol
 from chore_eval.reports.methods import RunOptions, available_methods, run_method
 
 EXIT_BAD_INPUT = 2
+#: A command that ran but produced nothing (no view predicted, no frame scored, the ablation's row g
+#: not run).
+EXIT_NOTHING_DONE = 1
 
 
 class UsageError(ValueError):
@@ -213,7 +213,16 @@ def run_options(args: argparse.Namespace) -> RunOptions:
     photos = _photo_set(args)
     return RunOptions(method=args.method, gt_root=None if photos else Path(args.gt_root),
                       output=Path(args.output), split=args.split, kinect=args.kinect, seed=args.seed,
-                      execution=execution_from_args(args), photos=photos)
+                      execution=execution_from_args(args), photos=photos, overwrite=args.overwrite)
+
+
+def _failure_summary(failures: list[dict[str, str]], shown: int = 3) -> str:
+    """"N× reason; M× reason" of the most frequent failure reasons."""
+    from collections import Counter
+
+    counts = Counter(f["reason"] for f in failures)
+    text = "; ".join(f"{n}× {reason}" for reason, n in counts.most_common(shown))
+    return text + (f"; {len(counts) - shown} other reasons" if len(counts) > shown else "")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -221,22 +230,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     spec = available_methods()[run.method]
     method_options = spec.make_options(args) if spec.make_options is not None else None
     result = run_method(run, method_options)
-    if run.photos is None:
-        record = {"method": run.method, "gt_root": str(run.gt_root.resolve()), "split": run.split,
-                  "kinect": run.kinect}
-    else:
-        record = {"method": run.method, **_json_ready(run.photos), "kinect": run.kinect}
-        record["object"] = record.pop("category")
-    record.update(written=result.written, failures=result.failures)
-    write_json_atomic(run.output / "run.json", record)
-    write_provenance(run.output, _json_ready({"run": run, "method_options": method_options}),
-                     {"method": run.seed})
     print(f"{run.method}: {result.written} views predicted, {len(result.failures)} failed → {args.output}")
     if result.failures:
         first = result.failures[0]
         where = "/".join(part for part in (first["sequence"], first["frame"]) if part)
         print(f"warning: first failure {where}: {first['reason']}", file=sys.stderr)
-    if run.photos is not None and result.written and not args.no_render:
+        print(f"warning: {len(result.failures)} views failed (reasons in {run.output / 'run.json'}): "
+              f"{_failure_summary(result.failures)}", file=sys.stderr)
+    if not result.written:
+        print(f"chore-eval: error: no view was predicted ({len(result.failures)} failed)", file=sys.stderr)
+        return EXIT_NOTHING_DONE
+    if run.photos is not None and not args.no_render:
         from chore_eval.render.views import render_folder
 
         drawn = render_folder(run.output, run.output, seed=run.seed, execution=run.execution)
@@ -245,19 +249,6 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"warning: first drawing failure {drawn.failures[0]['view']}: "
                   f"{drawn.failures[0]['reason']}", file=sys.stderr)
     return 0
-
-
-def _json_ready(value: Any) -> Any:
-    """Dataclasses, paths and containers as JSON values (for provenance records)."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _json_ready(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, dict):
-        return {str(k): _json_ready(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 # ---- ablation ------------------------------------------------------------------------------------------
@@ -458,6 +449,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="sequences to run on, from split.json (default test)")
     run.add_argument("--kinect", type=int, default=1, help="view to predict (default 1)")
     run.add_argument("--seed", type=int, default=0, help="seed handed to the method (default 0)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="PRED_ROOT holds predictions of another run (other method, dataset, view, seed or "
+                          "method options, as its run.json says): compute every view again, removing each "
+                          "view's earlier files (default: refuse; the same settings resume, keeping "
+                          "finished views)")
     add_execution_arguments(run, task="view")
     photos = run.add_argument_group(
         "photos outside a BEHAVE tree",

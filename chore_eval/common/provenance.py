@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import platform
 import sys
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -38,3 +40,33 @@ def file_sha256(path: str | Path) -> str:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def json_ready(value: Any) -> Any:
+    """Dataclasses, paths and containers as JSON values (for provenance and settings records)."""
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: json_ready(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, dict):
+        return {str(k): json_ready(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [json_ready(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def changed_settings(previous: Mapping[str, Any], current: Mapping[str, Any]) -> list[str]:
+    """The keys (of either record, sorted) whose values differ between two settings records: what a
+    resumed output folder refuses, so that it never holds outputs of two configurations."""
+    return sorted(k for k in set(previous) | set(current) if previous.get(k) != current.get(k))
+
+
+def describe_changes(previous: Mapping[str, Any], current: Mapping[str, Any], keys: list[str],
+                     width: int = 60) -> str:
+    """"key old → new, ..." for ``keys`` (values shortened to ``width`` characters), for a one-line
+    error."""
+    def shown(value: Any) -> str:
+        text = "(none)" if value is None else str(value)
+        return text if len(text) <= width else text[:width - 1] + "…"
+
+    return ", ".join(f"{k} {shown(previous.get(k))} → {shown(current.get(k))}" for k in keys)

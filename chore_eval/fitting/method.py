@@ -52,7 +52,7 @@ from chore_eval.fitting.config import (
 from chore_eval.fitting.fields import predictor_fields
 from chore_eval.fitting.init import FitTemplate, fit_template
 from chore_eval.model import reference
-from chore_eval.model.checkpoint import load_checkpoint
+from chore_eval.model.checkpoint import load_checkpoint, model_from_checkpoint
 from chore_eval.model.inputs import prepare_test_view
 from chore_eval.model.predictor import ChorePredictor
 from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
@@ -190,8 +190,11 @@ def load_pose_prior(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     if not path.is_file():
         raise BehaveFormatError(path, "missing", "no pose prior file")
     if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as data:
-            values = {k: np.asarray(data[k]) for k in data.files}
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                values = {k: np.asarray(data[k]) for k in data.files}
+        except Exception as exc:  # a truncated zip, a pickle inside, not an npz at all
+            raise BehaveFormatError(path, "unreadable", f"not a readable .npz ({type(exc).__name__})") from None
         mean, factor = values.get("mean"), values.get("factor")
     else:
         values = load_pickle(path)
@@ -362,5 +365,15 @@ def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
         help="fit views again whose prediction files exist (default: resume, keep them)")
 
 
+def preflight_chore(options: ChoreOptions) -> None:
+    """Read the checkpoint (its configuration and weights) and the pose prior once, before the first
+    view; CheckpointError / BehaveFormatError name the file that cannot be read."""
+    if options.checkpoint is not None:
+        model_from_checkpoint(options.checkpoint)
+    if options.pose_prior:
+        load_pose_prior(options.pose_prior)
+
+
 CHORE = MethodSpec(run=run_chore, help="the CHORE fitter (body and object fitted to the network's fields)",
-                   add_arguments=add_chore_arguments, make_options=ChoreOptions.from_args)
+                   add_arguments=add_chore_arguments, make_options=ChoreOptions.from_args,
+                   preflight=preflight_chore)

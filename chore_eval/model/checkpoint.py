@@ -8,6 +8,7 @@ half-written checkpoint.
 from __future__ import annotations
 
 import io
+import pickle
 import re
 from pathlib import Path
 from typing import Any
@@ -52,11 +53,25 @@ def load_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
         state = torch.load(path, map_location=map_location, weights_only=True)
     except FileNotFoundError:
         raise CheckpointError(f"{path}: no such checkpoint") from None
-    except Exception as exc:  # corrupt file, foreign pickle, …
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: {exc})") from None
+    except pickle.UnpicklingError as exc:  # a foreign pickle: torch's advice to unpickle it is not ours
+        raise CheckpointError(f"{path}: not a readable checkpoint (refused by the weights-only unpickler: "
+                              f"{_unpickler_reason(exc)})") from None
+    except Exception as exc:  # corrupt file, …
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(exc).__name__}: "
+                              f"{' '.join(str(exc).split())})") from None
     if not isinstance(state, dict) or "model" not in state or "config" not in state:
         raise CheckpointError(f"{path}: not a CHORE checkpoint (needs 'model' and 'config')")
     return state
+
+
+def _unpickler_reason(exc: Exception) -> str:
+    """The unpickler's own reason from torch's message ("Unsupported operand 149", "Unsupported global:
+    ..."), without its advice to load the file with ``weights_only=False``."""
+    text = str(exc)
+    marker = "WeightsUnpickler error:"
+    reason = text.split(marker, 1)[1].split("Check the documentation", 1)[0] if marker in text else \
+        text.splitlines()[0] if text else type(exc).__name__
+    return " ".join(reason.split())
 
 
 def list_checkpoints(folder: str | Path) -> list[tuple[int, Path]]:

@@ -27,6 +27,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
+import json
+import re
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -50,11 +52,13 @@ from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.plugins import group_entry_points
+from chore_eval.common.provenance import changed_settings, describe_changes, json_ready, write_provenance
 from chore_eval.common.rng import keyed_rng
 
 __all__ = [
-    "METHOD_GROUP", "METHODS", "BodyModelOptions", "MethodSpec", "RunContext", "RunOptions", "RunResult",
-    "add_body_model_arguments", "available_methods", "existing_prediction", "run_method", "run_mocap",
+    "METHOD_GROUP", "METHODS", "BodyModelOptions", "MethodSpec", "RunContext", "RunMismatchError", "RunOptions",
+    "RunResult", "add_body_model_arguments", "available_methods", "existing_prediction", "run_method",
+    "run_mocap", "run_settings",
 ]
 
 #: The entry-point group methods are registered in.
@@ -67,7 +71,9 @@ class RunOptions:
     """What ``chore-eval run`` was asked to do, besides the method's own options: method ``method`` on
     the views ``kinect`` of the ``split`` sequences ("test", "train" or "all") of ``gt_root``, or on the
     ``photos`` (CHORE's demo layout, view 1; then ``gt_root`` is None and ``split`` unused), writing under
-    ``output``; ``seed`` seeds every view's generator; ``execution`` how views are spread."""
+    ``output``; ``seed`` seeds every view's generator; ``execution`` how views are spread;
+    ``overwrite`` redo every view of an ``output`` that holds another run's predictions (by default
+    that is refused, and an output made with the same settings is resumed)."""
 
     method: str
     gt_root: Path | None
@@ -77,6 +83,7 @@ class RunOptions:
     seed: int = 0
     execution: ExecutionOptions = field(default_factory=ExecutionOptions)
     photos: PhotoSet | None = None
+    overwrite: bool = False
 
     def __post_init__(self) -> None:
         if self.split not in SPLITS:
@@ -110,12 +117,15 @@ class RunContext:
 @dataclass(frozen=True)
 class MethodSpec:
     """A registered method: its per-view function, a one-line help, optional extra CLI options and the
-    function that turns the parsed options into the method's typed options record."""
+    function that turns the parsed options into the method's typed options record. ``preflight(options)``
+    reads the files every view needs (a checkpoint, a table, a prior) once, before the first view, and
+    raises ValueError naming the file that cannot be read: the run ends there, not view by view."""
 
     run: Callable[[FrameRef, int, RunContext], Prediction]
     help: str = ""
     add_arguments: Callable[[argparse.ArgumentParser], None] | None = None
     make_options: Callable[[argparse.Namespace], Any] | None = None
+    preflight: Callable[[Any], None] | None = None
 
 
 def existing_prediction(output: Path | None, frame: FrameRef, kinect: int) -> Prediction | None:
@@ -243,6 +253,97 @@ class RunResult:
     failures: list[dict[str, str]] = field(default_factory=list)
 
 
+#: A run's record in its output folder: its settings (what a resumed run must match), and at the end the
+#: counts and failures.
+RUN_RECORD = "run.json"
+#: Option names that say how to resume, not what to compute: left out of a run's settings.
+RESUME_FLAGS = ("overwrite",)
+_ANSI = re.compile(r"\x1b\[[0-9;?]*[ -/]*[@-~]")
+
+
+class RunMismatchError(ValueError):
+    """An output folder holds predictions of another run (other method, dataset, view, seed or options)."""
+
+
+def _without_resume_flags(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _without_resume_flags(v) for k, v in value.items() if k not in RESUME_FLAGS}
+    return value
+
+
+def _flat(record: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested dicts as one level of dotted keys ("method_options.joint.steps")."""
+    out: dict[str, Any] = {}
+    for key, value in record.items():
+        if isinstance(value, dict) and value:
+            out.update(_flat(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def run_settings(run: RunOptions, method_options: Any = None) -> dict[str, Any]:
+    """What the predictions of a run depend on (JSON-ready): method, dataset or photos, view, seed and
+    the method's options; not the split (a resumed run may cover more sequences), the execution, or
+    whether views are recomputed."""
+    run = _absolute(run)
+    source = {"gt_root": str(run.gt_root)} if run.photos is None else {"photos": json_ready(run.photos)}
+    return {"method": run.method, **source, "kinect": run.kinect, "seed": run.seed,
+            "method_options": _without_resume_flags(json_ready(method_options))}
+
+
+def _has_predictions(output: Path) -> bool:
+    """Whether ``output`` holds prediction files (``<seq>/<frame>/k*.person.pkl`` or, for photos,
+    ``<photo>/k*.person.pkl``)."""
+    return output.is_dir() and any(True for pattern in ("*/*/k*.person.pkl", "*/k*.person.pkl")
+                                   for _ in output.glob(pattern))
+
+
+def check_resumable(run: RunOptions, settings: dict[str, Any]) -> None:
+    """Refuse (RunMismatchError) an ``run.output`` that holds predictions or a run record made with
+    other ``settings``, unless ``run.overwrite``; the same settings resume."""
+    output = Path(run.output)
+    if run.overwrite:
+        return
+    record_path = output / RUN_RECORD
+    if not record_path.is_file():
+        if _has_predictions(output):
+            raise RunMismatchError(f"{output} holds predictions without a {RUN_RECORD} (of an unknown "
+                                   "run): pass --overwrite to redo every view, or use another -o")
+        return
+    try:
+        record = json.loads(record_path.read_text(encoding="utf-8"))
+        previous = record.get("settings") or {k: record[k] for k in ("method", "kinect") if k in record}
+    except (OSError, ValueError, AttributeError):
+        raise RunMismatchError(f"{record_path}: unreadable; pass --overwrite to redo every view, or use "
+                               "another -o") from None
+    before, now = _flat(previous), _flat(settings if "settings" in record else
+                                         {k: settings[k] for k in previous if k in settings})
+    changed = changed_settings(before, now)
+    if changed:
+        raise RunMismatchError(f"{output} holds predictions of another run ({describe_changes(before, now, changed)})"
+                               ": pass --overwrite to redo every view, or use another -o")
+
+
+def _run_record(run: RunOptions, settings: dict[str, Any], result: RunResult | None) -> dict[str, Any]:
+    """``run.json``: method, dataset (or photos), view, the settings, and once finished the counts."""
+    if run.photos is None:
+        record = {"method": run.method, "gt_root": str(run.gt_root), "split": run.split, "kinect": run.kinect}
+    else:
+        record = {"method": run.method, **json_ready(run.photos), "kinect": run.kinect}
+        record["object"] = record.pop("category")
+    if result is None:
+        return {**record, "finished": False, "settings": settings}
+    return {**record, "written": result.written, "failures": result.failures, "settings": settings}
+
+
+def plain_reason(exc: BaseException, where: Path | None = None) -> str:
+    """One line for a failed view: the file and problem of a BehaveFormatError (relative to ``where``),
+    else "Type: message", without terminal colour codes and on one line."""
+    reason = exc.reason(where) if isinstance(exc, BehaveFormatError) else f"{type(exc).__name__}: {exc}"
+    return " ".join(_ANSI.sub("", reason).split())
+
+
 @functools.lru_cache(maxsize=4)
 def _templates(folder: Path | None) -> TemplateLibrary:
     return TemplateLibrary(folder)
@@ -276,6 +377,9 @@ def _open_view(task: _ViewTask, run: RunOptions
 def _run_task(task: _ViewTask, shared: tuple[RunOptions, Any]) -> int:
     run, method_options = shared
     frame, calibration, root = _open_view(task, run)
+    if run.overwrite:  # computed again; a view that now fails leaves no other run's files behind
+        for path in prediction_paths(run.output, frame.sequence, frame, run.kinect).values():
+            path.unlink(missing_ok=True)
     rng = keyed_rng(run.seed, f"{task.sequence}/{task.frame}/k{run.kinect}")
     context = RunContext(root=root, calibration=calibration, options=method_options, rng=rng,
                          output=run.output)
@@ -312,25 +416,33 @@ def _tasks(run: RunOptions) -> tuple[list[_ViewTask], Path]:
 def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
     """Run method ``run.method`` on every frame of ``run.split`` seen by ``run.kinect`` (or on every photo
     of ``run.photos``: their predictions go to ``run.output/<image>/``) and write the predictions under
-    ``run.output``; ``method_options`` is the method's typed options record (its ``make_options(args)``).
-    Failing views are recorded, the run goes on; an unknown object category of photos stops it first
-    (ValueError)."""
+    ``run.output``, with ``run.json`` (settings, counts, failures) and ``provenance.json``;
+    ``method_options`` is the method's typed options record (its ``make_options(args)``).
+
+    Failing views are recorded, the run goes on. Before the first view: an output folder holding another
+    run's predictions (RunMismatchError, unless ``run.overwrite``), a file the method's ``preflight``
+    cannot read, or an unknown object category of photos stop it (ValueError)."""
     methods = available_methods()
     if run.method not in methods:
         raise ValueError(f"unknown method {run.method!r}; available: {', '.join(sorted(methods))}")
     run = _absolute(run)
+    settings = run_settings(run, method_options)
+    check_resumable(run, settings)
+    if methods[run.method].preflight is not None:
+        methods[run.method].preflight(method_options)
     tasks, where = _tasks(run)
+    write_json_atomic(run.output / RUN_RECORD, _run_record(run, settings, None))
     result = RunResult()
     # The method's options may be large (a fitter's): they go to each worker once, not with every view.
     for index, outcome in run.execution.map(_run_task, tasks, shared=(run, method_options),
                                             desc=f"running {run.method}", unit="view"):
         if isinstance(outcome, Exception):
-            reason = outcome.reason(where) if isinstance(outcome, BehaveFormatError) else \
-                f"{type(outcome).__name__}: {outcome}"
             task = tasks[index]
             result.failures.append({"sequence": task.sequence, "frame": task.frame, "kinect": str(run.kinect),
-                                    "reason": reason})
+                                    "reason": plain_reason(outcome, where)})
         else:
             result.written += outcome
     result.failures.sort(key=lambda f: (f["sequence"], f["frame"]))
+    write_json_atomic(run.output / RUN_RECORD, _run_record(run, settings, result))
+    write_provenance(run.output, json_ready({"run": run, "method_options": method_options}), {"method": run.seed})
     return result
