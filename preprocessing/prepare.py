@@ -18,6 +18,7 @@ import numpy as np
 from chore_eval.behave import BehaveFormatError, BehaveRoot, read_color
 from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.behave.layout import shared_root
+from chore_eval.behave.views import check_calibrated_size, check_mask_size
 from chore_eval.common.provenance import file_sha256
 from chore_eval.common.rng import keyed_rng
 from chore_eval.model.crop import CROP_SIDE_AT_2048, network_input, training_crop
@@ -150,11 +151,8 @@ def load_view_inputs(
     rgb = read_color(ref.view_file("color", kinect))
     person_mask, object_mask = gt.person_mask, gt.obj_mask
     for name, mask in (("person_mask", person_mask), ("obj_mask", object_mask)):
-        if mask.shape != rgb.shape[:2]:
-            raise ValueError(
-                f"{ref.view_file(name, kinect)}: size {mask.shape[::-1]} differs from the colour image "
-                f"{rgb.shape[1::-1]}"
-            )
+        check_mask_size(ref.view_file(name, kinect), mask, rgb.shape[1::-1], "the colour image")
+    check_calibrated_size(ref.view_file("color", kinect), rgb.shape[1::-1], gt.calibration)
     if not (person_mask.any() or object_mask.any()):
         raise ValueError(
             f"{ref.view_file('person_mask', kinect)}, {ref.view_file('obj_mask', kinect)}: both masks are "

@@ -28,6 +28,7 @@ import numpy as np
 from chore_eval.behave.errors import BehaveFormatError
 from chore_eval.behave.layout import VIEW_KINDS, FrameRef, SequenceInfo, pick_view_file
 from chore_eval.behave.readers import read_color, read_mask, read_mesh, read_mocap, read_openpose
+from chore_eval.behave.views import check_mask_size
 from chore_eval.geometry.camera import (
     BEHAVE_MEAN_CROP_CENTER,
     behave_resize_scale,
@@ -132,9 +133,7 @@ def read_demo_view(image: DemoImage) -> DemoView:
     for kind in ("person_mask", "obj_mask"):
         path = image.file(kind)
         mask = read_mask(path)
-        if mask.shape != (h, w):
-            raise BehaveFormatError(path, "wrong shape", f"mask is {mask.shape[1]}×{mask.shape[0]}, the "
-                                    f"colour image {w}×{h}")
+        check_mask_size(path, mask, (w, h), "the colour image")
         masks.append(mask)
     openpose = read_openpose(image.file("openpose"))
     mocap = read_mocap(image.file("mocap_json"))

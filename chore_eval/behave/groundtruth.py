@@ -115,7 +115,7 @@ def load_view_ground_truth(root: BehaveRoot, sequence: str, frame: str, kinect: 
     if require_object or object_pkl.is_file() or object_ply.is_file():
         gt.obj = _object(root, seq.object, calib, object_pkl, object_ply)
     if masks:
-        gt.person_mask, gt.obj_mask = read_view_masks(ref, kinect)
+        gt.person_mask, gt.obj_mask = read_view_masks(ref, kinect, calib)
     return gt
 
 

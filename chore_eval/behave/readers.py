@@ -22,7 +22,7 @@ from chore_eval.behave.safe_pickle import PickleReadError, UnsafePickleError, lo
 
 __all__ = [
     "read_color", "read_mask", "read_depth", "read_openpose", "read_mocap", "read_person_fit",
-    "read_object_fit", "read_mesh", "read_json", "load_fit_pickle", "fit_value", "fit_array",
+    "read_object_fit", "read_mesh", "read_json", "read_image_size", "load_fit_pickle", "fit_value", "fit_array",
 ]
 
 MASK_THRESHOLD = 127  # BEHAVE masks are jpgs: a pixel is inside when its grey value is > 127
@@ -55,6 +55,38 @@ def read_color(path: str | Path) -> np.ndarray:
     """The colour image at ``path`` (jpg or png) as an (H, W, 3) uint8 RGB array."""
     image = _imread(path, cv2.IMREAD_COLOR)
     return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+_JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def _header_size(head: bytes) -> tuple[int, int] | None:
+    """(W, H) from the first bytes of a PNG or baseline/progressive JPEG, None when not found there."""
+    if head.startswith(b"\x89PNG\r\n\x1a\n") and len(head) >= 24:
+        return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+    if not head.startswith(b"\xff\xd8"):
+        return None
+    at = 2
+    while at + 9 <= len(head):
+        if head[at] != 0xFF:
+            return None
+        marker = head[at + 1]
+        if marker in _JPEG_SOF:
+            return int.from_bytes(head[at + 7:at + 9], "big"), int.from_bytes(head[at + 5:at + 7], "big")
+        at += 2 + int.from_bytes(head[at + 2:at + 4], "big")
+    return None
+
+
+def read_image_size(path: str | Path) -> tuple[int, int]:
+    """(W, H) of the image at ``path`` from its header (the file is decoded only when the header does not
+    say, e.g. a JPEG with a large metadata block first)."""
+    _require_file(path)
+    with open(path, "rb") as handle:
+        size = _header_size(handle.read(1 << 16))
+    if size is None:
+        image = _imread(path, cv2.IMREAD_GRAYSCALE)
+        size = int(image.shape[1]), int(image.shape[0])
+    return size
 
 
 def read_mask(path: str | Path) -> np.ndarray:

@@ -8,15 +8,16 @@ builds the same :class:`ViewInputs` from its own files.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
 from chore_eval.behave.calibration import ViewCalibration
 from chore_eval.behave.errors import BehaveFormatError
 from chore_eval.behave.layout import FrameRef
-from chore_eval.behave.readers import read_mask, read_mocap, read_openpose
+from chore_eval.behave.readers import read_image_size, read_mask, read_mocap, read_openpose
 
-__all__ = ["ViewInputs", "read_view_inputs", "read_view_masks"]
+__all__ = ["ViewInputs", "check_calibrated_size", "check_mask_size", "read_view_inputs", "read_view_masks"]
 
 
 @dataclass
@@ -37,22 +38,55 @@ class ViewInputs:
     K: np.ndarray
 
 
-def read_view_masks(frame: FrameRef, kinect: int) -> tuple[np.ndarray, np.ndarray]:
-    """(person, visible object) (H, W) bool masks of one view; BehaveFormatError when a file is missing
-    or unreadable, or the two differ in size."""
-    person_mask = read_mask(frame.view_file("person_mask", kinect))
-    obj_mask = read_mask(frame.view_file("obj_mask", kinect))
-    if person_mask.shape != obj_mask.shape:
-        raise BehaveFormatError(frame.view_file("obj_mask", kinect), "wrong shape",
-                                f"mask is {obj_mask.shape}, the person mask {person_mask.shape}")
-    return person_mask, obj_mask
+def check_mask_size(path: Path, mask: np.ndarray, size: tuple[int, int], against: str) -> None:
+    """BehaveFormatError naming ``path`` when the (H, W) ``mask`` is not ``size`` (W, H), the size of
+    ``against`` (e.g. "the colour image"): a mask must cover the pixels of the image it segments."""
+    if (int(mask.shape[1]), int(mask.shape[0])) != tuple(size):
+        raise BehaveFormatError(path, "wrong shape", f"mask is {mask.shape[1]}×{mask.shape[0]}, {against} "
+                                f"{size[0]}×{size[1]}")
+
+
+#: How far (pixels) an image's height may be from the calibration's aspect ratio at its width: a resized
+#: copy rounds its height.
+ASPECT_TOLERANCE_PX = 1.0
+
+
+def check_calibrated_size(path: Path, size: tuple[int, int], calibration: ViewCalibration) -> None:
+    """BehaveFormatError naming the image ``path`` when its ``size`` (W, H) has another aspect ratio than
+    the calibrated colour camera (intrinsics are rescaled by the width ratio, so the rows would be off)."""
+    cw, ch = calibration.color_size
+    if abs(size[1] - ch * size[0] / cw) > ASPECT_TOLERANCE_PX:
+        raise BehaveFormatError(path, "wrong shape", f"image is {size[0]}×{size[1]}, the calibrated colour "
+                                f"camera {cw}×{ch} (another aspect ratio)")
+
+
+def read_view_masks(frame: FrameRef, kinect: int, calibration: ViewCalibration | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """(person, visible object) (H, W) bool masks of one view; BehaveFormatError naming the file when one
+    is missing or unreadable, or a mask's size differs from the colour image (from the other mask when
+    the view has no colour image), or the image's aspect ratio from ``calibration``'s."""
+    paths = {kind: frame.view_file(kind, kinect) for kind in ("person_mask", "obj_mask")}
+    masks = {kind: read_mask(path) for kind, path in paths.items()}
+    color = frame.view_file("color", kinect)
+    if color.is_file():
+        size = read_image_size(color)
+        for kind, mask in masks.items():
+            check_mask_size(paths[kind], mask, size, "the colour image")
+    else:
+        person = masks["person_mask"]
+        check_mask_size(paths["obj_mask"], masks["obj_mask"], (person.shape[1], person.shape[0]),
+                        "the person mask")
+        color, size = paths["person_mask"], (person.shape[1], person.shape[0])
+    if calibration is not None:
+        check_calibrated_size(color, size, calibration)
+    return masks["person_mask"], masks["obj_mask"]
 
 
 def read_view_inputs(frame: FrameRef, kinect: int, calibration: ViewCalibration) -> ViewInputs:
     """Read the masks, OpenPose detections and FrankMocap parameters of view ``kinect`` of ``frame``
     (``calibration`` is that view's); BehaveFormatError names the file when one is missing or
     unreadable."""
-    person_mask, obj_mask = read_view_masks(frame, kinect)
+    person_mask, obj_mask = read_view_masks(frame, kinect, calibration)
     openpose = read_openpose(frame.view_file("openpose", kinect))
     mocap = read_mocap(frame.view_file("mocap_json", kinect))
     K = calibration.color_K_for(person_mask.shape[::-1])  # masks may be stored smaller than calibrated

@@ -24,6 +24,7 @@ from chore_eval.behave import BehaveFormatError, BehaveRoot, read_mask
 from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.behave.layout import shared_root
 from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction
+from chore_eval.behave.views import check_mask_size
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.metrics import FRAME_METRICS, Reconstruction, get_protocol, score_reconstruction
 
@@ -162,14 +163,18 @@ def prediction_reconstruction(pred: Prediction, gt: GroundTruth, root: BehaveRoo
 
 
 def visibility(root: BehaveRoot, task: FrameTask) -> float:
-    """Visible / full object pixels (obj_rend_mask / obj_rend_full) of the view; NaN without a full mask."""
+    """Visible / full object pixels (obj_rend_mask / obj_rend_full) of the view; NaN without a full mask;
+    BehaveFormatError when the two masks differ in size (the ratio would mean nothing)."""
     frame = root.sequence(task.sequence).frame(task.frame)
     full_path = frame.view_file("obj_full", task.kinect)
     if not full_path.is_file():
         return float("nan")
-    full = int(read_mask(full_path).sum())
-    visible = int(read_mask(frame.view_file("obj_mask", task.kinect)).sum())
-    return visible / full if full else 0.0
+    full_mask = read_mask(full_path)
+    visible_path = frame.view_file("obj_mask", task.kinect)
+    visible_mask = read_mask(visible_path)
+    check_mask_size(visible_path, visible_mask, full_mask.shape[::-1], f"the full mask {full_path.name}")
+    full = int(full_mask.sum())
+    return int(visible_mask.sum()) / full if full else 0.0
 
 
 #: ``scorer(recon, gt, protocol, rng, task, config) -> metrics``: the metric step of :func:`score_frame`
