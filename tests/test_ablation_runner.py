@@ -214,19 +214,17 @@ def test_retrain_runs_the_recipe_and_uses_what_it_exports(tree, tmp_path, oracle
     # only the variants the selected rows need, and fits with the checkpoints exported to
     # OUT/training/checkpoints; a variant the recipe lacks leaves its row not run.
     source = tmp_path / "reference"
+    placeholder = _checkpoints(tmp_path / "placeholder") / "depth-aware.pt"
     source.mkdir()
-    save = ("python -c \"import pathlib, torch; p = pathlib.Path('{work}/checkpoints'); "
-            "p.mkdir(parents=True, exist_ok=True); torch.save({'model': {}, 'config': {}, "
-            "'variant': 'depth-aware'}, p / 'depth-aware.pt')\"")
-    data = "python -c \"import pathlib; pathlib.Path('{work}').mkdir(parents=True, exist_ok=True); " \
-           "pathlib.Path('{work}/data.txt').write_text('made')\""
+    export = f"python -m chore_eval.model.reference export {placeholder}"
     (source / "recipe.json").write_text(json.dumps(
-        {"data": [data], "checkpoints": {"depth-aware": {"train": [save]}}}))
+        {"data": [f"{export} {{work}}/data.pt"],
+         "checkpoints": {"depth-aware": {"train": [f"{export} {{work}}/checkpoints/depth-aware.pt"]}}}))
     out = tmp_path / "out"
     recorder = Recorder()
     summary = AblationRun(_options(tree, out, source, rows=("b", "g"), retrain=True, baselines=()),
                           rows=STUB_ROWS, baselines=(), runner=recorder).run()
-    assert (out / "training" / "data.txt").read_text() == "made"
+    assert (out / "training" / "data.pt").is_file()
     assert [name for name in summary.stages if name.startswith("retrain/")] == ["retrain/data",
                                                                               "retrain/depth-aware"]
     assert summary.stages["pred/g_full"]["status"] == "done"
@@ -234,6 +232,28 @@ def test_retrain_runs_the_recipe_and_uses_what_it_exports(tree, tmp_path, oracle
     assert f"no weak-perspective checkpoint in {out.resolve() / 'training' / 'checkpoints'}" in note
     record = json.loads((out / "provenance.json").read_text())["config"]
     assert record["retrain"] and record["checkpoint_sha256"]["depth-aware"]
+
+
+@pytest.mark.parametrize("line", ["python -c \"print('any code')\"", "rm -rf {work}",
+                                  "python -m http.server", "chore-evil run"])
+def test_a_recipe_with_a_command_not_the_toolkits_own_is_refused_before_anything_runs(tree, tmp_path,
+                                                                                     capsys, line):
+    source = _checkpoints(tmp_path / "reference")
+    (source / "recipe.json").write_text(json.dumps(
+        {"data": ["chore-synth {work}/behave --sequences 1"], "checkpoints": {"depth-aware": {"train": [line]}}}))
+    out = tmp_path / "out"
+    capsys.readouterr()
+    assert eval_main(["--ablation", str(tree), "-o", str(out), "--checkpoints", str(source), "--retrain",
+                      "--rows", "g", "--workers", "1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and str(source / "recipe.json") in err and "refused the command" in err
+    assert not (out / "training").exists()
+
+
+def test_the_committed_recipe_passes_the_check():
+    from chore_eval.model.reference import RECIPE_FILE, read_recipe
+
+    assert read_recipe(RECIPE_FILE)["checkpoints"]
 
 
 def test_without_a_dataset_the_demo_default_is_made_once_and_named(tree, tmp_path, monkeypatch, capsys,
@@ -266,3 +286,18 @@ def test_without_a_dataset_the_demo_default_is_made_once_and_named(tree, tmp_pat
     assert (frames["status"] == "scored").sum() == 2  # the views of the dataset it made
     again = AblationRun(options, rows=STUB_ROWS, baselines=(), runner=runner).run()
     assert len(made) == 1 and again.stages["dataset"]["status"] == "skipped"
+
+
+def test_an_ablation_whose_main_row_could_not_run_exits_1(tree, tmp_path, monkeypatch, capsys, oracle_method):
+    # No depth-aware checkpoint: row g (and d) cannot run; the other rows and the report still do.
+    checkpoints = _checkpoints(tmp_path / "ckpt", ("weak-perspective",))
+    summary = AblationRun(_options(tree, tmp_path / "out", checkpoints, rows=("b", "g"), baselines=()),
+                          rows=STUB_ROWS, baselines=(), runner=Recorder()).run()
+    assert summary.stages["pred/g_full"]["status"] == "not run"
+    assert "pred/g_full not run" in summary.main_row_problem()
+    import chore_eval.ablation.runner as runner_module
+
+    monkeypatch.setattr(runner_module, "run_ablation", lambda options: summary)
+    capsys.readouterr()
+    assert eval_main(["--ablation", str(tree), "-o", str(tmp_path / "out"), "--rows", "bg"]) == 1
+    assert "error: the main row (g) has no scores: pred/g_full not run" in capsys.readouterr().err

@@ -63,7 +63,8 @@ def test_run_on_a_tree_with_resized_masks_fails_those_views(tree, tmp_path, caps
     for path in (person, obj):  # both masks resized alike: they agree with each other, not with the image
         _resize(path, (w // 2, h // 2))
     out = tmp_path / "pred"
-    assert main(["run", "--method", "naive", str(tree), "-o", str(out), "--split", "all", "--workers", "1"]) == 0
+    assert main(["run", "--method", "naive", str(tree), "-o", str(out), "--split", "all",
+                 "--workers", "1"]) == 0
     failures = json.loads((out / "run.json").read_text())["failures"]
     assert [f["frame"] for f in failures] == [frame.name]
     assert f"{person.name}: mask is {w // 2}×{h // 2}, the colour image {w}×{h}" in failures[0]["reason"]
@@ -74,14 +75,15 @@ def test_an_image_of_another_aspect_ratio_than_the_calibration_is_an_error(tree)
     w, h = read_image_size(color)
     for kind in ("color", "person_mask", "obj_mask"):
         _resize(frame.view_file(kind, 1), (w, h // 2))
-    with pytest.raises(BehaveFormatError, match=rf"{color.name}: image is {w}×{h // 2}, the calibrated colour "
-                                                r"camera .* \(another aspect ratio\)"):
+    with pytest.raises(BehaveFormatError, match=rf"{color.name}: image is {w}×{h // 2}, the calibrated "
+                                                r"colour camera .* \(another aspect ratio\)"):
         read_view_masks(frame, 1, BehaveRoot(tree).calibration(BehaveRoot(tree).sequence(BOX), 1))
 
 
 def test_the_scorer_reports_a_visible_mask_of_another_size_than_the_full_mask(tree, tmp_path):
     pred = tmp_path / "pred"
-    assert main(["run", "--method", "mocap", str(tree), "-o", str(pred), "--split", "all", "--workers", "1"]) == 0
+    assert main(["run", "--method", "mocap", str(tree), "-o", str(pred), "--split", "all",
+                 "--workers", "1"]) == 0
     frame, visible = _view(tree, "obj_mask")
     w, h = read_image_size(visible)
     _resize(visible, (w // 2, h // 2))

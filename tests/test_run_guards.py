@@ -93,7 +93,10 @@ def test_an_unreadable_heuristics_table_stops_the_run_before_the_first_view(tree
     assert not (tmp_path / "pred" / "run.json").exists()
 
 
-@pytest.mark.parametrize("content", [b"garbage", b"\x80\x04\x95\x10\x00\x00\x00\x00\x00\x00\x00\x8c\x02os\x94."])
+FOREIGN_PICKLE = b"\x80\x04\x95\x10\x00\x00\x00\x00\x00\x00\x00\x8c\x02os\x94."
+
+
+@pytest.mark.parametrize("content", [b"garbage", FOREIGN_PICKLE])
 def test_an_unreadable_checkpoint_stops_the_run_with_one_plain_line(tree, tmp_path, capsys, content):
     checkpoint = tmp_path / "bad.pt"
     checkpoint.write_bytes(content)
@@ -110,3 +113,24 @@ def test_an_unreadable_pose_prior_stops_the_run(tree, tmp_path, capsys):
     capsys.readouterr()
     assert _run(tree, tmp_path / "pred", "--method", "chore", "--chore-pose-prior", str(prior)) == 2
     assert str(prior) in _one_error_line(capsys)
+
+
+def test_score_lists_predictions_without_ground_truth_and_fails_when_nothing_scored(tree, tmp_path, capsys):
+    pred = tmp_path / "pred"
+    assert _run(tree, pred, "--method", "mocap") == 0
+    frame = frame_names(tree, BOX)[0]
+    shutil.copytree(pred / BOX / frame, pred / BOX / "t9999.000")  # a frame the tree does not have
+    shutil.copytree(pred / BOX, pred / "Date09_Sub09_unknown")  # a sequence it does not have
+    out = tmp_path / "score"
+    capsys.readouterr()
+    assert main(["score", str(pred), "--gt", str(tree), "--split", "all", "--no-joints", "--workers", "1",
+                 "--protocol", "body-only", "-o", str(out)]) == 0
+    assert "2 predictions have no ground truth" in capsys.readouterr().err
+    listed = json.loads((out / "score.json").read_text())["unmatched_predictions"]
+    assert listed == [f"{BOX}/t9999.000", f"Date09_Sub09_unknown/ ({len(frame_names(tree, BOX)) + 1} frames)"]
+    assert f"`{BOX}/t9999.000`" in (out / "report.md").read_text()
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert main(["score", str(empty), "--gt", str(tree), "--split", "all", "--no-joints", "--workers", "1",
+                 "-o", str(tmp_path / "score-empty")]) == 1
+    assert "no frame was scored" in _one_error_line(capsys)

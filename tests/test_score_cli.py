@@ -143,7 +143,7 @@ def test_scoring_is_deterministic(tree, predictions, scored, tmp_path):
 def test_visibility_rule_and_test_split(tree, predictions, tmp_path):
     out = tmp_path / "vis"
     assert main(["score", str(predictions), "--gt", str(tree), "--split", "all", "--no-joints",
-                 "--min-visibility", "1.01", "--workers", "1", "-o", str(out)]) == 0
+                 "--min-visibility", "1.01", "--workers", "1", "-o", str(out)]) == 1  # nothing scored
     df = pd.read_csv(out / "frames.csv")
     assert (df["status"] == "low_visibility").all() and (df["visibility"] <= 1.0).all()
     out = tmp_path / "test-split"

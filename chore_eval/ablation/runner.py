@@ -46,6 +46,7 @@ import pandas as pd
 
 from chore_eval.ablation import checkpoints as ckpt
 from chore_eval.ablation.rows import BASELINES, ROWS, BaselineSpec, RowSpec
+from chore_eval.cli import EXIT_NOTHING_DONE
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
 from chore_eval.common.parallel import ExecutionOptions, default_workers
 from chore_eval.common.provenance import changed_settings, file_sha256, write_provenance
@@ -233,6 +234,15 @@ class RunSummary:
     stages: dict[str, dict[str, Any]] = field(default_factory=dict)
     failures: list[dict[str, str]] = field(default_factory=list)
 
+    def main_row_problem(self) -> str:
+        """Why the main row (g, the full method) has no scores: "" when it has them or was not asked for."""
+        g = ABLATION_BY_KEY["g"].folder
+        for name in (f"pred/{g}", f"scores/{g}"):
+            stage = self.stages.get(name)
+            if stage and stage["status"] in ("failed", "not run"):
+                return f"{name} {stage['status']}: {stage['note']}"
+        return ""
+
 
 class AblationRun:
     """Plans and runs the stages of one ablation (see the module docstring)."""
@@ -400,8 +410,8 @@ class AblationRun:
         argv = ["score", str(pred), *self._score_args(), "--method", name, "-o", str(out)]
 
         def execute() -> str:
-            self._command("chore-eval", argv)
-            return ""
+            status = self._command("chore-eval", argv, allow=(EXIT_NOTHING_DONE,))
+            return "no frame scored" if status == EXIT_NOTHING_DONE else ""
 
         return Stage(f"scores/{name}", "score", views,
                      lambda: {"options": _portable(argv, self.root, out), "pred": self._fp(pred_stage),
@@ -450,7 +460,7 @@ class AblationRun:
         return status
 
     def _predict(self, argv: list[str], pred: Path) -> str:
-        self._command("chore-eval", argv)
+        status = self._command("chore-eval", argv, allow=(EXIT_NOTHING_DONE,))  # its failures are recorded
         record_path = pred / "run.json"
         record = json.loads(record_path.read_text(encoding="utf-8")) if record_path.is_file() else {}
         failures = record.get("failures", [])
@@ -459,8 +469,10 @@ class AblationRun:
         self.failures += [{"stage": stage, **{k: str(v) for k, v in f.items()}} for f in failures]
         self.failed_views[stage] = len(failures)
         written = record.get("written", 0)
+        first = failures[0].get("reason", "") if failures else ""
+        if status == EXIT_NOTHING_DONE:
+            raise StageFailed(f"no view predicted, {len(failures)} failed (first: {first})")
         if failures:
-            first = failures[0].get("reason", "")
             return f"{written} views predicted, {len(failures)} failed (first: {first})"
         return f"{written} views predicted"
 

@@ -22,7 +22,8 @@ from chore_eval.behave.safe_pickle import PickleReadError, UnsafePickleError, lo
 
 __all__ = [
     "read_color", "read_mask", "read_depth", "read_openpose", "read_mocap", "read_person_fit",
-    "read_object_fit", "read_mesh", "read_json", "read_image_size", "load_fit_pickle", "fit_value", "fit_array",
+    "read_object_fit", "read_mesh", "read_json", "read_image_size", "load_fit_pickle", "fit_value",
+    "fit_array",
 ]
 
 MASK_THRESHOLD = 127  # BEHAVE masks are jpgs: a pixel is inside when its grey value is > 127

@@ -29,14 +29,12 @@ from chore_eval.behave import (
     UnsafePickleError,
 )
 from chore_eval.behave.demo_layout import DEMO_KINECT, PhotoSet, parse_intrinsics
+from chore_eval.cli import EXIT_NOTHING_DONE
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
 from chore_eval.metrics import PROTOCOLS, get_protocol
 from chore_eval.reports.methods import RunOptions, available_methods, run_method
 
 EXIT_BAD_INPUT = 2
-#: A command that ran but produced nothing (no view predicted, no frame scored, the ablation's row g
-#: not run).
-EXIT_NOTHING_DONE = 1
 
 
 class UsageError(ValueError):
@@ -78,7 +76,7 @@ def _method_name(args: argparse.Namespace) -> str:
 def cmd_score(args: argparse.Namespace) -> int:
     from chore_eval.behave.predictions import read_rhobin_results
     from chore_eval.reports.report import write_score_dir
-    from chore_eval.reports.scoring import ScoreConfig, score_dataset
+    from chore_eval.reports.scoring import ScoreConfig, score_dataset, unmatched_predictions
 
     execution = execution_from_args(args)  # first: a missing Ray is one line, before anything is read
     pred_root = Path(args.pred_root)
@@ -111,8 +109,9 @@ def cmd_score(args: argparse.Namespace) -> int:
     if not rows:
         raise UsageError(f"{root.path}: no frames selected (split {args.split}, Kinect {args.kinect}"
                          + (f", categories {args.categories}" if args.categories else "") + ")")
+    unmatched = unmatched_predictions(root, pred_root, args.kinect) if rhobin is None else []
     run = write_score_dir(args.output, rows, config.to_json(), protocol.unit,
-                          args.dataset_name or root.path.name)
+                          args.dataset_name or root.path.name, unmatched=unmatched)
     c = run.meta["counts"]
     human_track = f", {c['human_track']} for the human track only" if c["human_track"] else ""
     print(f"{config.method}: {c['scored']}/{c['selected']} frames scored{human_track} ({c['low_visibility']} "
@@ -126,6 +125,14 @@ def cmd_score(args: argparse.Namespace) -> int:
     if len(failed):
         print(f"warning: {len(failed)} frames not scored, first: {failed.iloc[0]['message']}",
               file=sys.stderr)
+    if unmatched:
+        print(f"warning: {len(unmatched)} predictions have no ground truth in {root.path} (not scored), "
+              f"first: {unmatched[0]}", file=sys.stderr)
+    if not c["scored"] + c["human_track"]:
+        first = next((m for m in run.frames["message"].astype(str) if m), "")
+        print(f"chore-eval: error: no frame was scored ({c['selected']} selected)"
+              + (f", first: {first}" if first else ""), file=sys.stderr)
+        return EXIT_NOTHING_DONE
     return 0
 
 
@@ -287,7 +294,10 @@ def cmd_ablation(args: argparse.Namespace) -> int:
         print("ablation: the paper's orderings here: " + ", ".join(f"{n} {v}" for v, n in verdicts.items()))
     for name in failed + not_run:
         print(f"warning: {name}: {summary.stages[name]['note']}", file=sys.stderr)
-    return 1 if failed else 0
+    main_row = summary.main_row_problem()
+    if main_row:
+        print(f"chore-eval: error: the main row (g) has no scores: {main_row}", file=sys.stderr)
+    return EXIT_NOTHING_DONE if failed or main_row else 0
 
 
 def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
@@ -308,9 +318,13 @@ def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
                              "chore-train run folders of those names); default: the committed reference "
                              "checkpoints. A missing variant makes its row say so")
     parser.add_argument("--retrain", action="store_true",
-                        help="first train the checkpoints the rows need with the recipe the reference "
-                             "ones were made with (recipe.json beside them or in --checkpoints DIR), into "
-                             "OUT/training, and use those")
+                        help="WARNING: RUNS THE COMMANDS OF A FILE. First train the checkpoints the rows "
+                             "need by running the commands of recipe.json in the checkpoint folder (the "
+                             "committed one, or --checkpoints DIR: a folder someone sent you runs its "
+                             "recipe), into OUT/training, and use those. Each command is printed before "
+                             "it runs; a recipe with any command other than the toolkit's own "
+                             "(chore-synth, chore-prep, chore-train, chore-eval, chore-body, python -m "
+                             "their modules or chore_eval.model.reference) is refused before anything runs")
     parser.add_argument("--rows", default="abcdefg",
                         help="ablation rows to run, any of abcdefg (g, the reference, always runs); "
                              "default abcdefg")

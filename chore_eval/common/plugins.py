@@ -18,7 +18,8 @@ import tomllib
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 
-__all__ = ["DISTRIBUTION", "CONSOLE_SCRIPTS", "console_main", "group_entry_points", "source_pyproject"]
+__all__ = ["DISTRIBUTION", "CONSOLE_SCRIPTS", "console_main", "group_entry_points", "source_pyproject",
+           "toolkit_entry_points"]
 
 #: The distribution name of this toolkit (``[project] name`` in pyproject.toml).
 DISTRIBUTION = "chore-toolkit"
@@ -59,16 +60,23 @@ def group_entry_points(group: str) -> list[EntryPoint]:
     then those of other distributions sorted by (distribution, name). One entry per name (the first).
     ``ep.load()`` imports the object an entry names."""
     installed = entry_points(group=group)
-    pyproject = source_pyproject()
-    own = None if pyproject is None else _source_entries(pyproject, group)
-    if own is None:  # an installed toolkit: its metadata is the truth
-        own = tuple(ep for ep in installed if _is_toolkit(ep))
+    own = toolkit_entry_points(group)
     others = sorted((ep for ep in installed if not _is_toolkit(ep)),
                     key=lambda ep: (ep.dist.name if ep.dist is not None else "", ep.name))
     chosen: dict[str, EntryPoint] = {}
     for ep in (*own, *others):
         chosen.setdefault(ep.name, ep)
     return list(chosen.values())
+
+
+def toolkit_entry_points(group: str) -> tuple[EntryPoint, ...]:
+    """The toolkit's own entries of ``group`` (in the order pyproject.toml declares them): the source
+    checkout's pyproject.toml, else the installed distribution's metadata."""
+    pyproject = source_pyproject()
+    own = None if pyproject is None else _source_entries(pyproject, group)
+    if own is None:  # an installed toolkit: its metadata is the truth
+        own = tuple(ep for ep in entry_points(group=group) if _is_toolkit(ep))
+    return own
 
 
 def console_main(program: str):

@@ -194,7 +194,8 @@ def load_pose_prior(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             with np.load(path, allow_pickle=False) as data:
                 values = {k: np.asarray(data[k]) for k in data.files}
         except Exception as exc:  # a truncated zip, a pickle inside, not an npz at all
-            raise BehaveFormatError(path, "unreadable", f"not a readable .npz ({type(exc).__name__})") from None
+            raise BehaveFormatError(path, "unreadable",
+                                    f"not a readable .npz ({type(exc).__name__})") from None
         mean, factor = values.get("mean"), values.get("factor")
     else:
         values = load_pickle(path)

@@ -47,6 +47,15 @@ class ReferenceError(FileNotFoundError):
     """A reference checkpoint or the recipe is missing; the message names the file."""
 
 
+class RecipeError(ValueError):
+    """A recipe that is not valid JSON of the expected layout, or runs a command that is not the
+    toolkit's own; the message names the file (and the command)."""
+
+
+#: ``python -m`` modules a recipe may run besides the modules of the toolkit's console scripts.
+RECIPE_MODULES = ("chore_eval.model.reference",)
+
+
 def reference_path(name: str) -> Path:
     """Where the package keeps the reference checkpoint ``name`` (one of :data:`REFERENCE_NAMES`),
     whether or not the file is there."""
@@ -77,15 +86,53 @@ def export_checkpoint(source: str | Path, destination: str | Path,
     return write_torch_atomic(destination, slim)
 
 
+def recipe_programs() -> tuple[set[str], set[str]]:
+    """(console scripts, ``python -m`` modules) a recipe may run: the toolkit's own console scripts
+    (``chore-synth``, ``chore-prep``, ``chore-train``, ``chore-eval``, ``chore-body``), their modules, and
+    :data:`RECIPE_MODULES`."""
+    from chore_eval.common.plugins import CONSOLE_SCRIPTS, toolkit_entry_points
+
+    scripts = toolkit_entry_points(CONSOLE_SCRIPTS)
+    return {ep.name for ep in scripts}, {ep.value.split(":")[0] for ep in scripts} | set(RECIPE_MODULES)
+
+
+def check_recipe_line(line: str, path: str | Path) -> None:
+    """RecipeError unless the recipe line ``line`` runs one of :func:`recipe_programs` (a console script,
+    or ``python -m MODULE``): a recipe beside a checkpoint someone sent must not run anything else."""
+    scripts, modules = recipe_programs()
+    try:
+        words = shlex.split(line)
+    except ValueError as exc:
+        raise RecipeError(f"{path}: cannot parse the command {line!r} ({exc})") from None
+    if words and (words[0] in scripts or (words[0] == "python" and len(words) > 2 and words[1] == "-m"
+                                          and words[2] in modules)):
+        return
+    raise RecipeError(f"{path}: refused the command {line!r}: a recipe may only run the toolkit's own "
+                      f"commands ({', '.join(sorted(scripts))}, or python -m one of "
+                      f"{', '.join(sorted(modules))})")
+
+
 def read_recipe(path: str | Path = RECIPE_FILE) -> dict[str, Any]:
-    """The recipe: ``{"data": [commands], "checkpoints": {variant: {"train": [commands], ...}}}``."""
+    """The recipe: ``{"data": [commands], "checkpoints": {variant: {"train": [commands], ...}}}``, every
+    command checked by :func:`check_recipe_line` (RecipeError names the file and the command)."""
     path = Path(path)
     if not path.is_file():
         raise ReferenceError(f"{path}: no recipe for the reference checkpoints")
     try:
-        return json.loads(path.read_text())
+        recipe = json.loads(path.read_text())
     except json.JSONDecodeError as exc:
-        raise ReferenceError(f"{path}: not valid JSON ({exc})") from None
+        raise RecipeError(f"{path}: not valid JSON ({exc})") from None
+    try:
+        lines = [*recipe.get("data", []), *(line for entry in recipe.get("checkpoints", {}).values()
+                                            for key in ("data", "train") for line in entry.get(key, []))]
+    except AttributeError:
+        raise RecipeError(f"{path}: expected {{'data': [commands], 'checkpoints': {{name: {{'train': "
+                          "[commands]}}}}}}") from None
+    for line in lines:
+        if not isinstance(line, str):
+            raise RecipeError(f"{path}: a command is {type(line).__name__}, expected a string")
+        check_recipe_line(line, path)
+    return recipe
 
 
 def _entries(names: tuple[str, ...], recipe: dict[str, Any]) -> list[dict[str, Any]]:

@@ -56,9 +56,9 @@ from chore_eval.common.provenance import changed_settings, describe_changes, jso
 from chore_eval.common.rng import keyed_rng
 
 __all__ = [
-    "METHOD_GROUP", "METHODS", "BodyModelOptions", "MethodSpec", "RunContext", "RunMismatchError", "RunOptions",
-    "RunResult", "add_body_model_arguments", "available_methods", "existing_prediction", "run_method",
-    "run_mocap", "run_settings",
+    "METHOD_GROUP", "METHODS", "BodyModelOptions", "MethodSpec", "RunContext", "RunMismatchError",
+    "RunOptions", "RunResult", "add_body_model_arguments", "available_methods", "existing_prediction",
+    "run_method", "run_mocap", "run_settings",
 ]
 
 #: The entry-point group methods are registered in.
@@ -321,8 +321,9 @@ def check_resumable(run: RunOptions, settings: dict[str, Any]) -> None:
                                          {k: settings[k] for k in previous if k in settings})
     changed = changed_settings(before, now)
     if changed:
-        raise RunMismatchError(f"{output} holds predictions of another run ({describe_changes(before, now, changed)})"
-                               ": pass --overwrite to redo every view, or use another -o")
+        raise RunMismatchError(f"{output} holds predictions of another run "
+                               f"({describe_changes(before, now, changed)}): pass --overwrite to redo "
+                               "every view, or use another -o")
 
 
 def _run_record(run: RunOptions, settings: dict[str, Any], result: RunResult | None) -> dict[str, Any]:
@@ -444,5 +445,6 @@ def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
             result.written += outcome
     result.failures.sort(key=lambda f: (f["sequence"], f["frame"]))
     write_json_atomic(run.output / RUN_RECORD, _run_record(run, settings, result))
-    write_provenance(run.output, json_ready({"run": run, "method_options": method_options}), {"method": run.seed})
+    write_provenance(run.output, json_ready({"run": run, "method_options": method_options}),
+                     {"method": run.seed})
     return result

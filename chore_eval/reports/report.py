@@ -6,7 +6,8 @@ A score folder (written by ``chore-eval score``) holds::
                      metres, degrees, pixels, fractions)
     summary.csv      per metric: mean, std, median, frames, in display units (the ``unit`` column)
     categories.csv   per object category: frames, mean and std of the SMPL and object Chamfer (display unit)
-    score.json       the configuration, protocol, unit, counts and object-pose recalls
+    score.json       the configuration, protocol, unit, counts and object-pose recalls (and the prediction
+                     views without ground truth, ``unmatched_predictions``)
     report.md        the tables in markdown, linking cdf.png and categories.png
     provenance.json  command, configuration, toolkit version, seeds
 
@@ -68,14 +69,17 @@ def _csv_text(df: pd.DataFrame) -> str:
 
 
 def write_score_dir(out_dir: str | Path, rows: list[dict[str, Any]], config: dict[str, Any], unit: str,
-                    dataset: str) -> ScoreRun:
-    """Write every file of a score folder for ``rows`` (see the module docstring); returns the run."""
+                    dataset: str, unmatched: list[str] | None = None) -> ScoreRun:
+    """Write every file of a score folder for ``rows`` (see the module docstring); returns the run.
+    ``unmatched``: prediction views with no ground truth (listed in score.json and the report)."""
     out = Path(out_dir)
     df = frames_frame(rows)
     run = ScoreRun(method=config["method"], dataset=dataset, protocol=config["protocol"], unit=unit,
                    frames=df, meta={})
     run.meta = {"method": run.method, "dataset": dataset, "protocol": run.protocol, "unit": unit,
                 "counts": counts(df), "object_pose_recall": _json_floats(recall_table(df)), "config": config}
+    if unmatched:
+        run.meta["unmatched_predictions"] = list(unmatched)
     if run.protocol == "rhobin":
         run.meta["coverage"] = {track: _json_floats(c) for track, c in coverage(df).items()}
     write_text_atomic(out / "frames.csv", _csv_text(df))
@@ -224,6 +228,12 @@ def _status_lines(run: ScoreRun, limit: int = 50) -> list[str]:
             lines.append(f"  - {track} track coverage: {cov['predicted']}/{cov['frames']} frames predicted "
                          f"({100 * cov['fraction']:.1f} %; the challenge needs ≥ {100 * RHOBIN_COVERAGE:.1f} "
                          f"%): {verdict}")
+    unmatched = run.meta.get("unmatched_predictions") or []
+    if unmatched:
+        shown = ", ".join(f"`{u}`" for u in unmatched[:limit])
+        more = f" and {len(unmatched) - limit} more (score.json)" if len(unmatched) > limit else ""
+        lines.append(f"  - {len(unmatched)} predictions have no ground truth and are not scored: "
+                     f"{shown}{more}")
     notes = run.frames.loc[run.frames["status"] == "scored", "message"].fillna("").astype(str)
     notes = notes[notes != ""]
     if len(notes):

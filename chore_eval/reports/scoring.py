@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -89,6 +90,25 @@ def select_frames(root: BehaveRoot, config: ScoreConfig,
             entry = None if rhobin is None else rhobin.get((seq.name, frame.name, config.kinect))
             tasks.append(FrameTask(seq.name, frame.name, config.kinect, seq.object, seq.gender, entry))
     return tasks
+
+
+def unmatched_predictions(root: BehaveRoot, pred_root: str | Path, kinect: int) -> list[str]:
+    """Prediction views of ``pred_root`` (``<seq>/<frame>/k<kinect>.person|object.pkl``) that have no
+    ground truth in ``root``: "<seq>/" for a sequence the root lacks (with its frame count), "<seq>/<frame>"
+    for a frame; sorted. They are never scored, so a report lists them."""
+    pred_root = Path(pred_root)
+    known = {seq.name: {f.name for f in seq.frames()} for seq in root.sequences()}
+    names = (f"k{kinect}.person.pkl", f"k{kinect}.object.pkl")
+    out = []
+    for seq_dir in sorted(p for p in pred_root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        frames = sorted(f.name for f in seq_dir.iterdir()
+                        if f.is_dir() and any((f / n).is_file() for n in names))
+        if seq_dir.name not in known:
+            if frames:
+                out.append(f"{seq_dir.name}/ ({len(frames)} frames)")
+            continue
+        out.extend(f"{seq_dir.name}/{frame}" for frame in frames if frame not in known[seq_dir.name])
+    return out
 
 
 # ---- per-process caches (each worker builds its own once) -------------------------------------------
