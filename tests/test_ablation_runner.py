@@ -240,7 +240,8 @@ def test_a_recipe_with_a_command_not_the_toolkits_own_is_refused_before_anything
                                                                                      capsys, line):
     source = _checkpoints(tmp_path / "reference")
     (source / "recipe.json").write_text(json.dumps(
-        {"data": ["chore-synth {work}/behave --sequences 1"], "checkpoints": {"depth-aware": {"train": [line]}}}))
+        {"data": ["chore-synth {work}/behave --sequences 1"],
+         "checkpoints": {"depth-aware": {"train": [line]}}}))
     out = tmp_path / "out"
     capsys.readouterr()
     assert eval_main(["--ablation", str(tree), "-o", str(out), "--checkpoints", str(source), "--retrain",
