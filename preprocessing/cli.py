@@ -133,6 +133,8 @@ def run_items(args: argparse.Namespace) -> int:
     failed (bad input raises, and :func:`main` prints it as one line)."""
     from preprocessing.pipeline import prepare_dataset  # heavy imports only for the real run
 
+    paths.check_output_folder(args.out)
+    paths.check_outside(args.out, args.root)
     summary = prepare_dataset(args.root, args.out, prep_config(args), split=args.split, kinects=args.kinects,
                               execution=execution_from_args(args), overwrite=args.overwrite)
     print(summary.describe())
@@ -168,7 +170,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.out = str(paths.default_output(args.root, DEFAULT_OUT_SUFFIX))
             print(f"chore-prep: no -o given: writing the items to {args.out}", file=sys.stderr)
         return run_items(args)
-    except (NotBehaveRootError, BehaveFormatError, ValueError) as exc:
+    except (NotBehaveRootError, BehaveFormatError, ValueError, OSError) as exc:
         return _fail(str(exc))
     except KeyboardInterrupt:
         return _fail("interrupted")

@@ -566,10 +566,29 @@ def _ablation_flag(argv: list[str]) -> list[str]:
     return argv
 
 
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Every output folder of the command writable and none inside the dataset it reads
+    (OutputFolderError)."""
+    from chore_eval.common.paths import check_output_folder, check_outside
+
+    for flag, folder in (("-o", getattr(args, "output", None)),
+                         ("--report-dir", getattr(args, "report_dir", None))):
+        if folder is None:
+            continue
+        check_output_folder(folder, flag)
+        for root, what in ((getattr(args, "gt_root", None), "the BEHAVE root"),
+                           (getattr(args, "gt", None), "the BEHAVE root (--gt)"),
+                           (getattr(args, "behave_root", None), "the BEHAVE root"),
+                           (getattr(args, "images", None), "the photo folder (--images)")):
+            if root is not None:
+                check_outside(folder, root, flag, what)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(_ablation_flag(list(sys.argv[1:] if argv is None else argv)))
     try:
+        _check_outputs(args)
         return args.func(args)
     except BehaveFormatError as exc:
         print(f"chore-eval: error: {exc}", file=sys.stderr)

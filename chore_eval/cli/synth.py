@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
+from chore_eval.common.paths import check_output_folder
 from chore_eval.common.ray_executor import RayUnavailableError
 from chore_eval.synth.generate import DEFAULT_IMAGE_SCALE, SynthConfig, generate
 from chore_eval.synth.templates import CATEGORIES
@@ -47,6 +48,7 @@ def main(argv: list[str] | None = None) -> int:
                              categories=tuple(args.categories), image_scale=args.image_scale, seed=args.seed,
                              execution=execution_from_args(args))
         config.validate()
+        check_output_folder(args.out_root, "")
         if (args.out_root / "sequences").exists() and not args.overwrite:
             raise ValueError(f"{args.out_root} already holds a sequences/ folder; pass --overwrite or choose "
                              "another folder")
@@ -61,6 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     except RuntimeError as exc:
         print(f"chore-synth: error: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:  # the folder became unwritable, the disk is full
+        print(f"chore-synth: error: {exc}", file=sys.stderr)
+        return 2
     vis = np.array([v for r in results for v in r.visibility])
     v2v = np.array([v for r in results for v in r.mocap_v2v])
     print(f"wrote {len(results)} frames x 4 views to {args.out_root}; object visibility < 0.3 in "

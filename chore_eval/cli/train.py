@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from chore_eval.common.paths import check_output_folder
 from chore_eval.model.checkpoint import CheckpointError
 from chore_eval.model.config import PRECISIONS, ChoreConfig, config_from_dict, named_config
 from chore_eval.model.data import ItemError
@@ -162,6 +163,7 @@ def main(argv: list[str] | None = None) -> int:
             torch.set_num_threads(args.threads)
         if not args.prep_root.is_dir():
             raise ValueError(f"{args.prep_root}: no such folder")
+        check_output_folder(args.output)
         result = train(
             TrainOptions(
                 prep_root=args.prep_root,
@@ -177,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
                 progress=not args.no_progress,
             )
         )
-    except (TrainingError, ItemError, CheckpointError, ValueError) as exc:
+    except (TrainingError, ItemError, CheckpointError, ValueError, OSError) as exc:
         print(f"chore-train: error: {exc}", file=sys.stderr)
         return 2
     print(f"trained {result.steps}/{result.total_steps} steps; checkpoint: {result.checkpoint}")
