@@ -163,12 +163,13 @@ def test_every_cluster_command_without_ray_exits_2_with_one_line(monkeypatch, tm
 
     monkeypatch.setitem(sys.modules, "ray", None)
     ray = ["--executor", "ray"]
+    data = tmp_path / "behave"  # outputs outside the dataset: one inside it is refused first
     commands = {
         "chore-synth": lambda: synth_main([str(tmp_path / "synth"), *ray]),
-        "chore-prep": lambda: prep_main([str(tmp_path), "-o", str(tmp_path / "prep"), *ray]),
-        "chore-eval run": lambda: eval_main(["run", "--method", "mocap", str(tmp_path), "-o",
+        "chore-prep": lambda: prep_main([str(data), "-o", str(tmp_path / "prep"), *ray]),
+        "chore-eval run": lambda: eval_main(["run", "--method", "mocap", str(data), "-o",
                                              str(tmp_path / "pred"), *ray]),
-        "chore-eval score": lambda: eval_main(["score", str(tmp_path), "--gt", str(tmp_path), "-o",
+        "chore-eval score": lambda: eval_main(["score", str(tmp_path), "--gt", str(data), "-o",
                                                str(tmp_path / "score"), *ray]),
     }
     for name, command in commands.items():
