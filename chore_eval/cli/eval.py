@@ -32,7 +32,7 @@ from chore_eval.behave.demo_layout import DEMO_KINECT, PhotoSet, parse_intrinsic
 from chore_eval.cli import EXIT_NOTHING_DONE
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
 from chore_eval.metrics import PROTOCOLS, get_protocol
-from chore_eval.reports.methods import RunOptions, available_methods, run_method
+from chore_eval.reports.methods import LOW_OVERLAP_IOU, RunOptions, available_methods, run_method
 
 EXIT_BAD_INPUT = 2
 
@@ -244,6 +244,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"warning: first failure {where}: {first['reason']}", file=sys.stderr)
         print(f"warning: {len(result.failures)} views failed (reasons in {run.output / 'run.json'}): "
               f"{_failure_summary(result.failures)}", file=sys.stderr)
+    if result.low_overlap:
+        first = result.low_overlap[0]
+        where = "/".join(part for part in (first["sequence"], first["frame"]) if part)
+        offset = ("" if first["centre_offset_px"] is None
+                  else f", {first['centre_offset_px']:.0f} px off its centre")
+        print(f"warning: {len(result.low_overlap)} of {result.overlap_measured} fitted objects miss their "
+              f"mask (silhouette IoU < {LOW_OVERLAP_IOU}; run.json object_overlap), first {where}: IoU "
+              f"{first['object_mask_iou']:.2f}{offset}", file=sys.stderr)
     if not result.written:
         print(f"chore-eval: error: no view was predicted ({len(result.failures)} failed)", file=sys.stderr)
         return EXIT_NOTHING_DONE

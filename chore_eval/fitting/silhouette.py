@@ -25,6 +25,8 @@ import cv2
 import numpy as np
 import torch
 
+from chore_eval.geometry.masks import mask_box
+
 #: Contributions below exp(−CUTOFF) are skipped: a pixel further than σ·sqrt(CUTOFF) from a triangle.
 CUTOFF = 9.2
 
@@ -371,3 +373,75 @@ def edge_loss(rendered: torch.Tensor, distance: torch.Tensor | np.ndarray,
     if ignore is not None:
         dist = dist * (torch.as_tensor(ignore, dtype=rendered.dtype) <= 0.5)
     return (rendered * dist).sum(dim=(-2, -1)) / dist.numel()
+
+
+@dataclass(frozen=True)
+class MaskOverlap:
+    """How a fitted object's silhouette meets its mask: ``iou`` of the rendered silhouette with the
+    (visible) object mask, pixels of the person mask outside the object mask not counted (the object may
+    be hidden there); ``centre_offset_px`` image pixels between the silhouette's and the mask's centroids
+    (None when either is empty); ``rendered_px`` and ``mask_px`` their areas in image pixels."""
+
+    iou: float
+    centre_offset_px: float | None
+    rendered_px: float
+    mask_px: float
+
+    def to_json(self) -> dict[str, float | None]:
+        def rounded(value: float | None, digits: int) -> float | None:
+            return None if value is None else round(float(value), digits)
+
+        return {"object_mask_iou": rounded(self.iou, 4),
+                "centre_offset_px": rounded(self.centre_offset_px, 1),
+                "rendered_px": rounded(self.rendered_px, 1), "mask_px": rounded(self.mask_px, 1)}
+
+
+def _centroid(mask: np.ndarray) -> np.ndarray | None:
+    rows, cols = np.nonzero(mask)
+    return None if rows.size == 0 else np.array([cols.mean(), rows.mean()])
+
+
+def mask_overlap(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, obj_mask: np.ndarray,
+                 person_mask: np.ndarray | None = None, max_resolution: int = 512) -> MaskOverlap:
+    """The overlap of a mesh's silhouette with an object mask, for every method alike.
+
+    vertices (V, 3) camera-frame metres, faces (F, 3), K (3, 3) the intrinsics of the (H, W) masks.
+    The silhouette is rendered (:func:`render_silhouette`, σ 0.2 render pixels: nearly hard; > 0.5
+    counts) in one box holding both the mask and the projected mesh (clipped to the image grown by half
+    its size on each side), at the image's pixel size or ``max_resolution`` for the longer side."""
+    obj_mask = np.asarray(obj_mask, dtype=bool)
+    H, W = obj_mask.shape
+    vertices = np.asarray(vertices, dtype=np.float64)
+    front = vertices[vertices[:, 2] > 0.05]
+    boxes = []
+    if front.size:
+        uv = front[:, :2] / front[:, 2:3] * np.diag(K)[:2] + K[:2, 2]
+        boxes.append((*uv.min(0), *uv.max(0)))
+    mask_bounds = mask_box(obj_mask)
+    if mask_bounds is not None:
+        boxes.append(tuple(float(b) for b in mask_bounds))
+    mask_px = float(obj_mask.sum())
+    if not boxes:
+        return MaskOverlap(0.0, None, 0.0, mask_px)
+    u0 = max(min(b[0] for b in boxes), -0.5 * W) - 2
+    v0 = max(min(b[1] for b in boxes), -0.5 * H) - 2
+    u1 = min(max(b[2] for b in boxes), 1.5 * W) + 2
+    v1 = min(max(b[3] for b in boxes), 1.5 * H) + 2
+    width, height = max(int(math.ceil(u1 - u0)), 1), max(int(math.ceil(v1 - v0)), 1)
+    shrink = min(1.0, max_resolution / max(width, height))
+    box = RenderBox(int(math.floor(u0)), int(math.floor(v0)), width, height,
+                    max(1, int(round(width * shrink))), max(1, int(round(height * shrink))))
+    with torch.no_grad():
+        rendered = render_silhouette(torch.as_tensor(vertices), faces, K, box, sigma=0.2).numpy() > 0.5
+    target = box.crop(obj_mask) > 0.5
+    counted = np.ones_like(target) if person_mask is None else (box.crop(person_mask) <= 0.5) | target
+    union = ((rendered | target) & counted).sum()
+    iou = float((rendered & target).sum() / union) if union else 0.0
+    pixel_area = (box.width / box.out_width) * (box.height / box.out_height)
+    seen, wanted = _centroid(rendered), _centroid(obj_mask)
+    offset = None
+    if seen is not None and wanted is not None:
+        seen_image = np.array([box.x - 0.5 + (seen[0] + 0.5) * box.width / box.out_width,
+                               box.y - 0.5 + (seen[1] + 0.5) * box.height / box.out_height])
+        offset = float(np.linalg.norm(seen_image - wanted))
+    return MaskOverlap(iou, offset, float(rendered.sum()) * pixel_area, mask_px)

@@ -247,10 +247,21 @@ def available_methods() -> dict[str, MethodSpec]:
 
 @dataclass
 class RunResult:
-    """Counts and the views that could not be predicted (with the reason)."""
+    """Counts, the views that could not be predicted (with the reason), how many predicted objects had
+    their mask overlap measured, and the views whose object misses its mask (:data:`LOW_OVERLAP_IOU`)."""
 
     written: int = 0
     failures: list[dict[str, str]] = field(default_factory=list)
+    overlap_measured: int = 0
+    low_overlap: list[dict[str, Any]] = field(default_factory=list)
+
+
+#: IoU of a fitted object's silhouette with its mask below which the fit is flagged as missing its mask
+#: (in ``k<view>.overlap.json``, ``run.json`` and the score report); the measured distribution it rests on
+#: is in reports/object_overlap/README.md.
+LOW_OVERLAP_IOU = 0.3
+#: The per-view record of the overlap, beside the view's prediction files: ``k<view>.<OVERLAP_RECORD>``.
+OVERLAP_RECORD = "overlap.json"
 
 
 #: A run's record in its output folder: its settings (what a resumed run must match), and at the end the
@@ -335,7 +346,10 @@ def _run_record(run: RunOptions, settings: dict[str, Any], result: RunResult | N
         record["object"] = record.pop("category")
     if result is None:
         return {**record, "finished": False, "settings": settings}
-    return {**record, "written": result.written, "failures": result.failures, "settings": settings}
+    return {**record, "written": result.written, "failures": result.failures,
+            "object_overlap": {"threshold": LOW_OVERLAP_IOU, "measured": result.overlap_measured,
+                               "low": result.low_overlap},
+            "settings": settings}
 
 
 def plain_reason(exc: BaseException, where: Path | None = None) -> str:
@@ -375,7 +389,24 @@ def _open_view(task: _ViewTask, run: RunOptions
     return seq.frame(task.frame), root.calibration(seq, run.kinect), root
 
 
-def _run_task(task: _ViewTask, shared: tuple[RunOptions, Any]) -> int:
+def _overlap(frame: FrameRef, kinect: int, calibration: ViewCalibration, root: BehaveRoot | TemplateLibrary,
+             prediction: Prediction) -> dict[str, Any] | None:
+    """The predicted object's :class:`~chore_eval.fitting.silhouette.MaskOverlap` with the view's object
+    mask (JSON-ready, with the threshold and verdict), None for a human-only prediction."""
+    if prediction.obj is None:
+        return None
+    from chore_eval.behave.views import read_view_masks
+    from chore_eval.fitting.silhouette import mask_overlap
+
+    person, obj = read_view_masks(frame, kinect, calibration)
+    vertices, faces = prediction.obj.mesh(root.template(frame.sequence.object))
+    overlap = mask_overlap(vertices, faces, calibration.color_K_for(obj.shape[::-1]), obj, person).to_json()
+    return {**overlap, "threshold": LOW_OVERLAP_IOU, "low": overlap["object_mask_iou"] < LOW_OVERLAP_IOU}
+
+
+def _run_task(task: _ViewTask, shared: tuple[RunOptions, Any]) -> dict[str, Any]:
+    """Predict one view, write its files and its object's mask overlap; returns the overlap record (or
+    None for a human-only view) under "overlap"."""
     run, method_options = shared
     frame, calibration, root = _open_view(task, run)
     if run.overwrite:  # computed again; a view that now fails leaves no other run's files behind
@@ -387,7 +418,17 @@ def _run_task(task: _ViewTask, shared: tuple[RunOptions, Any]) -> int:
     prediction = available_methods()[run.method].run(frame, run.kinect, context)
     write_prediction(run.output, frame.sequence, frame, run.kinect, person=prediction.person,
                      obj=prediction.obj)
-    return 1
+    folder = prediction_paths(run.output, frame.sequence, frame, run.kinect)["person_pkl"].parent
+    record_path = folder / f"k{run.kinect}.{OVERLAP_RECORD}"
+    try:
+        overlap = _overlap(frame, run.kinect, calibration, root, prediction)
+    except (BehaveFormatError, ValueError, OSError) as exc:  # the prediction stands; say why it is unmeasured
+        overlap = {"object_mask_iou": None, "error": plain_reason(exc)}
+    if overlap is None:
+        record_path.unlink(missing_ok=True)
+    else:
+        write_json_atomic(record_path, {"method": run.method, **overlap})
+    return {"overlap": overlap}
 
 
 def _absolute(run: RunOptions) -> RunOptions:
@@ -442,8 +483,17 @@ def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
             result.failures.append({"sequence": task.sequence, "frame": task.frame, "kinect": str(run.kinect),
                                     "reason": plain_reason(outcome, where)})
         else:
-            result.written += outcome
+            result.written += 1
+            overlap = outcome["overlap"]
+            if overlap is not None and overlap.get("object_mask_iou") is not None:
+                result.overlap_measured += 1
+                if overlap["low"]:
+                    task = tasks[index]
+                    result.low_overlap.append({"sequence": task.sequence, "frame": task.frame,
+                                               "object_mask_iou": overlap["object_mask_iou"],
+                                               "centre_offset_px": overlap["centre_offset_px"]})
     result.failures.sort(key=lambda f: (f["sequence"], f["frame"]))
+    result.low_overlap.sort(key=lambda f: (f["sequence"], f["frame"]))
     write_json_atomic(run.output / RUN_RECORD, _run_record(run, settings, result))
     write_provenance(run.output, json_ready({"run": run, "method_options": method_options}),
                      {"method": run.seed})
