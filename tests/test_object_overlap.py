@@ -49,12 +49,14 @@ def test_pixels_hidden_by_the_person_do_not_count_against_the_fit():
 def test_every_method_with_an_object_records_its_overlap(tmp_path):
     tree = write_small_behave_tree(tmp_path / "behave")
     out = tmp_path / "naive"
-    assert main(["run", "--method", "naive", str(tree), "-o", str(out), "--split", "all", "--workers", "1"]) == 0
+    assert main(["run", "--method", "naive", str(tree), "-o", str(out), "--split", "all",
+                 "--workers", "1"]) == 0
     record = json.loads((out / BOX / frame_names(tree, BOX)[0] / "k1.overlap.json").read_text())
     assert record["method"] == "naive" and 0.0 <= record["object_mask_iou"] <= 1.0
     assert record["threshold"] > 0 and record["low"] == (record["object_mask_iou"] < record["threshold"])
     summary = json.loads((out / "run.json").read_text())["object_overlap"]
     assert summary["measured"] == 6
     mocap = tmp_path / "mocap"
-    assert main(["run", "--method", "mocap", str(tree), "-o", str(mocap), "--split", "all", "--workers", "1"]) == 0
+    assert main(["run", "--method", "mocap", str(tree), "-o", str(mocap), "--split", "all",
+                 "--workers", "1"]) == 0
     assert not list(mocap.glob("*/*/k1.overlap.json"))  # human only: nothing to overlap
