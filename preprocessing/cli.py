@@ -131,10 +131,16 @@ def prep_config(args: argparse.Namespace):
 def run_items(args: argparse.Namespace) -> int:
     """chore-prep without --dry-run: prepare, print the summary; exit status 0, or 1 when some items
     failed (bad input raises, and :func:`main` prints it as one line)."""
+    from chore_eval.behave import BehaveRoot
     from preprocessing.pipeline import prepare_dataset  # heavy imports only for the real run
 
     paths.check_output_folder(args.out)
-    paths.check_outside(args.out, args.root)
+    try:
+        BehaveRoot(args.root)
+    except NotBehaveRootError:
+        pass  # refused by the pipeline, with its own message
+    else:
+        paths.check_outside(args.out, args.root)
     summary = prepare_dataset(args.root, args.out, prep_config(args), split=args.split, kinects=args.kinects,
                               execution=execution_from_args(args), overwrite=args.overwrite)
     print(summary.describe())

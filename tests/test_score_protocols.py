@@ -57,12 +57,12 @@ def _results(tree, frames, object_too=True):
     return results
 
 
-def _score(tree, tmp_path, results, name, *extra):
+def _score(tree, tmp_path, results, name, *extra, status=0):
     path = tmp_path / f"{name}.pkl"
     path.write_bytes(pickle.dumps(results))
     out = tmp_path / name
     assert main(["score", str(path), "--gt", str(tree), "--format", "rhobin", "--no-joints", "--no-contacts",
-                 "--workers", "1", "-o", str(out), *extra]) == 0
+                 "--workers", "1", "-o", str(out), *extra]) == status
     return out, pd.read_csv(out / "frames.csv")
 
 
@@ -112,6 +112,6 @@ def test_rhobin_human_track_scores_every_frame_and_checks_coverage(tree, tmp_pat
     out, _ = _score(tree, tmp_path, _results(tree, frames[:2]), "partial", "--protocol", "rhobin")
     md = (out / "report.md").read_text()
     assert "human track coverage: 2/3 frames predicted (66.7 %" in md and "**incomplete**" in md
-    # chore-paper keeps its visibility filter for every metric.
-    _, paper = _score(tree, tmp_path, _results(tree, frames), "paper", "--min-visibility", "1.01")
+    # chore-paper keeps its visibility filter for every metric (here it drops every frame: exit 1).
+    _, paper = _score(tree, tmp_path, _results(tree, frames), "paper", "--min-visibility", "1.01", status=1)
     assert (paper["status"] == "low_visibility").all()

@@ -574,6 +574,18 @@ def _ablation_flag(argv: list[str]) -> list[str]:
     return argv
 
 
+def _is_dataset(root: str, what: str) -> bool:
+    """Whether ``root`` is what it is named as (a BEHAVE root, a folder of photos); a path that is not is
+    refused later by the command, with its own message."""
+    if "photo" in what:
+        return Path(root).is_dir()
+    try:
+        BehaveRoot(root)
+    except NotBehaveRootError:
+        return False
+    return True
+
+
 def _check_outputs(args: argparse.Namespace) -> None:
     """Every output folder of the command writable and none inside the dataset it reads
     (OutputFolderError)."""
@@ -588,7 +600,7 @@ def _check_outputs(args: argparse.Namespace) -> None:
                            (getattr(args, "gt", None), "the BEHAVE root (--gt)"),
                            (getattr(args, "behave_root", None), "the BEHAVE root"),
                            (getattr(args, "images", None), "the photo folder (--images)")):
-            if root is not None:
+            if root is not None and _is_dataset(root, what):
                 check_outside(folder, root, flag, what)
 
 

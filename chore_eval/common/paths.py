@@ -64,7 +64,9 @@ def check_output_folder(folder: str | Path, flag: str = "-o") -> Path:
 def check_outside(folder: str | Path, root: str | Path, flag: str = "-o", what: str = "the BEHAVE root"
                   ) -> None:
     """OutputFolderError when ``folder`` is ``root`` or lies inside it: outputs written into a dataset
-    would be read back as part of it."""
+    would be read back as part of it. A ``root`` that is no folder is left to the command to refuse."""
+    if not Path(root).expanduser().is_dir():
+        return
     out, base = Path(folder).expanduser().resolve(), Path(root).expanduser().resolve()
     if out == base or base in out.parents:
         where = "is" if out == base else "is inside"
