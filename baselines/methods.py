@@ -31,7 +31,7 @@ from chore_eval.behave import BehaveRoot, FrameRef
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
 from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.behave.views import ViewInputs, read_view_inputs
-from chore_eval.common.argtypes import count, positive
+from chore_eval.common.argtypes import count, non_negative, positive
 from chore_eval.fitting.silhouette import RenderBox
 from chore_eval.geometry.masks import mask_bbox
 from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
@@ -58,7 +58,8 @@ class PhosaOptions:
         return cls(body=BodyModelOptions.from_args(args),
                    init=InitConfig(hypotheses=args.phosa_hypotheses, refine=args.phosa_refine,
                                    steps=args.phosa_init_steps),
-                   joint=JointConfig(steps=args.phosa_steps), heuristics=args.phosa_heuristics,
+                   joint=JointConfig(steps=args.phosa_steps, w_mask_anchor=args.phosa_mask_anchor),
+                   heuristics=args.phosa_heuristics,
                    overwrite=args.phosa_overwrite)
 
 
@@ -195,6 +196,12 @@ def add_phosa_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--phosa-steps", type=count, default=JointConfig.steps,
                         help=f"Adam steps of the joint optimisation (default {JointConfig.steps}; 0 = "
                              "initialisation only)")
+    parser.add_argument("--phosa-mask-anchor", type=non_negative(float), default=JointConfig.w_mask_anchor,
+                        metavar="W",
+                        help="weight of a term that keeps the object's projected centre on its mask's "
+                             "centroid during the joint stage (default 0: off). On a photo whose FrankMocap "
+                             "arm misses the held object, the contact term otherwise drags the object off "
+                             "its mask (e.g. 10; see k<view>.overlap.json)")
     parser.add_argument("--phosa-heuristics", default=None,
                         help="heuristics table (YAML) to use instead of baselines/heuristics.yaml")
     parser.add_argument("--phosa-overwrite", action="store_true",

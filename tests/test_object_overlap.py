@@ -60,3 +60,37 @@ def test_every_method_with_an_object_records_its_overlap(tmp_path):
     assert main(["run", "--method", "mocap", str(tree), "-o", str(mocap), "--split", "all",
                  "--workers", "1"]) == 0
     assert not list(mocap.glob("*/*/k1.overlap.json"))  # human only: nothing to overlap
+
+
+def test_a_fit_off_its_mask_is_flagged_in_the_run_and_the_score_report(synth_root, tmp_path, monkeypatch,
+                                                                        capsys):
+    import dataclasses
+
+    from baselines.methods import run_naive
+    from chore_eval.reports import methods
+
+    def run_shifted(frame, kinect, context):  # the naive floor, moved 1 m sideways: off every mask
+        prediction = run_naive(frame, kinect, context)
+        return dataclasses.replace(prediction, obj=dataclasses.replace(
+            prediction.obj, translation=prediction.obj.translation + [1.0, 0.0, 0.0],
+            vertices=None if prediction.obj.vertices is None else prediction.obj.vertices + [1.0, 0.0, 0.0]))
+
+    naive = methods.available_methods()["naive"]
+    monkeypatch.setitem(methods.METHODS, "shifted", dataclasses.replace(naive, run=run_shifted))
+    methods.available_methods.cache_clear()
+    try:
+        pred = tmp_path / "pred"
+        capsys.readouterr()
+        assert main(["run", "--method", "shifted", str(synth_root), "-o", str(pred), "--workers", "1"]) == 0
+        record = json.loads((pred / "run.json").read_text())
+        views, low = record["written"], record["object_overlap"]["low"]
+        assert f"{views} of {views} fitted objects miss their mask" in capsys.readouterr().err
+        assert len(low) == views and all(v["object_mask_iou"] == 0.0 for v in low)
+        out = tmp_path / "score"
+        assert main(["score", str(pred), "--gt", str(synth_root), "--no-joints", "--workers", "1",
+                     "--min-visibility", "0", "-o", str(out)]) == 0
+        assert "scored fits miss their object mask" in capsys.readouterr().err
+        assert len(json.loads((out / "score.json").read_text())["low_overlap"]["views"]) == views
+        assert f"{views} fitted objects miss their mask" in (out / "report.md").read_text()
+    finally:
+        methods.available_methods.cache_clear()

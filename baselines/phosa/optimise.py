@@ -20,6 +20,7 @@ from baselines.phosa.heuristics import CategoryHeuristics
 from baselines.phosa.init import SilhouetteTarget
 from baselines.phosa.losses import (
     coarse_interaction_loss,
+    mask_anchor_loss,
     ordinal_depth_loss,
     part_interaction_loss,
 )
@@ -49,6 +50,9 @@ class JointConfig:
     w_depth: float = 1.0
     w_collision: float = 100.0
     w_person_scale: float = 100.0
+    #: Weight of :func:`~baselines.phosa.losses.mask_anchor_loss` (0: off, the default): keeps a held
+    #: object on its mask when the contact term pulls it towards a body part the mask is far from.
+    w_mask_anchor: float = 0.0
 
 
 @dataclass
@@ -151,6 +155,9 @@ def optimise_scene(scene: Scene, rotation: np.ndarray, translation: np.ndarray,
         obj_front = torch.from_numpy(depth_box.crop(scene.obj_mask) > 0.5)
         person_front = torch.from_numpy(depth_box.crop(scene.person_mask) > 0.5) & ~obj_front
     body_query = MeshQuery(scene.body_vertices, scene.body_faces)
+    rows, cols = np.nonzero(scene.obj_mask)
+    mask_centroid = np.array([cols.mean(), rows.mean()])
+    mask_side = max(obj_box[2] - obj_box[0], obj_box[3] - obj_box[1])
 
     R0 = torch.as_tensor(rotation, dtype=torch.float32)
     delta = torch.zeros(3, requires_grad=True)
@@ -175,6 +182,10 @@ def optimise_scene(scene: Scene, rotation: np.ndarray, translation: np.ndarray,
         if inter:
             terms["coarse"] = config.w_coarse * coarse_interaction_loss(v_obj, v_body)
             terms["part"] = config.w_part * part_interaction_loss(v_obj, v_body, pairs[chosen])
+        if config.w_mask_anchor > 0:
+            # t is the object's centre: the template is centred on its vertex mean
+            terms["mask_anchor"] = config.w_mask_anchor * mask_anchor_loss(t, scene.K, mask_centroid,
+                                                                           mask_side)
         if depth_box is not None:
             obj_depth = render_depth(v_obj, scene.faces, scene.K, depth_box)
             # Scale only the finite depths: inf × a zero gradient would give NaN.

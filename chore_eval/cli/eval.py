@@ -73,6 +73,20 @@ def _method_name(args: argparse.Namespace) -> str:
     return path.parent.name if path.is_file() else path.name
 
 
+def _low_overlap(pred_root: Path, rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The scored frames' fits that miss their object mask, from the run's ``run.json`` (None when the
+    run recorded no overlap: another toolkit, or predictions made elsewhere)."""
+    try:
+        record = json.loads((pred_root / "run.json").read_text(encoding="utf-8")).get("object_overlap")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not isinstance(record, dict):
+        return None
+    scored = {(r["sequence"], r["frame"]) for r in rows if r.get("status") in ("scored", "human_track")}
+    views = [v for v in record.get("low", []) if (v.get("sequence"), v.get("frame")) in scored]
+    return {"threshold": record.get("threshold"), "views": views}
+
+
 def cmd_score(args: argparse.Namespace) -> int:
     from chore_eval.behave.predictions import read_rhobin_results
     from chore_eval.reports.report import write_score_dir
@@ -110,8 +124,9 @@ def cmd_score(args: argparse.Namespace) -> int:
         raise UsageError(f"{root.path}: no frames selected (split {args.split}, Kinect {args.kinect}"
                          + (f", categories {args.categories}" if args.categories else "") + ")")
     unmatched = unmatched_predictions(root, pred_root, args.kinect) if rhobin is None else []
+    low_overlap = _low_overlap(pred_root, rows) if rhobin is None else None
     run = write_score_dir(args.output, rows, config.to_json(), protocol.unit,
-                          args.dataset_name or root.path.name, unmatched=unmatched)
+                          args.dataset_name or root.path.name, unmatched=unmatched, low_overlap=low_overlap)
     c = run.meta["counts"]
     human_track = f", {c['human_track']} for the human track only" if c["human_track"] else ""
     print(f"{config.method}: {c['scored']}/{c['selected']} frames scored{human_track} ({c['low_visibility']} "
@@ -125,6 +140,11 @@ def cmd_score(args: argparse.Namespace) -> int:
     if len(failed):
         print(f"warning: {len(failed)} frames not scored, first: {failed.iloc[0]['message']}",
               file=sys.stderr)
+    if low_overlap and low_overlap["views"]:
+        first = low_overlap["views"][0]
+        print(f"warning: {len(low_overlap['views'])} scored fits miss their object mask (silhouette IoU < "
+              f"{low_overlap['threshold']}), first {first['sequence']}/{first['frame']}: IoU "
+              f"{first['object_mask_iou']:.2f} (listed in the report)", file=sys.stderr)
     if unmatched:
         print(f"warning: {len(unmatched)} predictions have no ground truth in {root.path} (not scored), "
               f"first: {unmatched[0]}", file=sys.stderr)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable
 
-__all__ = ["count", "counts", "positive"]
+__all__ = ["count", "counts", "non_negative", "positive"]
 
 _KIND_NAMES = {int: "whole number", float: "number"}
 
@@ -22,6 +22,22 @@ def positive(kind: type[int] | type[float]) -> Callable[[str], int | float]:
             value = 0
         if not value > 0:  # also NaN
             raise argparse.ArgumentTypeError(f"expected a positive {what}, got {text!r}")
+        return value
+
+    return parse
+
+
+def non_negative(kind: type[int] | type[float]) -> Callable[[str], int | float]:
+    """A parser of a finite number of ``kind`` (int or float) that is 0 or more (a weight)."""
+    what = _KIND_NAMES[kind]
+
+    def parse(text: str) -> int | float:
+        try:
+            value = kind(text)
+        except ValueError:
+            value = -1
+        if not 0 <= value < float("inf"):  # also NaN
+            raise argparse.ArgumentTypeError(f"expected a {what} >= 0, got {text!r}")
         return value
 
     return parse

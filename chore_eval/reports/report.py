@@ -69,9 +69,13 @@ def _csv_text(df: pd.DataFrame) -> str:
 
 
 def write_score_dir(out_dir: str | Path, rows: list[dict[str, Any]], config: dict[str, Any], unit: str,
-                    dataset: str, unmatched: list[str] | None = None) -> ScoreRun:
+                    dataset: str, unmatched: list[str] | None = None,
+                    low_overlap: dict[str, Any] | None = None) -> ScoreRun:
     """Write every file of a score folder for ``rows`` (see the module docstring); returns the run.
-    ``unmatched``: prediction views with no ground truth (listed in score.json and the report)."""
+    ``unmatched``: prediction views with no ground truth (listed in score.json and the report);
+    ``low_overlap``: the run's fits that miss their object mask ({"threshold", "views": [{"sequence",
+    "frame", "object_mask_iou", ...}]}, from the prediction folder's run.json), flagged in score.json
+    and this folder's report."""
     out = Path(out_dir)
     df = frames_frame(rows)
     run = ScoreRun(method=config["method"], dataset=dataset, protocol=config["protocol"], unit=unit,
@@ -80,13 +84,15 @@ def write_score_dir(out_dir: str | Path, rows: list[dict[str, Any]], config: dic
                 "counts": counts(df), "object_pose_recall": _json_floats(recall_table(df)), "config": config}
     if unmatched:
         run.meta["unmatched_predictions"] = list(unmatched)
+    if low_overlap is not None and low_overlap.get("views"):
+        run.meta["low_overlap"] = low_overlap
     if run.protocol == "rhobin":
         run.meta["coverage"] = {track: _json_floats(c) for track, c in coverage(df).items()}
     write_text_atomic(out / "frames.csv", _csv_text(df))
     write_text_atomic(out / "summary.csv", _csv_text(summary_table(df, unit)))
     write_text_atomic(out / "categories.csv", _csv_text(category_table(df, unit)))
     write_json_atomic(out / "score.json", run.meta)
-    write_report(out, [run], title=f"{run.method} on {dataset} ({run.protocol} protocol)")
+    write_report(out, [run], title=f"{run.method} on {dataset} ({run.protocol} protocol)", fit_flags=True)
     write_provenance(out, config, {"sampling": int(config.get("seed", 0))})
     return run
 
@@ -277,7 +283,7 @@ def gallery_lines(sections: list[dict[str, Any]], unit: str) -> list[str]:
 
 
 def render_markdown(runs: list[ScoreRun], title: str, ablation: bool = False,
-                    gallery: list[dict[str, Any]] | None = None) -> str:
+                    gallery: list[dict[str, Any]] | None = None, fit_flags: bool = False) -> str:
     """The report: main table, per-category table, human pose, object pose, contacts, plots, the gallery
     (sections of :func:`chore_eval.reports.gallery.write_galleries`, when given), frame status."""
     unit = runs[0].unit
@@ -311,16 +317,37 @@ def render_markdown(runs: list[ScoreRun], title: str, ablation: bool = False,
     lines += ["## Frames", ""]
     for run in runs:
         lines += _status_lines(run)
+        if fit_flags:
+            lines += _overlap_lines(run)
     return "\n".join(lines) + "\n"
+
+
+def _overlap_lines(run: ScoreRun, limit: int = 50) -> list[str]:
+    """The fits of ``run`` whose object silhouette misses its mask (score.json ``low_overlap``)."""
+    flagged = run.meta.get("low_overlap") or {}
+    views = flagged.get("views") or []
+    if not views:
+        return []
+    lines = [f"  - {len(views)} fitted objects miss their mask (silhouette IoU with the object mask below "
+             f"{flagged.get('threshold')}; k<view>.overlap.json beside each prediction): their scores "
+             "measure a failed fit"]
+    for v in views[:limit]:
+        offset = ("" if v.get("centre_offset_px") is None
+                  else f", {v['centre_offset_px']:.0f} px off its centre")
+        lines.append(f"    - `{v['sequence']}/{v['frame']}` IoU {v['object_mask_iou']:.2f}{offset}")
+    if len(views) > limit:
+        lines.append(f"    - … and {len(views) - limit} more (score.json)")
+    return lines
 
 
 def write_report(out_dir: str | Path, runs: list[ScoreRun], title: str, ablation: bool = False,
                  gallery: bool = False,
                  execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008 (frozen dataclass)
-                 ) -> Path:
+                 fit_flags: bool = False) -> Path:
     """Write report.md, cdf.png and categories.png (and, with ``gallery``, the pictures of
     :mod:`chore_eval.reports.gallery`) for ``runs`` into ``out_dir``; returns report.md. Each run keeps
-    one colour in every plot and picture."""
+    one colour in every plot and picture. ``fit_flags``: list the fits that miss their object mask (a
+    score folder's own report)."""
     out = Path(out_dir)
     methods = {run.name: run.frames for run in runs}
     colors = method_colors(methods)
@@ -328,7 +355,7 @@ def write_report(out_dir: str | Path, runs: list[ScoreRun], title: str, ablation
     plot_category_bars(methods, runs[0].unit, out / "categories.png", colors)
     sections = write_galleries(out, runs, colors, execution) if gallery else None
     path = out / "report.md"
-    write_text_atomic(path, render_markdown(runs, title, ablation, sections))
+    write_text_atomic(path, render_markdown(runs, title, ablation, sections, fit_flags))
     return path
 
 
