@@ -259,7 +259,7 @@ class RunResult:
 #: IoU of a fitted object's silhouette with its mask below which the fit is flagged as missing its mask
 #: (in ``k<view>.overlap.json``, ``run.json`` and the score report); the measured distribution it rests on
 #: is in reports/object_overlap/README.md.
-LOW_OVERLAP_IOU = 0.3
+LOW_OVERLAP_IOU = 0.25
 #: The per-view record of the overlap, beside the view's prediction files: ``k<view>.<OVERLAP_RECORD>``.
 OVERLAP_RECORD = "overlap.json"
 
