@@ -48,12 +48,3 @@ def ordinal_depth_loss(depth_obj: torch.Tensor, depth_person: torch.Tensor, obj_
     return total / depth_obj.numel()
 
 
-
-def mask_anchor_loss(centre: torch.Tensor, K: np.ndarray, mask_centroid: np.ndarray, side: float
-                     ) -> torch.Tensor:
-    """Squared image distance of the object's projected centre ``centre`` (3,) (camera frame, metres)
-    from its mask's centroid (2,) (pixels), in units of the mask box's longer ``side`` (pixels). Unlike
-    the silhouette, it pulls back an object whose silhouette has left its mask's render box."""
-    K = torch.as_tensor(K, dtype=centre.dtype)
-    uv = centre[:2] / centre[2].clamp(min=0.05) * torch.stack([K[0, 0], K[1, 1]]) + K[:2, 2]
-    return (((uv - torch.as_tensor(mask_centroid, dtype=centre.dtype)) / side) ** 2).sum()

@@ -20,12 +20,17 @@ from baselines.phosa.heuristics import CategoryHeuristics
 from baselines.phosa.init import SilhouetteTarget
 from baselines.phosa.losses import (
     coarse_interaction_loss,
-    mask_anchor_loss,
     ordinal_depth_loss,
     part_interaction_loss,
 )
 from chore_eval.fitting.losses import collision_loss
-from chore_eval.fitting.silhouette import RenderBox, render_depth, render_silhouette
+from chore_eval.fitting.silhouette import (
+    RenderBox,
+    mask_anchor_loss,
+    mask_centroid_and_side,
+    render_depth,
+    render_silhouette,
+)
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.masks import mask_bbox
 
@@ -50,7 +55,7 @@ class JointConfig:
     w_depth: float = 1.0
     w_collision: float = 100.0
     w_person_scale: float = 100.0
-    #: Weight of :func:`~baselines.phosa.losses.mask_anchor_loss` (0: off, the default): keeps a held
+    #: Weight of :func:`~chore_eval.fitting.silhouette.mask_anchor_loss` (0: off, the default): keeps a held
     #: object on its mask when the contact term pulls it towards a body part the mask is far from.
     w_mask_anchor: float = 0.0
 
@@ -155,9 +160,7 @@ def optimise_scene(scene: Scene, rotation: np.ndarray, translation: np.ndarray,
         obj_front = torch.from_numpy(depth_box.crop(scene.obj_mask) > 0.5)
         person_front = torch.from_numpy(depth_box.crop(scene.person_mask) > 0.5) & ~obj_front
     body_query = MeshQuery(scene.body_vertices, scene.body_faces)
-    rows, cols = np.nonzero(scene.obj_mask)
-    mask_centroid = np.array([cols.mean(), rows.mean()])
-    mask_side = max(obj_box[2] - obj_box[0], obj_box[3] - obj_box[1])
+    mask_centroid, mask_side = mask_centroid_and_side(scene.obj_mask)
 
     R0 = torch.as_tensor(rotation, dtype=torch.float32)
     delta = torch.zeros(3, requires_grad=True)

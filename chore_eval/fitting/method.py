@@ -36,7 +36,7 @@ from chore_eval.behave import (
 from chore_eval.behave.predictions import Prediction, prediction_paths
 from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.behave.views import read_view_inputs
-from chore_eval.common.argtypes import count, counts
+from chore_eval.common.argtypes import count, counts, non_negative
 from chore_eval.common.atomic import save_npz_atomic, write_json_atomic
 from chore_eval.fitting.camera import camera_from_view
 from chore_eval.fitting.chore import ViewFit, fit_record, fit_view, neural_points, to_prediction
@@ -102,6 +102,7 @@ class ChoreOptions:
     save_neural: bool = False
     overwrite: bool = False
     body: BodyModelOptions = field(default_factory=BodyModelOptions)
+    mask_anchor: float = 0.0
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -129,6 +130,8 @@ class ChoreOptions:
             obj["object_points"] = self.object_points
         if self.sil_resolution is not None:
             obj.update(sil_resolution=self.sil_resolution, sil_resolution_large=None)
+        if self.mask_anchor:
+            config = config.replace(weights={"mask_anchor": self.mask_anchor})
         return config.replace(
             human=human, obj=obj, init=self.init or config.init, pose_prior_file=self.pose_prior,
             quirks=FitQuirks.release() if self.release_quirks else config.quirks,
@@ -147,7 +150,7 @@ class ChoreOptions:
                    object_points=args.chore_object_points, sil_resolution=args.chore_sil_resolution,
                    pose_prior=args.chore_pose_prior, release_quirks=args.chore_release_quirks,
                    save_neural=args.chore_save_neural, overwrite=args.chore_overwrite,
-                   body=BodyModelOptions.from_args(args))
+                   body=BodyModelOptions.from_args(args), mask_anchor=args.chore_mask_anchor)
 
 
 # ---- cached per process ------------------------------------------------------------------------------
@@ -360,6 +363,11 @@ def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
         help="every release quirk at the release's value (accumulation, decay, dropped betas[2:], "
              "s0·t0, origin at the centre, SVD noise, all heads, the vertex-mean test crop, squared "
              "contact distances instead of fast's hinge at the contact threshold)")
+    add("--chore-mask-anchor", type=non_negative(float), default=0.0, metavar="W",
+        help="weight of a term in O2 and O3 that keeps the object's projected centre on its mask's centroid "
+             "(default 0: off, as the release). When the network's object offset starts the object off its "
+             "mask, the silhouette has no overlap to pull with and the contact term drags the object to the "
+             "body (e.g. 1000; see k<view>.overlap.json)")
     add("--chore-save-neural", action="store_true",
         help="also write k<view>.neural.npz (the points the estimates were taken on; ablation row a)")
     add("--chore-overwrite", action="store_true",

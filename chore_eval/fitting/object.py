@@ -44,7 +44,13 @@ from chore_eval.fitting.losses import (
     translation_anchor,
 )
 from chore_eval.fitting.optim import EarlyStop, PhaseResult, early_stop_rule, release_decay, run_phase
-from chore_eval.fitting.silhouette import RenderBox, occlusion_aware_loss, render_silhouette
+from chore_eval.fitting.silhouette import (
+    RenderBox,
+    mask_anchor_loss,
+    mask_centroid_and_side,
+    occlusion_aware_loss,
+    render_silhouette,
+)
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.masks import mask_bbox
 
@@ -209,6 +215,26 @@ def _silhouette_target(template: FitTemplate, obj_mask: np.ndarray | None, perso
     return target, resolution, None
 
 
+def _recentre_off_mask(pose: ObjectPose, template: FitTemplate, camera: FitCamera, target: MaskTarget,
+                       centroid: np.ndarray) -> None:
+    """With the mask anchor on: an object whose silhouette does not touch its mask after O1 (the
+    silhouette has nothing to pull with) is moved, at its depth, so that its centre projects onto the
+    mask's ``centroid`` (pixels of ``camera.K_eff``)."""
+    with torch.no_grad():
+        R = pose.rotation(noise=False)
+        verts = pose.posed(torch.as_tensor(np.asarray(template.vertices), dtype=torch.float32), R)
+        if camera.orthographic:
+            verts = torch.cat([verts[:, :2], torch.full_like(verts[:, 2:], camera.z0)], dim=1)
+        sil = render_silhouette(verts, template.faces, camera.K_eff, target.box, 0.5)
+        if bool(((sil > 0.5) & (target.target > 0.5)).any()):
+            return
+        centre = (pose.s * pose.t).double().numpy()
+        depth = camera.z0 if camera.orthographic else centre[2]
+        K = np.asarray(camera.K_eff, dtype=np.float64)
+        centre[:2] = (np.asarray(centroid) - K[:2, 2]) / np.diag(K)[:2] * depth
+        pose.t.copy_(torch.as_tensor(centre / float(pose.s), dtype=pose.t.dtype))
+
+
 def fit_object(fields: FieldQuery, camera: FitCamera, human: HumanFit, body_faces: np.ndarray,
                body_parts: np.ndarray, template: FitTemplate, init: ObjectInit, obj_mask: np.ndarray | None,
                person_mask: np.ndarray | None, config: FitConfig, rng: np.random.Generator) -> ObjectFit:
@@ -282,10 +308,21 @@ def fit_object(fields: FieldQuery, camera: FitCamera, human: HumanFit, body_face
 
     anchor: list[torch.Tensor] = []
 
+    on_mask = mask_centroid_and_side(obj_mask) if w.mask_anchor > 0 and obj_mask is not None else None
+
+    def mask_anchor_terms(terms: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """``terms`` plus the opt-in anchor of the object's projected centre s·t on its mask's centroid."""
+        if on_mask is None:
+            return terms
+        centre = pose.s * pose.t
+        if camera.orthographic:
+            centre = torch.cat([centre[:2], torch.full_like(centre[2:], camera.z0)])
+        return {**terms, "mask_anchor": w.mask_anchor * mask_anchor_loss(centre, camera.K_eff, *on_mask)}
+
     def o2_terms(k: int) -> dict[str, torch.Tensor]:
-        return guarded(lambda: {"mask": silhouette(pose, pose.rotation()),
-                                "scale": w.scale * scale_prior(pose.s),
-                                "trans": w.trans * translation_anchor(pose.t, anchor[0])})
+        return guarded(lambda: mask_anchor_terms({"mask": silhouette(pose, pose.rotation()),
+                                                  "scale": w.scale * scale_prior(pose.s),
+                                                  "trans": w.trans * translation_anchor(pose.t, anchor[0])}))
 
     contacts: dict[str, Any] = {"body_contacts_fixed": int(body.contact.sum()), "steps_with_term": 0}
 
@@ -305,7 +342,7 @@ def fit_object(fields: FieldQuery, camera: FitCamera, human: HumanFit, body_face
                     contacts["steps_with_term"] += 1
                     terms["contact"] = w.contact * value
             terms["collide"] = w.collide * collision_loss(O, body.query)
-            return terms
+            return mask_anchor_terms(terms)
         return guarded(make)
 
     def decay(phase: str):
@@ -314,6 +351,8 @@ def fit_object(fields: FieldQuery, camera: FitCamera, human: HumanFit, body_face
     acc = quirks.accumulate_grad_object
     phases = {"O1": run_phase("O1", torch.optim.Adam([pose.t, pose.rot, pose.s], lr=sched.lr),
                               sched.udf_steps, o1_terms, accumulate=acc, decay=decay("O1"))}
+    if on_mask is not None and target is not None:
+        _recentre_off_mask(pose, template, camera, target, on_mask[0])
     if target is not None:
         anchor.append(pose.t.detach().clone())
         phases["O2"] = run_phase("O2", torch.optim.Adam([pose.rot, pose.s, pose.t], lr=sched.lr),

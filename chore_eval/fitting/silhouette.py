@@ -445,3 +445,23 @@ def mask_overlap(vertices: np.ndarray, faces: np.ndarray, K: np.ndarray, obj_mas
                                box.y - 0.5 + (seen[1] + 0.5) * box.height / box.out_height])
         offset = float(np.linalg.norm(seen_image - wanted))
     return MaskOverlap(iou, offset, float(rendered.sum()) * pixel_area, mask_px)
+
+
+def mask_anchor_loss(centre: torch.Tensor, K: np.ndarray | torch.Tensor, mask_centroid: np.ndarray,
+                     side: float) -> torch.Tensor:
+    """Squared image distance of an object's projected centre ``centre`` (3,) (camera frame, metres)
+    from its mask's centroid (2,) (pixels of K), in units of the mask box's longer ``side`` (pixels).
+    Unlike the silhouette terms it reaches any distance: it pulls back an object whose silhouette has
+    left its mask's render box (PHOSA's joint stage, the CHORE fitter's O2 and O3, both opt-in)."""
+    K = torch.as_tensor(np.asarray(K, dtype=np.float64), dtype=centre.dtype)
+    uv = centre[:2] / centre[2].clamp(min=0.05) * torch.stack([K[0, 0], K[1, 1]]) + K[:2, 2]
+    return (((uv - torch.as_tensor(mask_centroid, dtype=centre.dtype)) / side) ** 2).sum()
+
+
+def mask_centroid_and_side(mask: np.ndarray) -> tuple[np.ndarray, float] | None:
+    """(centroid (2,) pixels, longer side of its box in pixels) of an (H, W) mask, None when empty: what
+    :func:`mask_anchor_loss` anchors to."""
+    box = mask_box(mask)
+    if box is None:
+        return None
+    return _centroid(np.asarray(mask) > 0.5), float(max(box[2] - box[0], box[3] - box[1]) + 1)
