@@ -57,3 +57,14 @@ def test_an_output_folder_in_the_behave_root_is_refused(tree, tmp_path, capsys, 
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and ("is inside" if inside else f"{tree} is the BEHAVE root") in err, err
     assert not (tree / "sequences" / "out").exists()
+
+
+def test_an_output_folder_among_the_photos_is_refused(tmp_path, capsys):
+    photos = tmp_path / "photos"
+    (photos / "a").mkdir(parents=True)
+    (photos / "a" / "k1.color.jpg").write_bytes(b"")
+    capsys.readouterr()
+    assert eval_main(["run", "--method", "naive", "--images", str(photos), "--object", "boxmedium",
+                      "-o", str(photos / "pred")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "is inside the photo folder (--images)" in err

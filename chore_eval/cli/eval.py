@@ -598,7 +598,7 @@ def _is_dataset(root: str, what: str) -> bool:
     """Whether ``root`` is what it is named as (a BEHAVE root, a folder of photos); a path that is not is
     refused later by the command, with its own message."""
     if "photo" in what:
-        return Path(root).is_dir()
+        return any(Path(root).glob(f"*/k{DEMO_KINECT}.color.*"))
     try:
         BehaveRoot(root)
     except NotBehaveRootError:
