@@ -47,3 +47,4 @@ def ordinal_depth_loss(depth_obj: torch.Tensor, depth_person: torch.Tensor, obj_
             total = total + (margin * torch.nn.functional.softplus((near[sel] - far[sel]) / margin)).sum()
     return total / depth_obj.numel()
 
+

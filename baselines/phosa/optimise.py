@@ -24,7 +24,13 @@ from baselines.phosa.losses import (
     part_interaction_loss,
 )
 from chore_eval.fitting.losses import collision_loss
-from chore_eval.fitting.silhouette import RenderBox, render_depth, render_silhouette
+from chore_eval.fitting.silhouette import (
+    RenderBox,
+    mask_anchor_loss,
+    mask_centroid_and_side,
+    render_depth,
+    render_silhouette,
+)
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.masks import mask_bbox
 
@@ -49,6 +55,9 @@ class JointConfig:
     w_depth: float = 1.0
     w_collision: float = 100.0
     w_person_scale: float = 100.0
+    #: Weight of :func:`~chore_eval.fitting.silhouette.mask_anchor_loss` (0: off, the default): keeps a held
+    #: object on its mask when the contact term pulls it towards a body part the mask is far from.
+    w_mask_anchor: float = 0.0
 
 
 @dataclass
@@ -151,6 +160,7 @@ def optimise_scene(scene: Scene, rotation: np.ndarray, translation: np.ndarray,
         obj_front = torch.from_numpy(depth_box.crop(scene.obj_mask) > 0.5)
         person_front = torch.from_numpy(depth_box.crop(scene.person_mask) > 0.5) & ~obj_front
     body_query = MeshQuery(scene.body_vertices, scene.body_faces)
+    mask_centroid, mask_side = mask_centroid_and_side(scene.obj_mask)
 
     R0 = torch.as_tensor(rotation, dtype=torch.float32)
     delta = torch.zeros(3, requires_grad=True)
@@ -175,6 +185,10 @@ def optimise_scene(scene: Scene, rotation: np.ndarray, translation: np.ndarray,
         if inter:
             terms["coarse"] = config.w_coarse * coarse_interaction_loss(v_obj, v_body)
             terms["part"] = config.w_part * part_interaction_loss(v_obj, v_body, pairs[chosen])
+        if config.w_mask_anchor > 0:
+            # t is the object's centre: the template is centred on its vertex mean
+            terms["mask_anchor"] = config.w_mask_anchor * mask_anchor_loss(t, scene.K, mask_centroid,
+                                                                           mask_side)
         if depth_box is not None:
             obj_depth = render_depth(v_obj, scene.faces, scene.K, depth_box)
             # Scale only the finite depths: inf × a zero gradient would give NaN.

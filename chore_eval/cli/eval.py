@@ -13,7 +13,6 @@ Bad input ends with a one-line error and exit status 2.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import sys
@@ -30,11 +29,10 @@ from chore_eval.behave import (
     UnsafePickleError,
 )
 from chore_eval.behave.demo_layout import DEMO_KINECT, PhotoSet, parse_intrinsics
-from chore_eval.common.atomic import write_json_atomic
+from chore_eval.cli import EXIT_NOTHING_DONE
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
-from chore_eval.common.provenance import write_provenance
 from chore_eval.metrics import PROTOCOLS, get_protocol
-from chore_eval.reports.methods import RunOptions, available_methods, run_method
+from chore_eval.reports.methods import LOW_OVERLAP_IOU, RunOptions, available_methods, run_method
 
 EXIT_BAD_INPUT = 2
 
@@ -75,10 +73,24 @@ def _method_name(args: argparse.Namespace) -> str:
     return path.parent.name if path.is_file() else path.name
 
 
+def _low_overlap(pred_root: Path, rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The scored frames' fits that miss their object mask, from the run's ``run.json`` (None when the
+    run recorded no overlap: another toolkit, or predictions made elsewhere)."""
+    try:
+        record = json.loads((pred_root / "run.json").read_text(encoding="utf-8")).get("object_overlap")
+    except (OSError, ValueError, AttributeError):
+        return None
+    if not isinstance(record, dict):
+        return None
+    scored = {(r["sequence"], r["frame"]) for r in rows if r.get("status") in ("scored", "human_track")}
+    views = [v for v in record.get("low", []) if (v.get("sequence"), v.get("frame")) in scored]
+    return {"threshold": record.get("threshold"), "views": views}
+
+
 def cmd_score(args: argparse.Namespace) -> int:
     from chore_eval.behave.predictions import read_rhobin_results
     from chore_eval.reports.report import write_score_dir
-    from chore_eval.reports.scoring import ScoreConfig, score_dataset
+    from chore_eval.reports.scoring import ScoreConfig, score_dataset, unmatched_predictions
 
     execution = execution_from_args(args)  # first: a missing Ray is one line, before anything is read
     pred_root = Path(args.pred_root)
@@ -111,8 +123,10 @@ def cmd_score(args: argparse.Namespace) -> int:
     if not rows:
         raise UsageError(f"{root.path}: no frames selected (split {args.split}, Kinect {args.kinect}"
                          + (f", categories {args.categories}" if args.categories else "") + ")")
+    unmatched = unmatched_predictions(root, pred_root, args.kinect) if rhobin is None else []
+    low_overlap = _low_overlap(pred_root, rows) if rhobin is None else None
     run = write_score_dir(args.output, rows, config.to_json(), protocol.unit,
-                          args.dataset_name or root.path.name)
+                          args.dataset_name or root.path.name, unmatched=unmatched, low_overlap=low_overlap)
     c = run.meta["counts"]
     human_track = f", {c['human_track']} for the human track only" if c["human_track"] else ""
     print(f"{config.method}: {c['scored']}/{c['selected']} frames scored{human_track} ({c['low_visibility']} "
@@ -126,6 +140,19 @@ def cmd_score(args: argparse.Namespace) -> int:
     if len(failed):
         print(f"warning: {len(failed)} frames not scored, first: {failed.iloc[0]['message']}",
               file=sys.stderr)
+    if low_overlap and low_overlap["views"]:
+        first = low_overlap["views"][0]
+        print(f"warning: {len(low_overlap['views'])} scored fits miss their object mask (silhouette IoU < "
+              f"{low_overlap['threshold']}), first {first['sequence']}/{first['frame']}: IoU "
+              f"{first['object_mask_iou']:.2f} (listed in the report)", file=sys.stderr)
+    if unmatched:
+        print(f"warning: {len(unmatched)} predictions have no ground truth in {root.path} (not scored), "
+              f"first: {unmatched[0]}", file=sys.stderr)
+    if not c["scored"] + c["human_track"]:
+        first = next((m for m in run.frames["message"].astype(str) if m), "")
+        print(f"chore-eval: error: no frame was scored ({c['selected']} selected)"
+              + (f", first: {first}" if first else ""), file=sys.stderr)
+        return EXIT_NOTHING_DONE
     return 0
 
 
@@ -213,7 +240,16 @@ def run_options(args: argparse.Namespace) -> RunOptions:
     photos = _photo_set(args)
     return RunOptions(method=args.method, gt_root=None if photos else Path(args.gt_root),
                       output=Path(args.output), split=args.split, kinect=args.kinect, seed=args.seed,
-                      execution=execution_from_args(args), photos=photos)
+                      execution=execution_from_args(args), photos=photos, overwrite=args.overwrite)
+
+
+def _failure_summary(failures: list[dict[str, str]], shown: int = 3) -> str:
+    """"N× reason; M× reason" of the most frequent failure reasons."""
+    from collections import Counter
+
+    counts = Counter(f["reason"] for f in failures)
+    text = "; ".join(f"{n}× {reason}" for reason, n in counts.most_common(shown))
+    return text + (f"; {len(counts) - shown} other reasons" if len(counts) > shown else "")
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -221,22 +257,25 @@ def cmd_run(args: argparse.Namespace) -> int:
     spec = available_methods()[run.method]
     method_options = spec.make_options(args) if spec.make_options is not None else None
     result = run_method(run, method_options)
-    if run.photos is None:
-        record = {"method": run.method, "gt_root": str(run.gt_root.resolve()), "split": run.split,
-                  "kinect": run.kinect}
-    else:
-        record = {"method": run.method, **_json_ready(run.photos), "kinect": run.kinect}
-        record["object"] = record.pop("category")
-    record.update(written=result.written, failures=result.failures)
-    write_json_atomic(run.output / "run.json", record)
-    write_provenance(run.output, _json_ready({"run": run, "method_options": method_options}),
-                     {"method": run.seed})
     print(f"{run.method}: {result.written} views predicted, {len(result.failures)} failed → {args.output}")
     if result.failures:
         first = result.failures[0]
         where = "/".join(part for part in (first["sequence"], first["frame"]) if part)
         print(f"warning: first failure {where}: {first['reason']}", file=sys.stderr)
-    if run.photos is not None and result.written and not args.no_render:
+        print(f"warning: {len(result.failures)} views failed (reasons in {run.output / 'run.json'}): "
+              f"{_failure_summary(result.failures)}", file=sys.stderr)
+    if result.low_overlap:
+        first = result.low_overlap[0]
+        where = "/".join(part for part in (first["sequence"], first["frame"]) if part)
+        offset = ("" if first["centre_offset_px"] is None
+                  else f", {first['centre_offset_px']:.0f} px off its centre")
+        print(f"warning: {len(result.low_overlap)} of {result.overlap_measured} fitted objects miss their "
+              f"mask (silhouette IoU < {LOW_OVERLAP_IOU}; run.json object_overlap), first {where}: IoU "
+              f"{first['object_mask_iou']:.2f}{offset}", file=sys.stderr)
+    if not result.written:
+        print(f"chore-eval: error: no view was predicted ({len(result.failures)} failed)", file=sys.stderr)
+        return EXIT_NOTHING_DONE
+    if run.photos is not None and not args.no_render:
         from chore_eval.render.views import render_folder
 
         drawn = render_folder(run.output, run.output, seed=run.seed, execution=run.execution)
@@ -245,19 +284,6 @@ def cmd_run(args: argparse.Namespace) -> int:
             print(f"warning: first drawing failure {drawn.failures[0]['view']}: "
                   f"{drawn.failures[0]['reason']}", file=sys.stderr)
     return 0
-
-
-def _json_ready(value: Any) -> Any:
-    """Dataclasses, paths and containers as JSON values (for provenance records)."""
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _json_ready(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, dict):
-        return {str(k): _json_ready(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_ready(v) for v in value]
-    if isinstance(value, Path):
-        return str(value)
-    return value
 
 
 # ---- ablation ------------------------------------------------------------------------------------------
@@ -296,7 +322,10 @@ def cmd_ablation(args: argparse.Namespace) -> int:
         print("ablation: the paper's orderings here: " + ", ".join(f"{n} {v}" for v, n in verdicts.items()))
     for name in failed + not_run:
         print(f"warning: {name}: {summary.stages[name]['note']}", file=sys.stderr)
-    return 1 if failed else 0
+    main_row = summary.main_row_problem()
+    if main_row:
+        print(f"chore-eval: error: the main row (g) has no scores: {main_row}", file=sys.stderr)
+    return EXIT_NOTHING_DONE if failed or main_row else 0
 
 
 def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
@@ -317,9 +346,13 @@ def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
                              "chore-train run folders of those names); default: the committed reference "
                              "checkpoints. A missing variant makes its row say so")
     parser.add_argument("--retrain", action="store_true",
-                        help="first train the checkpoints the rows need with the recipe the reference "
-                             "ones were made with (recipe.json beside them or in --checkpoints DIR), into "
-                             "OUT/training, and use those")
+                        help="WARNING: RUNS THE COMMANDS OF A FILE. First train the checkpoints the rows "
+                             "need by running the commands of recipe.json in the checkpoint folder (the "
+                             "committed one, or --checkpoints DIR: a folder someone sent you runs its "
+                             "recipe), into OUT/training, and use those. Each command is printed before "
+                             "it runs; a recipe with any command other than the toolkit's own "
+                             "(chore-synth, chore-prep, chore-train, chore-eval, chore-body, python -m "
+                             "their modules or chore_eval.model.reference) is refused before anything runs")
     parser.add_argument("--rows", default="abcdefg",
                         help="ablation rows to run, any of abcdefg (g, the reference, always runs); "
                              "default abcdefg")
@@ -458,6 +491,11 @@ def build_parser() -> argparse.ArgumentParser:
                      help="sequences to run on, from split.json (default test)")
     run.add_argument("--kinect", type=int, default=1, help="view to predict (default 1)")
     run.add_argument("--seed", type=int, default=0, help="seed handed to the method (default 0)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="PRED_ROOT holds predictions of another run (other method, dataset, view, seed or "
+                          "method options, as its run.json says): compute every view again, removing each "
+                          "view's earlier files (default: refuse; the same settings resume, keeping "
+                          "finished views)")
     add_execution_arguments(run, task="view")
     photos = run.add_argument_group(
         "photos outside a BEHAVE tree",
@@ -556,10 +594,41 @@ def _ablation_flag(argv: list[str]) -> list[str]:
     return argv
 
 
+def _is_dataset(root: str, what: str) -> bool:
+    """Whether ``root`` is what it is named as (a BEHAVE root, a folder of photos); a path that is not is
+    refused later by the command, with its own message."""
+    if "photo" in what:
+        return any(Path(root).glob(f"*/k{DEMO_KINECT}.color.*"))
+    try:
+        BehaveRoot(root)
+    except NotBehaveRootError:
+        return False
+    return True
+
+
+def _check_outputs(args: argparse.Namespace) -> None:
+    """Every output folder of the command writable and none inside the dataset it reads
+    (OutputFolderError)."""
+    from chore_eval.common.paths import check_output_folder, check_outside
+
+    for flag, folder in (("-o", getattr(args, "output", None)),
+                         ("--report-dir", getattr(args, "report_dir", None))):
+        if folder is None:
+            continue
+        check_output_folder(folder, flag)
+        for root, what in ((getattr(args, "gt_root", None), "the BEHAVE root"),
+                           (getattr(args, "gt", None), "the BEHAVE root (--gt)"),
+                           (getattr(args, "behave_root", None), "the BEHAVE root"),
+                           (getattr(args, "images", None), "the photo folder (--images)")):
+            if root is not None and _is_dataset(root, what):
+                check_outside(folder, root, flag, what)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(_ablation_flag(list(sys.argv[1:] if argv is None else argv)))
     try:
+        _check_outputs(args)
         return args.func(args)
     except BehaveFormatError as exc:
         print(f"chore-eval: error: {exc}", file=sys.stderr)

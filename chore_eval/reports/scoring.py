@@ -16,6 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -24,6 +25,7 @@ from chore_eval.behave import BehaveFormatError, BehaveRoot, read_mask
 from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.behave.layout import shared_root
 from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction
+from chore_eval.behave.views import check_mask_size
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.metrics import FRAME_METRICS, Reconstruction, get_protocol, score_reconstruction
 
@@ -88,6 +90,25 @@ def select_frames(root: BehaveRoot, config: ScoreConfig,
             entry = None if rhobin is None else rhobin.get((seq.name, frame.name, config.kinect))
             tasks.append(FrameTask(seq.name, frame.name, config.kinect, seq.object, seq.gender, entry))
     return tasks
+
+
+def unmatched_predictions(root: BehaveRoot, pred_root: str | Path, kinect: int) -> list[str]:
+    """Prediction views of ``pred_root`` (``<seq>/<frame>/k<kinect>.person|object.pkl``) that have no
+    ground truth in ``root``: "<seq>/" for a sequence the root lacks (with its frame count), "<seq>/<frame>"
+    for a frame; sorted. They are never scored, so a report lists them."""
+    pred_root = Path(pred_root)
+    known = {seq.name: {f.name for f in seq.frames()} for seq in root.sequences()}
+    names = (f"k{kinect}.person.pkl", f"k{kinect}.object.pkl")
+    out = []
+    for seq_dir in sorted(p for p in pred_root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        frames = sorted(f.name for f in seq_dir.iterdir()
+                        if f.is_dir() and any((f / n).is_file() for n in names))
+        if seq_dir.name not in known:
+            if frames:
+                out.append(f"{seq_dir.name}/ ({len(frames)} frames)")
+            continue
+        out.extend(f"{seq_dir.name}/{frame}" for frame in frames if frame not in known[seq_dir.name])
+    return out
 
 
 # ---- per-process caches (each worker builds its own once) -------------------------------------------
@@ -162,14 +183,18 @@ def prediction_reconstruction(pred: Prediction, gt: GroundTruth, root: BehaveRoo
 
 
 def visibility(root: BehaveRoot, task: FrameTask) -> float:
-    """Visible / full object pixels (obj_rend_mask / obj_rend_full) of the view; NaN without a full mask."""
+    """Visible / full object pixels (obj_rend_mask / obj_rend_full) of the view; NaN without a full mask;
+    BehaveFormatError when the two masks differ in size (the ratio would mean nothing)."""
     frame = root.sequence(task.sequence).frame(task.frame)
     full_path = frame.view_file("obj_full", task.kinect)
     if not full_path.is_file():
         return float("nan")
-    full = int(read_mask(full_path).sum())
-    visible = int(read_mask(frame.view_file("obj_mask", task.kinect)).sum())
-    return visible / full if full else 0.0
+    full_mask = read_mask(full_path)
+    visible_path = frame.view_file("obj_mask", task.kinect)
+    visible_mask = read_mask(visible_path)
+    check_mask_size(visible_path, visible_mask, full_mask.shape[::-1], f"the full mask {full_path.name}")
+    full = int(full_mask.sum())
+    return int(visible_mask.sum()) / full if full else 0.0
 
 
 #: ``scorer(recon, gt, protocol, rng, task, config) -> metrics``: the metric step of :func:`score_frame`
