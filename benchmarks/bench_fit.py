@@ -18,13 +18,19 @@ The CPU model, its vector extensions and the torch thread count are printed besi
 machine may be shared, so compare ratios taken in one run.
 
   python benchmarks/bench_fit.py [--root BEHAVE_ROOT] [--sequence S] [--frame F] [--checkpoint CKPT]
-      [--profiles fast release] [--release-fraction F] [--no-network] [--no-oracle] [--oracle-views N]
-      [--threads N]
+      [--random tiny|paper] [--profiles fast release] [--release-fraction F] [--no-network] [--no-oracle]
+      [--oracle-views N] [--threads N]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import os
+import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -42,17 +48,19 @@ from chore_eval.fitting.oracle import oracle_fit, oracle_view
 STAGES = ("encode", "estimates", "human", "object")
 
 
-def random_checkpoint(folder: Path) -> Path:
-    """A random-weight ``tiny`` depth-aware checkpoint (seed 0), for timings without a trained network."""
+def random_checkpoint(folder: Path, name: str = "tiny") -> Path:
+    """A random-weight depth-aware checkpoint (seed 0) of the named configuration (``tiny``, or
+    ``paper``: the release's network size in the toolkit's format), for timings without a trained
+    network."""
     from chore_eval.model.checkpoint import save_checkpoint
-    from chore_eval.model.config import tiny_config
+    from chore_eval.model.config import named_config, with_variant
     from chore_eval.model.network import ChoreNet
 
     torch.manual_seed(0)
-    config = tiny_config()
+    config = with_variant(named_config(name), "depth-aware")
     net = ChoreNet(config.model)
-    return save_checkpoint(folder / "random-tiny.pt", {"model": net.state_dict(), "config": config.to_dict(),
-                                                       "variant": "depth-aware"})
+    state = {"model": net.state_dict(), "config": config.to_dict(), "variant": "depth-aware"}
+    return save_checkpoint(folder / f"random-{name}.pt", state)
 
 
 def small_dataset(folder: Path) -> Path:
@@ -93,7 +101,7 @@ def network_run(root: BehaveRoot, seq, frame, kinect: int, checkpoint: str, prof
         human_steps, object_steps = cut_steps(profile, fraction)
     options = ChoreOptions(checkpoint=checkpoint, profile=profile, device="cpu", human_steps=human_steps,
                            object_steps=object_steps)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     problem = view_problem(root, frame, kinect, root.calibration(seq, kinect), options)
     encode = time.perf_counter() - start
     counted = CountingFields(problem.fields)
@@ -101,7 +109,8 @@ def network_run(root: BehaveRoot, seq, frame, kinect: int, checkpoint: str, prof
     phases = {**fit.human.phases, **(fit.obj.phases if fit.obj else {})}
     row = {"encode": encode, **fit.timings, "total": encode + sum(fit.timings.values()),
            "queries": fit.queries, "precision": problem.network.predictor.precision.describe(),
-           "steps": {k: p.steps for k, p in phases.items()}, "fraction": fraction}
+           "steps": {k: p.steps for k, p in phases.items()}, "fraction": fraction,
+           "cpu": time.process_time() - cpu_start, "load": load_average()}
     if fraction < 1:  # each phase's time per step × its full step count, the rest of the stage as run
         full = full_steps(profile)
         extra = {stage: 0.0 for stage in ("human", "object")}
@@ -114,6 +123,14 @@ def network_run(root: BehaveRoot, seq, frame, kinect: int, checkpoint: str, prof
         row["total"] += sum(extra.values())
         row["extrapolated_steps"] = full
     return row
+
+
+def load_average() -> float:
+    """The 1-minute load average (nan where the system has none)."""
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return float("nan")
 
 
 def print_network(rows: dict[str, dict], reference: str) -> None:
@@ -132,11 +149,102 @@ def print_network(rows: dict[str, dict], reference: str) -> None:
             print(f"\n{n}: H3 and O1–O3 run for {rows[n]['fraction']:g} of their steps ({rows[n]['steps']}); "
                   f"human, object and total extrapolated per phase to {rows[n]['extrapolated_steps']} steps "
                   "(no early stop)")
+    print("\nprocess CPU seconds (all threads, as run, not extrapolated) and the load average at the end: "
+          + "; ".join(f"{n} {rows[n]['cpu']:.1f} s, load {rows[n]['load']:.1f}" for n in names))
     print("\npoint queries (points × heads evaluated) per stage, for the steps actually run:")
     for n in names:
         q = rows[n]["queries"]
         print(f"  {n}: " + ", ".join(f"{stage} {q[stage]['points']:,} ({q[stage]['calls']} calls)"
                                     for stage in q) + f"; steps {rows[n]['steps']}; {rows[n]['precision']}")
+
+
+#: One timed fit in a fresh process, with only the API that the reference revision has too: argv root,
+#: sequence, frame, kinect, checkpoint, torch threads (0: the code's own default), output .npz.
+TIMED_FIT = r"""
+import json, sys, time
+import numpy as np, torch
+from chore_eval.behave import BehaveRoot
+from chore_eval.fitting.method import ChoreOptions, view_problem
+root, seq, frame, kinect, ckpt, threads, out = sys.argv[1:8]
+if int(threads):
+    torch.set_num_threads(int(threads))
+root = BehaveRoot(root); s = root.sequence(seq); f = s.frame(frame); kinect = int(kinect)
+start = time.perf_counter(); cpu = time.process_time()
+problem = view_problem(root, f, kinect, root.calibration(s, kinect), ChoreOptions(checkpoint=ckpt,
+                       profile="fast", device="cpu"))
+encode = time.perf_counter() - start
+fit = problem.fit(np.random.default_rng(0))
+row = {"encode": encode, **fit.timings, "total": time.perf_counter() - start,
+       "cpu": time.process_time() - cpu, "threads": torch.get_num_threads()}
+np.savez(out, human=fit.human.vertices, object=fit.obj.vertices if fit.obj else np.zeros((0, 3)))
+print(json.dumps(row))
+"""
+
+
+def reference_tree(revision: str, folder: Path) -> Path:
+    """The toolkit at git ``revision`` unpacked into ``folder`` (``git archive``), to import from."""
+    repo = Path(__file__).resolve().parents[1]
+    folder.mkdir(parents=True)
+    archive = subprocess.run(["git", "-C", str(repo), "archive", revision], check=True, capture_output=True)
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive.stdout, check=True)
+    return folder
+
+
+def timed_fit(tree: Path, root: Path, seq: str, frame: str, kinect: int, checkpoint: str, threads: int,
+              out: Path, env: dict[str, str] | None = None) -> dict:
+    """One ``fast`` fit of one view in a fresh process importing the toolkit from ``tree``."""
+    environ = {**os.environ, "PYTHONPATH": str(tree), **(env or {})}
+    done = subprocess.run([sys.executable, "-c", TIMED_FIT, str(root), seq, frame, str(kinect), checkpoint,
+                           str(threads), str(out)], check=True, capture_output=True, text=True, env=environ)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+class BusyCore:
+    """A co-running load: one process spinning on a core while the context is open."""
+
+    def __enter__(self) -> BusyCore:
+        self.process = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.process.kill()
+        self.process.wait()
+
+
+def speed_comparison(root: Path, seq: str, frame: str, kinect: int, checkpoint: str, reference: str,
+                     repeats: int, tmp: Path, variants: list[tuple[str, int, dict[str, str]]]) -> None:
+    """``fast`` on one view, this tree against ``reference`` (git revision) in alternating fresh
+    processes, alone and beside a :class:`BusyCore`: the median seconds per stage of ``repeats`` runs and
+    the ratio this/reference; and whether the fitted vertices are bit-identical (else the largest
+    difference, metres). ``variants`` (name, torch threads, environment) of this tree to run."""
+    ref = reference_tree(reference, tmp / "reference")
+    here = Path(__file__).resolve().parents[1]
+    codes = [("reference", ref, 0, {})] + [(name, here, threads, env) for name, threads, env in variants]
+    for condition in ("alone", "busy core"):
+        rows: dict[str, list[dict]] = {name: [] for name, *_ in codes}
+        loads = []
+        for r in range(repeats):
+            for name, tree, threads, env in codes:
+                out = tmp / f"{name}-{r}.npz"
+                with BusyCore() if condition == "busy core" else contextlib.nullcontext():
+                    row = timed_fit(tree, root, seq, frame, kinect, checkpoint, threads, out, env)
+                rows[name].append(row)
+                loads.append(load_average())
+        print(f"\n{condition}: median of {repeats} alternating runs, seconds (load average "
+              f"{min(loads):.1f}–{max(loads):.1f} during the runs)")
+        print("| code | threads | " + " | ".join(STAGES) + " | total | CPU s | total / reference | "
+              "vertices vs reference |")
+        print("|---" * 10 + "|")
+        base = statistics.median(row["total"] for row in rows["reference"])
+        ref_fit = np.load(tmp / "reference-0.npz")
+        for name, *_ in codes:
+            med = {k: statistics.median(row[k] for row in rows[name]) for k in (*STAGES, "total", "cpu")}
+            fit = np.load(tmp / f"{name}-0.npz")
+            diff = max(float(np.abs(fit[k] - ref_fit[k]).max(initial=0.0)) for k in ("human", "object"))
+            same = all(np.array_equal(fit[k], ref_fit[k]) for k in ("human", "object"))
+            print(f"| {name} | {rows[name][0]['threads']} | " + " | ".join(f"{med[k]:.2f}" for k in STAGES)
+                  + f" | {med['total']:.2f} | {med['cpu']:.1f} | {med['total'] / base:.3f} | "
+                  + ("identical" if same else f"max {diff:.2e} m") + " |")
 
 
 def main() -> None:
@@ -149,6 +257,9 @@ def main() -> None:
     parser.add_argument("--kinect", type=int, default=1)
     parser.add_argument("--checkpoint", default=None, help="network checkpoint (default: the committed "
                         "depth-aware-1008 reference, else a random-weight tiny network)")
+    parser.add_argument("--random", choices=("tiny", "paper"), default=None,
+                        help="time a random-weight network of this size instead (seed 0; paper: the "
+                             "release's network size in the toolkit's format and test input)")
     parser.add_argument("--profiles", nargs="+", default=["fast", "release"],
                         choices=("fast", "fast-paper", "release"))
     parser.add_argument("--release-fraction", type=float, default=1.0,
@@ -158,6 +269,10 @@ def main() -> None:
     parser.add_argument("--no-oracle", action="store_true", help="skip part 2")
     parser.add_argument("--oracle-views", type=int, default=1, help="test views fitted on oracle fields")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's)")
+    parser.add_argument("--speed", action="store_true", help="only part 0: fast against --reference, "
+                        "alone and beside a busy core, in fresh processes (the default network)")
+    parser.add_argument("--reference", default="main", help="git revision of part 0's reference run")
+    parser.add_argument("--repeats", type=int, default=3, help="part 0's alternating runs per code")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -170,8 +285,19 @@ def main() -> None:
         frame = seq.frame(args.frame) if args.frame else seq.frames()[0]
         print(f"{machine_line()}, torch threads {torch.get_num_threads()} (the machine may be shared)")
         print(f"view {seq.name}/{frame.name}/k{args.kinect} ({seq.object})")
+        if args.speed:
+            checkpoint = str(args.checkpoint or default_checkpoint())
+            print(f"network: {checkpoint}; reference: {args.reference}")
+            variants = [("this", 0, {}), ("this, 1 thread", 1, {}),
+                        ("this, passive wait", 0, {"OMP_WAIT_POLICY": "PASSIVE"})]
+            speed_comparison(root.path, seq.name, frame.name, args.kinect, checkpoint, args.reference,
+                             args.repeats, tmp, variants)
+            return
         if not args.no_network:
-            checkpoint = args.checkpoint or default_checkpoint() or random_checkpoint(tmp)
+            if args.random and args.checkpoint:
+                parser.error("--random and --checkpoint exclude each other")
+            checkpoint = (random_checkpoint(tmp, args.random) if args.random else
+                          args.checkpoint or default_checkpoint() or random_checkpoint(tmp))
             print(f"network: {checkpoint}")
             rows = {p: network_run(root, seq, frame, args.kinect, str(checkpoint), p,
                                    args.release_fraction if p == "release" else 1.0) for p in args.profiles}

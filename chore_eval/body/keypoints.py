@@ -76,6 +76,15 @@ _JOINT_SLOTS = {
 }
 #: BODY_25 slots filled by landmark vertices (named as the BODY_25 keypoint they stand for).
 _LANDMARK_SLOTS = {slot: BODY25_NAMES[slot] for slot in (0, *range(15, 25))}
+#: The joints of the slots ``_JOINT_SLOTS`` fills, in slot order.
+_JOINT_IDS = [j for j in _JOINT_SLOTS.values() if j >= 0]
+#: Row of each BODY_25 slot in [joints[_JOINT_IDS], mid-hip, landmark vertices in slot order].
+_SLOT_ROWS = [
+    _JOINT_IDS.index(_JOINT_SLOTS[slot]) if _JOINT_SLOTS.get(slot, -1) >= 0
+    else len(_JOINT_IDS) if slot in _JOINT_SLOTS
+    else len(_JOINT_IDS) + 1 + list(_LANDMARK_SLOTS).index(slot)
+    for slot in range(25)
+]
 #: The landmark vertices a model needs for BODY_25 (``BodyModelData.landmarks`` keys), in slot order.
 LANDMARK_NAMES: tuple[str, ...] = tuple(_LANDMARK_SLOTS.values())
 
@@ -90,15 +99,13 @@ def body25_keypoints(
     missing = [n for n in LANDMARK_NAMES if n not in landmarks]
     if missing:
         raise ValueError(f"BODY_25 landmarks missing: {', '.join(missing)}")
-    mid_hip = 0.5 * (joints[..., 1, :] + joints[..., 2, :])
-    rows = []
-    for slot in range(25):
-        if slot in _LANDMARK_SLOTS:
-            rows.append(vertices[..., landmarks[_LANDMARK_SLOTS[slot]], :])
-        elif _JOINT_SLOTS[slot] < 0:
-            rows.append(mid_hip)
-        else:
-            rows.append(joints[..., _JOINT_SLOTS[slot], :])
-    if isinstance(vertices, torch.Tensor):
-        return torch.stack(rows, dim=-2)
-    return np.stack(rows, axis=-2)
+    # One gather per source (a selection per slot would cost autograd a full-size zero tensor each):
+    # rows [the named joints, mid-hip, the landmark vertices], put in slot order by one index.
+    vertex_ids = [landmarks[name] for name in _LANDMARK_SLOTS.values()]
+    as_torch = isinstance(vertices, torch.Tensor)
+    if not as_torch:
+        joints, vertices = np.asarray(joints), np.asarray(vertices)
+    mid_hip = 0.5 * (joints[..., 1:2, :] + joints[..., 2:3, :])
+    parts = [joints[..., _JOINT_IDS, :], mid_hip, vertices[..., vertex_ids, :]]
+    rows = torch.cat(parts, dim=-2) if as_torch else np.concatenate(parts, axis=-2)
+    return rows[..., _SLOT_ROWS, :]

@@ -140,7 +140,7 @@ def fit_human(fields: FieldQuery, camera: FitCamera, model, init: HumanInit, ope
     def posed():
         out = model(pose=torch.cat([global_pose, body_pose, hands], dim=1),
                     betas=torch.cat([top_betas, other_betas], dim=1), trans=trans)
-        return out.vertices[0], out.joints[0]
+        return out.vertices.squeeze(0), out.joints.squeeze(0)
 
     def terms_for(phase: str):
         def terms(_k: int) -> dict[str, torch.Tensor]:

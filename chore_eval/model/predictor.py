@@ -161,15 +161,20 @@ class ChorePredictor:
         def cat(name: str) -> torch.Tensor | None:
             if getattr(parts[0], name) is None:
                 return None
-            return torch.cat([getattr(o, name)[0] for o in parts])
+            # squeeze, unbind and split rather than indexing: autograd's backward of a selection
+            # allocates and fills a zero tensor of the whole input for each one
+            pieces = [getattr(o, name).squeeze(0) for o in parts]
+            return pieces[0] if len(pieces) == 1 else torch.cat(pieces)
 
         udf, centers, rotation = cat("udf"), cat("centers"), cat("rotation")
+        udf_human, udf_object = (None, None) if udf is None else udf.unbind(1)
+        body_center, object_offset = (None, None) if centers is None else centers.split(3, dim=1)
         return PointFields(
-            udf_human=None if udf is None else udf[:, 0],
-            udf_object=None if udf is None else udf[:, 1],
+            udf_human=udf_human,
+            udf_object=udf_object,
             part_logits=cat("parts"),
             rotation=None if rotation is None else rotation.reshape(-1, 3, 3),
-            body_center=None if centers is None else centers[:, :3],
-            object_offset=None if centers is None else centers[:, 3:],
+            body_center=body_center,
+            object_offset=object_offset,
             inside=cat("inside"),
         )

@@ -91,4 +91,4 @@ def sample_features(
     sampled = F.grid_sample(
         feature_map, grid[:, :, None, :], mode="bilinear", padding_mode="zeros", align_corners=align_corners
     )
-    return sampled[..., 0].transpose(1, 2)
+    return sampled.squeeze(-1).transpose(1, 2)
