@@ -38,6 +38,7 @@ from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.behave.views import read_view_inputs, read_view_masks
 from chore_eval.common.argtypes import count, counts
 from chore_eval.common.atomic import save_npz_atomic, write_json_atomic
+from chore_eval.common.parallel import torch_threads
 from chore_eval.fitting.camera import camera_from_view
 from chore_eval.fitting.chore import ViewFit, fit_record, fit_view, neural_points, to_prediction
 from chore_eval.fitting.config import (
@@ -59,6 +60,10 @@ from chore_eval.model.release_input import TEST_INPUT_CHOICES, resolve_test_inpu
 from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
 
 DEVICES = ("auto", "cpu", "cuda")
+#: torch threads of the optimisation (H1–O3) by default: its thousands of small kernels per view gain
+#: little from a second thread and stall at every kernel when a thread loses its core
+#: (``docs/performance.md``). The encoder keeps torch's threads.
+FIT_THREADS = 1
 
 
 def default_checkpoint() -> Path | None:
@@ -83,7 +88,8 @@ class ChoreOptions:
     ``contact``, ``silhouette``; ``human_steps`` (H1, H2, H3) and ``object_steps`` (O1, O2, O3);
     ``body_points`` (0 = every vertex), ``object_points``, ``sil_resolution``; ``pose_prior`` a user
     Gaussian file; ``release_quirks`` every :class:`FitQuirks` switch at the release's value;
-    ``save_neural`` also write ``k<view>.neural.npz``; ``overwrite`` refit views already written.
+    ``save_neural`` also write ``k<view>.neural.npz``; ``overwrite`` refit views already written;
+    ``threads`` torch threads of the optimisation (the encoder keeps torch's).
     """
 
     checkpoint: str | None = None
@@ -107,6 +113,7 @@ class ChoreOptions:
     save_neural: bool = False
     overwrite: bool = False
     body: BodyModelOptions = field(default_factory=BodyModelOptions)
+    threads: int = FIT_THREADS
 
     def __post_init__(self) -> None:
         if self.profile not in PROFILES:
@@ -125,6 +132,8 @@ class ChoreOptions:
             raise ValueError(f"{self.checkpoint}: no such checkpoint file or folder (--chore-checkpoint)")
         if self.checkpoint is not None:
             checkpoint_file(self.checkpoint)  # a release folder without a checkpoint: CheckpointError
+        if self.threads < 1:
+            raise ValueError(f"--chore-threads must be at least 1, got {self.threads}")
 
     def fit_config(self) -> FitConfig:
         """The profile with this run's overrides applied."""
@@ -162,7 +171,7 @@ class ChoreOptions:
                    object_points=args.chore_object_points, sil_resolution=args.chore_sil_resolution,
                    pose_prior=args.chore_pose_prior, release_quirks=args.chore_release_quirks,
                    save_neural=args.chore_save_neural, overwrite=args.chore_overwrite,
-                   body=BodyModelOptions.from_args(args))
+                   body=BodyModelOptions.from_args(args), threads=args.chore_threads)
 
 
 # ---- cached per process ------------------------------------------------------------------------------
@@ -269,13 +278,16 @@ class ViewProblem:
     config: FitConfig
     network: _Network
     pose_prior: tuple[np.ndarray, np.ndarray] | None = None
+    threads: int = FIT_THREADS
 
     def fit(self, rng: np.random.Generator, fields: Any = None) -> ViewFit:
-        """Run :func:`fit_view` (``fields`` replaces the network's, e.g. to count queries)."""
+        """Run :func:`fit_view` on ``threads`` torch threads (``fields`` replaces the network's, e.g. to
+        count queries)."""
         i = self.inputs
-        return fit_view(fields or self.fields, self.camera, self.model, self.template, i.person_mask,
-                        i.obj_mask, i.openpose, i.pose, i.betas, self.config, rng,
-                        self.network.rotation_target, self.pose_prior)
+        with torch_threads(self.threads):
+            return fit_view(fields or self.fields, self.camera, self.model, self.template, i.person_mask,
+                            i.obj_mask, i.openpose, i.pose, i.betas, self.config, rng,
+                            self.network.rotation_target, self.pose_prior)
 
 
 def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: int,
@@ -306,7 +318,7 @@ def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: in
     fields = predictor_fields(net.predictor, encoded, all_heads=config.quirks.all_heads)
     prior = _pose_prior(config.pose_prior_file) if config.pose_prior_file else None
     template = _template(root, frame.sequence.object)
-    return ViewProblem(fields, camera, model, template, inputs, config, net, prior)
+    return ViewProblem(fields, camera, model, template, inputs, config, net, prior, options.threads)
 
 
 def run_chore(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
@@ -402,6 +414,10 @@ def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
              "contact distances instead of fast's hinge at the contact threshold)")
     add("--chore-save-neural", action="store_true",
         help="also write k<view>.neural.npz (the points the estimates were taken on; ablation row a)")
+    add("--chore-threads", type=count, default=FIT_THREADS, metavar="N",
+        help=f"torch threads of the optimisation in each process (default {FIT_THREADS}: its small "
+             "kernels stall when a second thread loses its core; the encoder keeps torch's threads; use "
+             "--workers to fit views side by side)")
     add("--chore-overwrite", action="store_true",
         help="fit views again whose prediction files exist (default: resume, keep them)")
 

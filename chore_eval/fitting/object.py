@@ -289,11 +289,18 @@ def fit_object(fields: FieldQuery, camera: FitCamera, human: HumanFit, body_face
 
     contacts: dict[str, Any] = {"body_contacts_fixed": int(body.contact.sum()), "steps_with_term": 0}
 
+    rotated: list[torch.Tensor] = []  # R·P, constant through O3 when R has no noise to redraw
+
     def o3_terms(k: int) -> dict[str, torch.Tensor]:
         def make():
-            with torch.no_grad():  # R is frozen in O3 (the release still redraws its SVD noise)
-                R = pose.rotation()
-            O, out = posed_samples(pose, R, CONTACT_HEADS)
+            if rotated and pose.noise == 0:
+                O = pose.s * (rotated[0] + pose.t)  # = pose.posed(P, R), R unchanged
+                out = fields(O, heads=CONTACT_HEADS)
+            else:
+                with torch.no_grad():  # R is frozen in O3 (the release still redraws its SVD noise)
+                    R = pose.rotation()
+                    rotated[:] = [P @ R.T]
+                O, out = posed_samples(pose, R, CONTACT_HEADS)
             terms = udf_terms(pose, O, out)
             if abl.contact:
                 value, info = contact_term(body.vertices, body.labels, body.contact, O,
