@@ -14,9 +14,16 @@ meshes (``chore_eval.fitting.oracle``) from the view's own FrankMocap and OpenPo
 SMPL and object Chamfer (combined Procrustes, ``chore-paper``), SMPL v2v and the object rotation error
 at the start and after the fit, so the accuracy each cut costs is measured.
 
-The CPU model, its vector extensions and the torch thread count are printed beside every time; the
-machine may be shared, so compare ratios taken in one run.
+Part 0 (``--speed``, alone): ``fast`` on the view with the default network, this tree against a git
+revision (``--reference``, default main, unpacked with ``git archive``) and against itself at other
+thread settings, each fit in a fresh process, the codes alternating, ``--repeats`` times, first alone
+and then beside a process spinning on one core; the median seconds per stage, the ratio to the
+reference, and whether the fitted vertices are bit-identical to the reference's.
 
+The CPU model, its vector extensions, the torch thread count, the process CPU seconds and the load
+average are printed beside every time; the machine may be shared, so compare ratios taken in one run.
+
+  python benchmarks/bench_fit.py --speed [--reference REV] [--repeats N]
   python benchmarks/bench_fit.py [--root BEHAVE_ROOT] [--sequence S] [--frame F] [--checkpoint CKPT]
       [--random tiny|paper] [--profiles fast release] [--release-fraction F] [--no-network] [--no-oracle]
       [--oracle-views N] [--threads N]
@@ -159,23 +166,26 @@ def print_network(rows: dict[str, dict], reference: str) -> None:
 
 
 #: One timed fit in a fresh process, with only the API that the reference revision has too: argv root,
-#: sequence, frame, kinect, checkpoint, torch threads (0: the code's own default), output .npz.
+#: sequence, frame, kinect, checkpoint, torch threads (0: the code's own default; else torch's for the
+#: encoder and the fit's too where the code has ``ChoreOptions.threads``), output .npz.
 TIMED_FIT = r"""
 import json, sys, time
 import numpy as np, torch
 from chore_eval.behave import BehaveRoot
 from chore_eval.fitting.method import ChoreOptions, view_problem
 root, seq, frame, kinect, ckpt, threads, out = sys.argv[1:8]
+extra = {}
 if int(threads):
     torch.set_num_threads(int(threads))
+    extra = {"threads": int(threads)} if "threads" in ChoreOptions.__dataclass_fields__ else {}
 root = BehaveRoot(root); s = root.sequence(seq); f = s.frame(frame); kinect = int(kinect)
 start = time.perf_counter(); cpu = time.process_time()
 problem = view_problem(root, f, kinect, root.calibration(s, kinect), ChoreOptions(checkpoint=ckpt,
-                       profile="fast", device="cpu"))
+                       profile="fast", device="cpu", **extra))
 encode = time.perf_counter() - start
 fit = problem.fit(np.random.default_rng(0))
 row = {"encode": encode, **fit.timings, "total": time.perf_counter() - start,
-       "cpu": time.process_time() - cpu, "threads": torch.get_num_threads()}
+       "cpu": time.process_time() - cpu, "threads": getattr(problem, "threads", torch.get_num_threads())}
 np.savez(out, human=fit.human.vertices, object=fit.obj.vertices if fit.obj else np.zeros((0, 3)))
 print(json.dumps(row))
 """
@@ -212,14 +222,15 @@ class BusyCore:
 
 
 def speed_comparison(root: Path, seq: str, frame: str, kinect: int, checkpoint: str, reference: str,
-                     repeats: int, tmp: Path, variants: list[tuple[str, int, dict[str, str]]]) -> None:
+                     repeats: int, tmp: Path, variants: list[tuple[str, bool, int, dict[str, str]]]) -> None:
     """``fast`` on one view, this tree against ``reference`` (git revision) in alternating fresh
     processes, alone and beside a :class:`BusyCore`: the median seconds per stage of ``repeats`` runs and
-    the ratio this/reference; and whether the fitted vertices are bit-identical (else the largest
-    difference, metres). ``variants`` (name, torch threads, environment) of this tree to run."""
-    ref = reference_tree(reference, tmp / "reference")
-    here = Path(__file__).resolve().parents[1]
-    codes = [("reference", ref, 0, {})] + [(name, here, threads, env) for name, threads, env in variants]
+    the ratio to the first variant; and whether the fitted vertices are bit-identical to its (else the
+    largest difference, metres). ``variants``: (name, whether it runs ``reference``'s code, torch threads
+    (0: the code's default), environment)."""
+    trees = {True: reference_tree(reference, tmp / "reference"), False: Path(__file__).resolve().parents[1]}
+    codes = [(name, trees[is_ref], threads, env) for name, is_ref, threads, env in variants]
+    first = codes[0][0]
     for condition in ("alone", "busy core"):
         rows: dict[str, list[dict]] = {name: [] for name, *_ in codes}
         loads = []
@@ -232,11 +243,11 @@ def speed_comparison(root: Path, seq: str, frame: str, kinect: int, checkpoint: 
                 loads.append(load_average())
         print(f"\n{condition}: median of {repeats} alternating runs, seconds (load average "
               f"{min(loads):.1f}–{max(loads):.1f} during the runs)")
-        print("| code | threads | " + " | ".join(STAGES) + " | total | CPU s | total / reference | "
-              "vertices vs reference |")
+        print("| code | fit threads | " + " | ".join(STAGES) + f" | total | CPU s | total / {first} | "
+              f"vertices vs {first} |")
         print("|---" * 10 + "|")
-        base = statistics.median(row["total"] for row in rows["reference"])
-        ref_fit = np.load(tmp / "reference-0.npz")
+        base = statistics.median(row["total"] for row in rows[first])
+        ref_fit = np.load(tmp / f"{first}-0.npz")
         for name, *_ in codes:
             med = {k: statistics.median(row[k] for row in rows[name]) for k in (*STAGES, "total", "cpu")}
             fit = np.load(tmp / f"{name}-0.npz")
@@ -288,8 +299,10 @@ def main() -> None:
         if args.speed:
             checkpoint = str(args.checkpoint or default_checkpoint())
             print(f"network: {checkpoint}; reference: {args.reference}")
-            variants = [("this", 0, {}), ("this, 1 thread", 1, {}),
-                        ("this, passive wait", 0, {"OMP_WAIT_POLICY": "PASSIVE"})]
+            passive = {"OMP_WAIT_POLICY": "PASSIVE"}
+            variants = [(args.reference, True, 0, {}), (f"{args.reference}, 1 thread", True, 1, {}),
+                        ("this", False, 0, {}), ("this, 2 threads", False, 2, {}),
+                        ("this, 2 threads, passive wait", False, 2, passive)]
             speed_comparison(root.path, seq.name, frame.name, args.kinect, checkpoint, args.reference,
                              args.repeats, tmp, variants)
             return
