@@ -284,6 +284,10 @@ def main() -> None:
                         "alone and beside a busy core, in fresh processes (the default network)")
     parser.add_argument("--reference", default="main", help="git revision of part 0's reference run")
     parser.add_argument("--repeats", type=int, default=3, help="part 0's alternating runs per code")
+    parser.add_argument("--variants", nargs="+", default=["ref", "ref-1", "this", "this-2", "this-2-passive"],
+                        choices=("ref", "ref-1", "ref-2", "this", "this-2", "this-2-passive"),
+                        help="part 0's codes, the first the ratios' base: ref = --reference at its own "
+                             "threads, -N at N torch threads, passive = OMP_WAIT_POLICY=PASSIVE")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -300,9 +304,12 @@ def main() -> None:
             checkpoint = str(args.checkpoint or default_checkpoint())
             print(f"network: {checkpoint}; reference: {args.reference}")
             passive = {"OMP_WAIT_POLICY": "PASSIVE"}
-            variants = [(args.reference, True, 0, {}), (f"{args.reference}, 1 thread", True, 1, {}),
-                        ("this", False, 0, {}), ("this, 2 threads", False, 2, {}),
-                        ("this, 2 threads, passive wait", False, 2, passive)]
+            known = {"ref": (args.reference, True, 0, {}),
+                     "ref-1": (f"{args.reference}, 1 thread", True, 1, {}),
+                     "ref-2": (f"{args.reference}, 2 threads", True, 2, {}), "this": ("this", False, 0, {}),
+                     "this-2": ("this, 2 threads", False, 2, {}),
+                     "this-2-passive": ("this, 2 threads, passive wait", False, 2, passive)}
+            variants = [known[name] for name in args.variants]
             speed_comparison(root.path, seq.name, frame.name, args.kinect, checkpoint, args.reference,
                              args.repeats, tmp, variants)
             return
