@@ -213,6 +213,7 @@ def preflight_phosa(options: PhosaOptions) -> None:
     _heuristics(options.heuristics_path)
 
 
+#: The PHOSA-style baseline (entry point ``phosa``).
 PHOSA = MethodSpec(run=run_phosa, help="PHOSA-style heuristic baseline (object + human, CPU)",
                    add_arguments=add_phosa_arguments, make_options=PhosaOptions.from_args,
                    preflight=preflight_phosa)
