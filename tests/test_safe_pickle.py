@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import scipy.sparse
 
-from chore_eval.behave.safe_pickle import PickleReadError, UnsafePickleError, load_pickle, loads_pickle
+from chore_eval.common.safe_pickle import PickleReadError, UnsafePickleError, load_pickle, loads_pickle
 
 
 class _Payload:

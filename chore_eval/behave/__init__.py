@@ -1,4 +1,4 @@
-"""The BEHAVE-format dataset layer: layout, reading, writing, validation and safe unpickling.
+"""The BEHAVE-format dataset layer: layout, reading, writing and validation.
 
 ``BehaveRoot(path)`` lists sequences (``SequenceInfo``) and frames (``FrameRef``) without decoding
 images; the ``read_*`` functions read one file each and raise :class:`BehaveFormatError` naming the
@@ -18,7 +18,6 @@ from chore_eval.behave.readers import (
     read_openpose,
     read_person_fit,
 )
-from chore_eval.behave.safe_pickle import PickleReadError, UnsafePickleError, load_pickle, loads_pickle
 from chore_eval.behave.templates import (
     BEHAVE_OBJECTS,
     ObjectTemplate,
@@ -31,9 +30,9 @@ from chore_eval.behave.validation import FrameCheck, validate_frame
 
 __all__ = [
     "BehaveRoot", "SequenceInfo", "FrameRef", "ViewCalibration", "ObjectTemplate", "FrameCheck",
-    "BehaveFormatError", "NotBehaveRootError", "UnsafePickleError", "PickleReadError",
+    "BehaveFormatError", "NotBehaveRootError",
     "read_color", "read_mask", "read_depth", "read_openpose", "read_mocap", "read_person_fit",
-    "read_object_fit", "read_mesh", "load_pickle", "loads_pickle", "load_calibration", "load_template",
+    "read_object_fit", "read_mesh", "load_calibration", "load_template",
     "pose_object", "simplified_template_file", "template_paths", "validate_frame", "BEHAVE_OBJECTS",
     "gender_from_subject", "parse_frame_time",
 ]

@@ -18,7 +18,7 @@ import cv2
 import numpy as np
 
 from chore_eval.behave.errors import BehaveFormatError
-from chore_eval.behave.safe_pickle import PickleReadError, UnsafePickleError, load_pickle
+from chore_eval.common.safe_pickle import PickleReadError, UnsafePickleError, load_pickle
 
 __all__ = [
     "read_color", "read_mask", "read_mask_values", "read_depth", "read_openpose", "read_mocap",

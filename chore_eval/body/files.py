@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse
 
-from chore_eval.behave.safe_pickle import load_pickle_dict
+from chore_eval.common.safe_pickle import load_pickle_dict
 from chore_eval.body.keypoints import LANDMARK_NAMES, SMPL_LANDMARKS
 from chore_eval.body.model import BodyModel, BodyModelData
 from chore_eval.body.parts import read_part_labels

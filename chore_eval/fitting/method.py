@@ -30,7 +30,6 @@ from chore_eval.behave import (
     BehaveRoot,
     FrameRef,
     ViewCalibration,
-    load_pickle,
     read_color,
 )
 from chore_eval.behave.predictions import Prediction, prediction_paths
@@ -39,6 +38,7 @@ from chore_eval.behave.views import read_view_inputs, read_view_masks
 from chore_eval.common.argtypes import count, counts, non_negative
 from chore_eval.common.atomic import save_npz_atomic, write_json_atomic
 from chore_eval.common.parallel import torch_threads
+from chore_eval.common.safe_pickle import load_pickle
 from chore_eval.fitting.camera import camera_from_view
 from chore_eval.fitting.chore import ViewFit, fit_record, fit_view, neural_points, to_prediction
 from chore_eval.fitting.config import (
