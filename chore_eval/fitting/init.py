@@ -31,7 +31,6 @@ from chore_eval.fitting.config import EstimateSchedule, FitConfig
 from chore_eval.fitting.fields import FieldQuery
 from chore_eval.geometry.camera import backproject
 from chore_eval.geometry.pca import pca_axes
-from chore_eval.geometry.rotations import project_to_so3, rotation_from_pca_axes
 from chore_eval.geometry.sampling import sample_surface
 from chore_eval.model.reconstruction import (
     DEFAULT_BOX,
@@ -40,6 +39,7 @@ from chore_eval.model.reconstruction import (
     release_surface_points,
     surface_points,
 )
+from chore_eval.model.rotation_field import rotation_from_field
 from chore_eval.model.variants import DEFAULT_Z0, DIRECT_PERSPECTIVE
 
 
@@ -291,25 +291,17 @@ _TURNS = np.array([np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1
 def rotation_init(rotation_mean: np.ndarray, template_axes: np.ndarray, target: str = "pca",
                   mode: str = "field", noise: float = 0.0, rng: np.random.Generator | None = None
                   ) -> np.ndarray:
-    """(3, 3) initial object rotation (column convention, v_view = R·v_template).
-
-    ``pca`` target: R0 = SO3(B̄ᵀ·A), B̄ the mean predicted axes and A the template's (rows); with an
-    exact prediction B̄ = A·Rᵀ this is R. ``matrix`` target: SO3(B̄). ``mode="identity"``: I (row d).
-    ``noise`` > 0 adds U[0, noise) to every entry before the projection, as the release (1e-4).
+    """(3, 3) initial object rotation (column convention, v_view = R·v_template): the rotation the
+    field's mean gives (:func:`chore_eval.model.rotation_field.rotation_from_field`: SO3(B̄ᵀ·A) for the
+    ``pca`` target, SO3(B̄) for ``matrix``, ``noise`` as the release), or I for ``mode="identity"``
+    (row d). FitInputError when the mean is not finite.
     """
     if mode == "identity":
         return np.eye(3)
     B = np.asarray(rotation_mean, dtype=np.float64).reshape(3, 3)
     if not np.all(np.isfinite(B)):
         raise FitInputError("the rotation field's mean is not finite (no object points?)")
-    if target not in ("pca", "matrix"):
-        raise ValueError(f"unknown rotation target {target!r}; choose pca or matrix")
-    if noise > 0:  # the release's decopose_axis: noise on the matrix before the SVD
-        M = B.T @ np.asarray(template_axes, dtype=np.float64).reshape(3, 3) if target == "pca" else B
-        return project_to_so3(M + noise * (rng or np.random.default_rng(0)).uniform(size=(3, 3)))
-    if target == "pca":
-        return rotation_from_pca_axes(B, template_axes)
-    return project_to_so3(B)
+    return rotation_from_field(B, template_axes, target, noise, rng)
 
 
 def rotation_candidates(R0: np.ndarray, template_axes: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ reconstruction runs in ``--precision`` (the predictor's rule, recorded in the JS
 float32.
 
 With ``--behave-root``, ``rotation_init`` gives the error of the fitter's rotation initialisation on
-every evaluated item: R0 = SO3(B̄ᵀ·A) (``chore_eval.fitting.init.rotation_init``) from the mean
+every evaluated item: R0 = SO3(B̄ᵀ·A) (``chore_eval.model.rotation_field.rotation_from_field``) from the mean
 predicted axes B̄ over the near-object points and the PCA axes A of the category's template (the
 BEHAVE root's), against the item's GT rotation, as the angle to the nearest symmetric equivalent
 (``chore_eval.metrics.symmetries``): per category the views, the symmetry used, the median and the
@@ -35,7 +35,6 @@ import torch
 from chore_eval.behave import BehaveRoot
 from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.common.atomic import write_json_atomic
-from chore_eval.fitting.init import rotation_init
 from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.procrustes import icp_similarity
 from chore_eval.geometry.sampling import sample_surface
@@ -48,6 +47,7 @@ from chore_eval.model.evaluation import evaluate_items, mean_rotation_fields
 from chore_eval.model.items import load_item
 from chore_eval.model.predictor import ChorePredictor
 from chore_eval.model.reconstruction import neural_reconstruction
+from chore_eval.model.rotation_field import rotation_from_field
 from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
 
@@ -83,7 +83,7 @@ def rotation_init_errors(
             axes[category] = pca_axes(root.template(category).vertices)
         if not np.all(np.isfinite(mean)):
             continue  # no near-object point drawn for this view
-        R0 = rotation_init(mean, axes[category], target=rotation_target)
+        R0 = rotation_from_field(mean, axes[category], target=rotation_target)
         R_gt = load_item(path)["object_rotation"]
         errors.setdefault(category, []).append(
             symmetric_rotation_error_deg(R0, R_gt, category_symmetry(category))
