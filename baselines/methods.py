@@ -32,8 +32,8 @@ from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Pr
 from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.behave.views import ViewInputs, read_view_inputs
 from chore_eval.common.argtypes import count, non_negative, positive
-from chore_eval.fitting.silhouette import RenderBox
 from chore_eval.geometry.masks import mask_bbox
+from chore_eval.render.silhouette import RenderBox
 from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
 
 

@@ -18,7 +18,7 @@ import numpy as np
 import trimesh
 
 from chore_eval.common.parallel import ExecutionOptions
-from chore_eval.render import raycast
+from chore_eval.geometry import raycast
 from chore_eval.synth import render
 from chore_eval.synth.generate import FrameTask, SynthConfig, make_frame, plan_dataset, render_frame
 

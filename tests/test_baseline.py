@@ -21,10 +21,10 @@ from baselines.phosa.losses import (
 )
 from baselines.phosa.placement import place_human
 from chore_eval.behave.templates import BEHAVE_OBJECTS
-from chore_eval.fitting.silhouette import RenderBox, exact_mask
 from chore_eval.geometry.camera import kinect_color_intrinsics, project
 from chore_eval.geometry.masks import mask_bbox
 from chore_eval.geometry.rotations import axis_angle_to_matrix
+from chore_eval.render.silhouette import RenderBox, exact_mask
 from chore_eval.synth.templates import build_template
 
 K = kinect_color_intrinsics(0.25)

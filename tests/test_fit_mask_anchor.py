@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 
 from chore_eval.fitting.fields import OracleFields
-from chore_eval.fitting.silhouette import mask_overlap
 from chore_eval.geometry.pca import pca_axes
+from chore_eval.render.silhouette import mask_overlap
 from tests.test_fit_object import _config, _fit, _init, make_scene
 
 

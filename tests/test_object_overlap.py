@@ -9,8 +9,8 @@ import pytest
 import trimesh
 
 from chore_eval.cli.eval import main
-from chore_eval.fitting.silhouette import RenderBox, exact_mask, mask_overlap
 from chore_eval.geometry.camera import intrinsics_matrix
+from chore_eval.render.silhouette import RenderBox, exact_mask, mask_overlap
 from tests.fixtures.behave_tree import BOX, frame_names, write_small_behave_tree
 
 K = intrinsics_matrix(300.0, 300.0, 80.0, 60.0)

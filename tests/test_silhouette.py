@@ -8,7 +8,9 @@ import roma
 import torch
 import trimesh
 
-from chore_eval.fitting.silhouette import (
+from chore_eval.geometry.camera import kinect_color_intrinsics, project
+from chore_eval.geometry.rotations import axis_angle_to_matrix, rotation_angle_deg
+from chore_eval.render.silhouette import (
     RenderBox,
     edge_loss,
     exact_mask,
@@ -18,8 +20,6 @@ from chore_eval.fitting.silhouette import (
     render_silhouette,
     render_silhouette_dense,
 )
-from chore_eval.geometry.camera import kinect_color_intrinsics, project
-from chore_eval.geometry.rotations import axis_angle_to_matrix, rotation_angle_deg
 
 K = kinect_color_intrinsics()
 

@@ -10,15 +10,15 @@ import numpy as np
 import roma
 import torch
 
-from chore_eval.fitting.silhouette import (
+from chore_eval.geometry.camera import project
+from chore_eval.geometry.rotations import random_rotations
+from chore_eval.render.silhouette import (
     RenderBox,
     edge_loss,
     mask_distance_transform,
     occlusion_aware_loss,
     render_silhouette,
 )
-from chore_eval.geometry.camera import project
-from chore_eval.geometry.rotations import random_rotations
 
 
 def box_matched_translation(points: np.ndarray, K: np.ndarray, bbox: tuple[float, float, float, float],

@@ -24,15 +24,15 @@ from baselines.phosa.losses import (
     part_interaction_loss,
 )
 from chore_eval.fitting.losses import collision_loss
-from chore_eval.fitting.silhouette import (
+from chore_eval.geometry.distances import MeshQuery
+from chore_eval.geometry.masks import mask_bbox
+from chore_eval.render.silhouette import (
     RenderBox,
     mask_anchor_loss,
     mask_centroid_and_side,
     render_depth,
     render_silhouette,
 )
-from chore_eval.geometry.distances import MeshQuery
-from chore_eval.geometry.masks import mask_bbox
 
 MAX_PART_POINTS = 400
 
@@ -55,7 +55,7 @@ class JointConfig:
     w_depth: float = 1.0
     w_collision: float = 100.0
     w_person_scale: float = 100.0
-    #: Weight of :func:`~chore_eval.fitting.silhouette.mask_anchor_loss` (0: off, the default): keeps a held
+    #: Weight of :func:`~chore_eval.render.silhouette.mask_anchor_loss` (0: off, the default): keeps a held
     #: object on its mask when the contact term pulls it towards a body part the mask is far from.
     w_mask_anchor: float = 0.0
 

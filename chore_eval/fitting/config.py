@@ -78,7 +78,7 @@ class FitWeights:
     trans: float = 100.0
     contact: float = 900.0
     collide: float = 9.0
-    #: :func:`~chore_eval.fitting.silhouette.mask_anchor_loss` in O2 and O3 (0: off, the release and
+    #: :func:`~chore_eval.render.silhouette.mask_anchor_loss` in O2 and O3 (0: off, the release and
     #: every profile; ``--chore-mask-anchor``).
     mask_anchor: float = 0.0
 

@@ -44,15 +44,15 @@ from chore_eval.fitting.losses import (
     translation_anchor,
 )
 from chore_eval.fitting.optim import EarlyStop, PhaseResult, early_stop_rule, release_decay, run_phase
-from chore_eval.fitting.silhouette import (
+from chore_eval.geometry.distances import MeshQuery
+from chore_eval.geometry.masks import mask_bbox
+from chore_eval.render.silhouette import (
     RenderBox,
     mask_anchor_loss,
     mask_centroid_and_side,
     occlusion_aware_loss,
     render_silhouette,
 )
-from chore_eval.geometry.distances import MeshQuery
-from chore_eval.geometry.masks import mask_bbox
 
 #: Fewest visible object pixels for the silhouette phase; with fewer, O2 is skipped.
 MIN_MASK_PIXELS = 50

@@ -1,1 +1,2 @@
-"""Shared geometry: cameras and projection, rotations, mesh sampling, exact mesh distances, Procrustes."""
+"""Shared geometry: cameras and projection, rotations, mesh sampling, exact mesh distances, the ray
+caster, Procrustes."""

@@ -1,6 +1,6 @@
 """Pictures of a reconstruction: an overlay on the input image and a side view (pure: arrays in, arrays out).
 
-Both are ray cast (:mod:`chore_eval.render.raycast`) with a head light: each hit pixel gets its mesh's
+Both are ray cast (:mod:`chore_eval.geometry.raycast`) with a head light: each hit pixel gets its mesh's
 colour × (ambient + ``(1 − ambient)·|n·d|``), n the face normal, d the unit ray direction. The overlay
 blends the shaded human and object over the image with a fixed opacity, so the photo stays visible
 through them; the side view shows the same meshes turned 90° about the vertical (camera y) axis through
@@ -22,11 +22,11 @@ import cv2
 import numpy as np
 
 from chore_eval.geometry.camera import project, scale_intrinsics
+from chore_eval.geometry.raycast import MISS, camera_directions, cast_pixels, mesh_scene
 from chore_eval.geometry.sampling import sample_surface
 from chore_eval.metrics import Reconstruction
 from chore_eval.metrics.contacts import CONTACT_THRESHOLD, contact_mask
 from chore_eval.render.colors import Palette
-from chore_eval.render.raycast import MISS, camera_directions, cast_pixels, mesh_scene
 
 AMBIENT = 0.35
 OVERLAY_OPACITY = 0.7

@@ -392,12 +392,12 @@ def _open_view(task: _ViewTask, run: RunOptions
 
 def _overlap(frame: FrameRef, kinect: int, calibration: ViewCalibration, root: BehaveRoot | TemplateLibrary,
              prediction: Prediction) -> dict[str, Any] | None:
-    """The predicted object's :class:`~chore_eval.fitting.silhouette.MaskOverlap` with the view's object
+    """The predicted object's :class:`~chore_eval.render.silhouette.MaskOverlap` with the view's object
     mask (JSON-ready, with the threshold and verdict), None for a human-only prediction."""
     if prediction.obj is None:
         return None
     from chore_eval.behave.views import read_view_masks
-    from chore_eval.fitting.silhouette import mask_overlap
+    from chore_eval.render.silhouette import mask_overlap
 
     person, obj = read_view_masks(frame, kinect, calibration)
     vertices, faces = prediction.obj.mesh(root.template(frame.sequence.object))

@@ -1,6 +1,6 @@
 """Ray-cast rendering of a synthetic frame: colour, depth and exact masks for each Kinect view.
 
-One Open3D ``RaycastingScene`` per frame (the toolkit's ray caster, :mod:`chore_eval.render.raycast`)
+One Open3D ``RaycastingScene`` per frame (the toolkit's ray caster, :mod:`chore_eval.geometry.raycast`)
 holds the person, the object and a procedural room (floor and walls) in the scene frame; every view
 casts one ray per pixel centre from its camera. Directions have unit z in the camera frame, so the hit
 distance *is* the depth (metres along the optical axis).
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import open3d as o3d
 
-from chore_eval.render.raycast import MISS, camera_rays, mesh_scene
+from chore_eval.geometry.raycast import MISS, camera_rays, mesh_scene
 
 #: Geometry ids in the frame scene, in the order they are added.
 PERSON, OBJECT, ROOM = 0, 1, 2
