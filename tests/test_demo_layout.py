@@ -26,6 +26,7 @@ from chore_eval.geometry.camera import (
     kinect_color_intrinsics,
     project,
 )
+from chore_eval.synth.templates import PROCEDURAL_TEMPLATES
 
 W, H = 160, 120
 
@@ -94,12 +95,12 @@ def test_mask_of_another_size_and_short_keypoints_are_errors(tmp_path):
 
 def test_unknown_category_names_the_choices(tmp_path):
     with pytest.raises(ValueError, match="unknown object category 'sofa'.*boxlarge"):
-        TemplateLibrary().template("sofa")
+        TemplateLibrary(builtin=PROCEDURAL_TEMPLATES).template("sofa")
     folder = tmp_path / "objects" / "sofa"
     folder.mkdir(parents=True)
     with pytest.raises(ValueError, match="unknown object category 'chair'.*sofa"):
         TemplateLibrary(tmp_path).template("chair")
-    assert len(TemplateLibrary().template("boxmedium").vertices) > 8
+    assert len(TemplateLibrary(builtin=PROCEDURAL_TEMPLATES).template("boxmedium").vertices) > 8
 
 
 @pytest.mark.parametrize("size", [(640, 480), (1920, 1080), (480, 640), (500, 500)])

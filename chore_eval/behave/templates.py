@@ -7,6 +7,7 @@ v' = R(angle)·(v − c) + trans, where c is the mean of the template's vertices
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -19,7 +20,7 @@ from chore_eval.geometry.rotations import axis_angle_to_matrix
 
 __all__ = [
     "BEHAVE_OBJECTS", "SIMPLIFIED_TEMPLATE_FILES", "simplified_template_file", "template_paths",
-    "ObjectTemplate", "pose_object", "load_template", "template_files", "TemplateLibrary",
+    "ObjectTemplate", "pose_object", "load_template", "template_files", "BuiltinTemplates", "TemplateLibrary",
 ]
 
 BEHAVE_OBJECTS = (
@@ -116,12 +117,26 @@ def load_template(root: str | Path, name: str) -> ObjectTemplate:
     return ObjectTemplate(name=name, vertices=vertices, faces=faces, path=simplified)
 
 
+@dataclass(frozen=True)
+class BuiltinTemplates:
+    """Templates a :class:`TemplateLibrary` serves when it has no folder: ``names`` the categories it
+    knows, ``build(name)`` the (V, 3) vertices (metres) and (F, 3) faces of one of them. The toolkit's
+    procedural ones are :data:`chore_eval.synth.templates.PROCEDURAL_TEMPLATES`."""
+
+    names: tuple[str, ...]
+    build: Callable[[str], tuple[np.ndarray, np.ndarray]]
+
+
 class TemplateLibrary:
     """Templates by category for photos outside a BEHAVE tree: from ``folder`` when given (BEHAVE's
     ``objects/`` layout: ``folder/<name>/<name>_f1000.ply``; a folder holding ``objects/`` is accepted
-    too), else the toolkit's procedural template of that category (the ones ``chore-synth`` writes)."""
+    too), else from ``builtin`` (e.g. the toolkit's procedural templates, the ones ``chore-synth``
+    writes). ValueError when neither is given."""
 
-    def __init__(self, folder: str | Path | None = None) -> None:
+    def __init__(self, folder: str | Path | None = None, builtin: BuiltinTemplates | None = None) -> None:
+        if folder is None and builtin is None:
+            raise ValueError("a template library needs a templates folder or built-in templates")
+        self.builtin = builtin
         self.folder = None if folder is None else Path(folder).expanduser().resolve()
         if self.folder is not None:
             if not self.folder.is_dir():
@@ -142,12 +157,9 @@ class TemplateLibrary:
                 vertices, faces = read_mesh(simplified)
                 self._cache[name] = ObjectTemplate(name=name, vertices=vertices, faces=faces, path=simplified)
             else:
-                # Imported here: the BEHAVE layer needs the generator's templates only for photos.
-                from chore_eval.synth.templates import CATEGORIES, build_template
-
-                if name not in CATEGORIES:
+                if name not in self.builtin.names:
                     raise ValueError(f"unknown object category '{name}': the toolkit's templates are "
-                                     f"{', '.join(CATEGORIES)} (give --templates for others)")
-                built = build_template(name)
-                self._cache[name] = ObjectTemplate(name=name, vertices=built.vertices, faces=built.faces)
+                                     f"{', '.join(self.builtin.names)} (give --templates for others)")
+                vertices, faces = self.builtin.build(name)
+                self._cache[name] = ObjectTemplate(name=name, vertices=vertices, faces=faces)
         return self._cache[name]

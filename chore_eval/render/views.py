@@ -49,6 +49,7 @@ from chore_eval.render.pictures import (
     side_camera,
     side_picture,
 )
+from chore_eval.synth.templates import PROCEDURAL_TEMPLATES
 
 #: Longer side of the pictures (pixels); larger inputs are shrunk, smaller ones kept.
 DEFAULT_MAX_SIDE = 1024
@@ -243,7 +244,7 @@ def _image_view(task: RenderTask) -> ViewSource:
 
 @functools.lru_cache(maxsize=4)
 def _templates(folder: str | None) -> TemplateLibrary:
-    return TemplateLibrary(folder)
+    return TemplateLibrary(folder, builtin=PROCEDURAL_TEMPLATES)
 
 
 def load_view(task: RenderTask) -> tuple[ViewPictures, np.random.Generator]:

@@ -54,6 +54,7 @@ from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.plugins import group_entry_points
 from chore_eval.common.provenance import changed_settings, describe_changes, json_ready, write_provenance
 from chore_eval.common.rng import keyed_rng
+from chore_eval.synth.templates import PROCEDURAL_TEMPLATES
 
 __all__ = [
     "METHOD_GROUP", "METHODS", "BodyModelOptions", "MethodSpec", "RunContext", "RunMismatchError",
@@ -362,7 +363,7 @@ def plain_reason(exc: BaseException, where: Path | None = None) -> str:
 
 @functools.lru_cache(maxsize=4)
 def _templates(folder: Path | None) -> TemplateLibrary:
-    return TemplateLibrary(folder)
+    return TemplateLibrary(folder, builtin=PROCEDURAL_TEMPLATES)
 
 
 @dataclass(frozen=True)

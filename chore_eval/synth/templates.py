@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
+from chore_eval.behave.templates import BuiltinTemplates
+
 #: The 20 BEHAVE categories, sorted.
 CATEGORIES: tuple[str, ...] = (
     "backpack", "basketball", "boxlarge", "boxlong", "boxmedium", "boxsmall", "boxtiny", "chairblack",
@@ -318,6 +320,11 @@ def build_template(name: str) -> Template:
     return _CACHE[name]
 
 
-def all_templates() -> dict[str, Template]:
-    """All 20 templates keyed by category."""
-    return {name: build_template(name) for name in CATEGORIES}
+def simplified_mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
+    """(V, 3) vertices (metres) and (F, 3) faces of the simplified procedural template of ``name``."""
+    template = build_template(name)
+    return template.vertices, template.faces
+
+
+#: The procedural templates as the built-in source of a template library (photos without ``--templates``).
+PROCEDURAL_TEMPLATES = BuiltinTemplates(names=CATEGORIES, build=simplified_mesh)
