@@ -59,13 +59,6 @@ def import_ray():
     return ray
 
 
-def ray_available() -> bool:
-    """Whether ``ray`` can be imported (without importing it)."""
-    import importlib.util
-
-    return "ray" in sys.modules or importlib.util.find_spec("ray") is not None
-
-
 @dataclass(frozen=True)
 class Cluster:
     """The Ray this process is connected to: its address, CPUs and whether this run started it."""

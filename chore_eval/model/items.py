@@ -198,15 +198,6 @@ def load_item(path: str | Path) -> dict[str, np.ndarray]:
     return validate_item(item, source=str(path))
 
 
-def is_valid_item(path: str | Path) -> bool:
-    """True when ``path`` exists and loads as a well-formed item."""
-    try:
-        load_item(path)
-    except ItemFormatError:
-        return False
-    return True
-
-
 def read_splits(prep_root: str | Path) -> dict[str, list[str]]:
     """``PREP_ROOT/split.json``: split name → sequence names ({} when the file is absent)."""
     path = Path(prep_root) / "split.json"
