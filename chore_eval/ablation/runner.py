@@ -46,9 +46,9 @@ import pandas as pd
 
 from chore_eval.ablation import checkpoints as ckpt
 from chore_eval.ablation.rows import BASELINES, ROWS, BaselineSpec, RowSpec
-from chore_eval.cli import EXIT_NOTHING_DONE
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
 from chore_eval.common.parallel import ExecutionOptions, default_workers
+from chore_eval.common.plugins import EXIT_NOTHING_DONE, console_main
 from chore_eval.common.provenance import changed_settings, file_sha256, write_provenance
 from chore_eval.model.variants import DEPTH_AWARE
 from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
@@ -148,17 +148,12 @@ class _Tail(io.TextIOBase):
 
 
 def run_console(program: str, argv: Sequence[str]) -> tuple[int, str]:
-    """Run a command: a toolkit console script in this process, anything else (``python -m ...`` from a
-    recipe) as a child process. Returns (exit status, its error line or '')."""
-    if program == "chore-eval":
-        from chore_eval.cli.eval import main
-    else:
-        from chore_eval.common.plugins import console_main
-
-        try:
-            main = console_main(program)
-        except LookupError:
-            return _run_process(program, argv)
+    """Run a command: a toolkit console script (found by its entry point) in this process, anything else
+    (``python -m ...`` from a recipe) as a child process. Returns (exit status, its error line or '')."""
+    try:
+        main = console_main(program)
+    except LookupError:
+        return _run_process(program, argv)
     tail = _Tail(sys.stderr)
     with contextlib.redirect_stderr(tail):
         try:

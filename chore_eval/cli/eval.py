@@ -23,8 +23,8 @@ import numpy as np
 
 from chore_eval.behave import BehaveFormatError, BehaveRoot, NotBehaveRootError
 from chore_eval.behave.demo_layout import DEMO_KINECT, PhotoSet, parse_intrinsics
-from chore_eval.cli import EXIT_NOTHING_DONE
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
+from chore_eval.common.plugins import EXIT_NOTHING_DONE
 from chore_eval.common.safe_pickle import PickleReadError, UnsafePickleError
 from chore_eval.metrics import PROTOCOLS, get_protocol
 from chore_eval.reports.methods import LOW_OVERLAP_IOU, RunOptions, available_methods, run_method

@@ -18,13 +18,16 @@ import tomllib
 from importlib.metadata import EntryPoint, entry_points
 from pathlib import Path
 
-__all__ = ["DISTRIBUTION", "CONSOLE_SCRIPTS", "console_main", "group_entry_points", "source_pyproject",
-           "toolkit_entry_points"]
+__all__ = ["DISTRIBUTION", "CONSOLE_SCRIPTS", "EXIT_NOTHING_DONE", "console_main", "group_entry_points",
+           "source_pyproject", "toolkit_entry_points"]
 
 #: The distribution name of this toolkit (``[project] name`` in pyproject.toml).
 DISTRIBUTION = "chore-toolkit"
 #: The entry-point group of console scripts (``[project.scripts]`` in pyproject.toml).
 CONSOLE_SCRIPTS = "console_scripts"
+#: Exit status of a console script that ran but produced nothing: no view predicted, no frame scored, or
+#: the ablation's main row (g) without scores. Bad input is 2.
+EXIT_NOTHING_DONE = 1
 
 
 def _canonical(name: str) -> str:
