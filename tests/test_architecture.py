@@ -1,5 +1,7 @@
 """The package boundaries of ARCHITECTURE.md: the library (``chore_eval``) imports neither the
-``preprocessing`` pipeline nor the ``baselines`` built on it, and finds methods through entry points."""
+``preprocessing`` pipeline nor the ``baselines`` built on it, and finds methods through entry points;
+inside the library every import, function-level ones included, points down the floors and no packages
+import each other in a circle."""
 
 from __future__ import annotations
 
@@ -7,6 +9,7 @@ import ast
 import re
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -67,6 +70,190 @@ def test_importing_every_library_module_loads_no_upper_package():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO,
                          env={"PYTHONPATH": str(REPO), "PATH": "/usr/bin:/bin"}, check=True)
     assert out.stdout.strip() == ""
+
+
+# ---- the floors inside the library --------------------------------------------------------------------
+
+#: The packages of ``chore_eval`` from the lowest floor to the highest (ARCHITECTURE.md, "Floors"): a
+#: module may import its own package and any lower floor, never a higher one. ``chore_eval`` is the root
+#: package itself (``__version__``), ``demo`` the module ``chore_eval/demo.py``.
+FLOORS = ("chore_eval", "common", "geometry", "body", "behave", "metrics", "synth", "render", "model",
+          "reports", "fitting", "ablation", "cli", "demo")
+
+#: Imports that still point up while another change moves what they import, as (file, imported module).
+#: The frame ground-truth loader moves from reports/scoring.py to behave/ (beside the other BEHAVE
+#: readers); delete the entry when that lands.
+PENDING_MOVES = frozenset({("chore_eval/render/views.py", "chore_eval.reports.scoring")})
+
+
+@dataclass(frozen=True)
+class LibraryImport:
+    """One import statement of a library module: ``source`` the importing file (relative to the repo),
+    ``line``, ``module`` the absolute module it imports, ``importer`` and ``imported`` their packages."""
+
+    source: str
+    line: int
+    module: str
+    importer: str
+    imported: str
+
+    def __str__(self) -> str:
+        return f"{self.source}:{self.line}: imports {self.module} ({self.importer} -> {self.imported})"
+
+
+def _package_of(module: str, library: Path) -> str:
+    """The floor name of a ``chore_eval`` module: its first sub-package or top-level module, or
+    "chore_eval" for the root package."""
+    parts = module.split(".")
+    if len(parts) == 1:
+        return "chore_eval"
+    child = library / parts[1]
+    return parts[1] if child.is_dir() or child.with_suffix(".py").is_file() else "chore_eval"
+
+
+def _is_module(module: str, library: Path) -> bool:
+    """Whether the ``chore_eval`` module ``module`` is a file or package folder of ``library``."""
+    path = library.joinpath(*module.split(".")[1:])
+    return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
+
+
+def _imported_modules(node: ast.Import | ast.ImportFrom, module_parts: list[str], is_package: bool,
+                      library: Path) -> list[str]:
+    """Absolute names of the modules one import statement imports: relative imports resolved, and for
+    ``from P import name`` P.name where that is a module (``from chore_eval import render``), else P."""
+    if isinstance(node, ast.Import):
+        return [alias.name for alias in node.names]
+    if node.level:
+        base = module_parts if is_package else module_parts[:-1]
+        base = base[:len(base) - node.level + 1]
+        package = ".".join(base + ([node.module] if node.module else []))
+    else:
+        package = node.module or ""
+    if package.split(".")[0] != "chore_eval":
+        return [package]
+    submodules = [f"{package}.{alias.name}" for alias in node.names
+                  if _is_module(f"{package}.{alias.name}", library)]
+    return submodules if len(submodules) == len(node.names) else [*submodules, package]
+
+
+def library_imports(library: Path, base: Path) -> list[LibraryImport]:
+    """Every import of one ``chore_eval`` package by another in the tree ``library`` (a folder named
+    chore_eval), at any nesting depth (function-level imports included), relative ones resolved."""
+    found = []
+    for path in sorted(library.rglob("*.py")):
+        rel = path.relative_to(library.parent).with_suffix("")
+        is_package = rel.name == "__init__"
+        parts = list(rel.parts[:-1] if is_package else rel.parts)
+        importer = _package_of(".".join(parts), library)
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        for node in ast.walk(tree):
+            if not isinstance(node, ast.Import | ast.ImportFrom):
+                continue
+            for module in _imported_modules(node, parts, is_package, library):
+                imported = _package_of(module, library) if module.split(".")[0] == "chore_eval" else ""
+                if imported and imported != importer:
+                    found.append(LibraryImport(path.relative_to(base).as_posix(), node.lineno, module,
+                                               importer, imported))
+    return sorted(found, key=lambda imp: (imp.source, imp.line, imp.module))
+
+
+def upward_imports(imports: list[LibraryImport], floors: tuple[str, ...] = FLOORS,
+                   pending: frozenset[tuple[str, str]] = PENDING_MOVES) -> list[str]:
+    """The imports of a package on a floor above the importer's (or of a package missing from
+    ``floors``), as "file:line: imports module (importer -> imported)"."""
+    rank = {name: floor for floor, name in enumerate(floors)}
+    offenders = []
+    for imp in imports:
+        if (imp.source, imp.module) in pending:
+            continue
+        if imp.importer not in rank or imp.imported not in rank:
+            offenders.append(f"{imp} [a package missing from FLOORS]")
+        elif rank[imp.imported] > rank[imp.importer]:
+            offenders.append(f"{imp} [floor {imp.imported} is above {imp.importer}]")
+    return offenders
+
+
+def package_cycles(imports: list[LibraryImport], pending: frozenset[tuple[str, str]] = PENDING_MOVES
+                   ) -> list[list[str]]:
+    """Circles in the graph of packages (an edge: any import of one by another), each as the packages
+    along it with the first repeated at the end: every circle a depth-first walk meets, once each."""
+    graph: dict[str, set[str]] = {}
+    for imp in imports:
+        if (imp.source, imp.module) not in pending:
+            graph.setdefault(imp.importer, set()).add(imp.imported)
+    cycles: dict[frozenset[str], list[str]] = {}
+    done: set[str] = set()
+
+    def walk(path: list[str]) -> None:
+        for nxt in sorted(graph.get(path[-1], ())):
+            if nxt in path:
+                cycle = path[path.index(nxt):] + [nxt]
+                cycles.setdefault(frozenset(cycle), cycle)
+            elif nxt not in done:
+                walk([*path, nxt])
+        done.add(path[-1])
+
+    for start in sorted(graph):
+        if start not in done:
+            walk([start])
+    return list(cycles.values())
+
+
+def test_every_library_import_points_down_the_floors():
+    offenders = upward_imports(library_imports(LIBRARY, REPO))
+    assert offenders == [], "imports of a higher floor (ARCHITECTURE.md, Floors):\n" + "\n".join(offenders)
+
+
+def test_no_packages_of_the_library_import_each_other_in_a_circle():
+    assert package_cycles(library_imports(LIBRARY, REPO)) == []
+
+
+def test_floors_name_every_library_package_once():
+    packages = {child.stem for child in LIBRARY.iterdir() if child.name != "__init__.py"
+                and ((child / "__init__.py").is_file() or child.suffix == ".py")}
+    assert len(set(FLOORS)) == len(FLOORS)
+    assert packages | {"chore_eval"} == set(FLOORS)
+
+
+def test_pending_moves_are_still_there():
+    """An entry of PENDING_MOVES whose import is gone must be deleted."""
+    present = {(imp.source, imp.module) for imp in library_imports(LIBRARY, REPO)}
+    assert PENDING_MOVES <= present
+
+
+def test_the_floor_checker_sees_lazy_and_relative_imports(tmp_path):
+    library = tmp_path / "chore_eval"
+    for package in ("common", "geometry", "model", "fitting"):
+        (library / package).mkdir(parents=True)
+        (library / package / "__init__.py").write_text("")
+    (library / "__init__.py").write_text('__version__ = "0"\n')
+    (library / "common" / "util.py").write_text("from chore_eval import __version__\n")
+    (library / "model" / "net.py").write_text("import chore_eval.geometry\nfrom ..common import util\n")
+    (library / "geometry" / "bad.py").write_text(
+        "from chore_eval.common.util import x\n"
+        "def f():\n"
+        "    if True:\n"
+        "        from chore_eval.fitting.init import rotation_init\n"
+        "    from .. import model\n"
+        "    import chore_eval.fitting\n")
+    (library / "fitting" / "init.py").write_text("from ..geometry import bad\n")
+    imports = library_imports(library, tmp_path)
+    floors = ("chore_eval", "common", "geometry", "model", "fitting")
+    offenders = upward_imports(imports, floors, frozenset())
+    assert offenders == [
+        "chore_eval/geometry/bad.py:4: imports chore_eval.fitting.init (geometry -> fitting)"
+        " [floor fitting is above geometry]",
+        "chore_eval/geometry/bad.py:5: imports chore_eval.model (geometry -> model) [floor model is above "
+        "geometry]",
+        "chore_eval/geometry/bad.py:6: imports chore_eval.fitting (geometry -> fitting) [floor fitting is "
+        "above geometry]",
+    ]
+    assert package_cycles(imports, frozenset()) == [["fitting", "geometry", "fitting"],
+                                                    ["geometry", "model", "geometry"]]
+    pending = frozenset({("chore_eval/geometry/bad.py", "chore_eval.fitting.init"),
+                         ("chore_eval/geometry/bad.py", "chore_eval.fitting")})
+    assert upward_imports(imports, floors, pending) == offenders[1:2]
+    assert "missing from FLOORS" in upward_imports(imports, floors[:3], frozenset())[0]
 
 
 # ---- method discovery ---------------------------------------------------------------------------------
