@@ -21,11 +21,11 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse
 
-from chore_eval.common.safe_pickle import load_pickle_dict
 from chore_eval.body.keypoints import LANDMARK_NAMES, SMPL_LANDMARKS
 from chore_eval.body.model import BodyModel, BodyModelData
 from chore_eval.body.parts import read_part_labels
 from chore_eval.body.skeleton import NUM_SMPL_JOINTS, NUM_SMPLH_JOINTS
+from chore_eval.common.safe_pickle import load_pickle_dict
 
 __all__ = [
     "BodyModelError",

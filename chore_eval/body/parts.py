@@ -8,8 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
-from chore_eval.common.safe_pickle import load_pickle_dict
 from chore_eval.body.skeleton import PART_NAMES, joint_to_part_map
+from chore_eval.common.safe_pickle import load_pickle_dict
 
 __all__ = ["PartLabelsError", "part_labels_from_weights", "read_part_labels"]
 
