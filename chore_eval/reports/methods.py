@@ -54,6 +54,7 @@ from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.plugins import group_entry_points
 from chore_eval.common.provenance import changed_settings, describe_changes, json_ready, write_provenance
 from chore_eval.common.rng import keyed_rng
+from chore_eval.synth.templates import PROCEDURAL_TEMPLATES
 
 __all__ = [
     "METHOD_GROUP", "METHODS", "BodyModelOptions", "MethodSpec", "RunContext", "RunMismatchError",
@@ -362,7 +363,7 @@ def plain_reason(exc: BaseException, where: Path | None = None) -> str:
 
 @functools.lru_cache(maxsize=4)
 def _templates(folder: Path | None) -> TemplateLibrary:
-    return TemplateLibrary(folder)
+    return TemplateLibrary(folder, builtin=PROCEDURAL_TEMPLATES)
 
 
 @dataclass(frozen=True)
@@ -392,12 +393,12 @@ def _open_view(task: _ViewTask, run: RunOptions
 
 def _overlap(frame: FrameRef, kinect: int, calibration: ViewCalibration, root: BehaveRoot | TemplateLibrary,
              prediction: Prediction) -> dict[str, Any] | None:
-    """The predicted object's :class:`~chore_eval.fitting.silhouette.MaskOverlap` with the view's object
+    """The predicted object's :class:`~chore_eval.render.silhouette.MaskOverlap` with the view's object
     mask (JSON-ready, with the threshold and verdict), None for a human-only prediction."""
     if prediction.obj is None:
         return None
     from chore_eval.behave.views import read_view_masks
-    from chore_eval.fitting.silhouette import mask_overlap
+    from chore_eval.render.silhouette import mask_overlap
 
     person, obj = read_view_masks(frame, kinect, calibration)
     vertices, faces = prediction.obj.mesh(root.template(frame.sequence.object))
