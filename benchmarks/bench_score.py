@@ -159,9 +159,9 @@ def main() -> None:
                     start, start_cpu = time.perf_counter(), time.process_time()
                     if name == "ref":
                         with previous_implementation():
-                            row = scoring.score_frame(task, config)
+                            row = scoring.score_frame(task, config).to_row()
                     else:
-                        row = scoring.score_frame(task, config)
+                        row = scoring.score_frame(task, config).to_row()
                     totals[name][0] += time.perf_counter() - start
                     totals[name][1] += time.process_time() - start_cpu
                     if name == "ours":

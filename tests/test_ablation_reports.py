@@ -4,6 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from chore_eval.metrics import get_protocol
 from chore_eval.reports.ablation import (
     CHAMFER_METRICS,
     ReportSettings,
@@ -34,7 +35,7 @@ def _run(name, human, obj, alignment="body+object", v2v=None, sequences=6, per_s
              "chamfer_human_body": human[i] * 0.9,
              "v2v_human": human[i] * 1.1 if v2v is None else v2v} for i in range(n)]
     protocol = protocol or ("body-only" if alignment == "body" else "chore-paper")
-    return ScoreRun(name, "synthetic", protocol, "cm", frames_frame(rows), {})
+    return ScoreRun(name, "synthetic", get_protocol(protocol), frames_frame(rows), {})
 
 
 def _noise(seed, n=18, scale=0.01):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from chore_eval.geometry.distances import MeshQuery
-from chore_eval.metrics import Reconstruction
+from chore_eval.metrics import PROTOCOLS, Reconstruction
 from chore_eval.render.colors import KNOWN_METHODS, TAB10, Palette, method_colors
 from chore_eval.render.gltf import read_scene_glb, reconstruction_meshes, spheres, write_scene_glb
 from chore_eval.render.pictures import (
@@ -173,8 +173,8 @@ def test_cdf_draws_each_method_in_its_colour_in_both_panels(monkeypatch, tmp_pat
     human_only = frame.assign(chamfer_object=np.nan)
     methods = {"mocap": human_only, "phosa": frame, "naive": frame}
     colors = method_colors(methods)
-    plots.plot_error_cdf(methods, "cm", tmp_path / "cdf.png", colors)
-    plots.plot_category_bars(methods, "cm", tmp_path / "bars.png", colors)
+    plots.plot_error_cdf(methods, PROTOCOLS["chore-paper"], tmp_path / "cdf.png", colors)
+    plots.plot_category_bars(methods, PROTOCOLS["chore-paper"], tmp_path / "bars.png", colors)
     cdf, bars = figures
     for ax in cdf.axes:
         for line in ax.get_lines():

@@ -16,11 +16,12 @@ from typing import Any
 
 import numpy as np
 
+from chore_eval.behave.groundtruth import GroundTruth
 from chore_eval.behave.predictions import PredictionMissingError, prediction_paths
 from chore_eval.common.parallel import ExecutionOptions
-from chore_eval.metrics import protocol_alignment, score_point_clouds
+from chore_eval.metrics import Protocol, protocol_alignment, score_point_clouds
 from chore_eval.metrics.reconstruction import FRAME_METRICS, Reconstruction
-from chore_eval.reports.scoring import FrameTask, GroundTruth, ScoreConfig, score_dataset
+from chore_eval.reports.scoring import FrameScore, FrameTask, ScoreConfig, score_dataset
 
 NEURAL_KEYS = ("human_points", "object_points")
 
@@ -48,7 +49,7 @@ def read_neural(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def neural_scorer(recon: Reconstruction, gt: GroundTruth, protocol, rng: np.random.Generator,
+def neural_scorer(recon: Reconstruction, gt: GroundTruth, protocol: Protocol, rng: np.random.Generator,
                   task: FrameTask, config: ScoreConfig) -> dict[str, Any]:
     """The metric step of :func:`chore_eval.reports.scoring.score_frame` for row a (picklable)."""
     points = read_neural(neural_path(config.pred_root, task.sequence, task.frame, task.kinect))
@@ -64,6 +65,6 @@ def neural_scorer(recon: Reconstruction, gt: GroundTruth, protocol, rng: np.rand
 
 def score_neural_reconstruction(
     config: ScoreConfig, execution: ExecutionOptions = ExecutionOptions()  # noqa: B008 (frozen dataclass)
-) -> list[dict[str, Any]]:
-    """Rows of every selected frame for row a; ``config.pred_root`` is row g's prediction folder."""
+) -> list[FrameScore]:
+    """The scores of every selected frame for row a; ``config.pred_root`` is row g's prediction folder."""
     return score_dataset(config, execution=execution, scorer=neural_scorer)

@@ -50,6 +50,7 @@ from chore_eval.cli import EXIT_NOTHING_DONE
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
 from chore_eval.common.parallel import ExecutionOptions, default_workers
 from chore_eval.common.provenance import changed_settings, file_sha256, write_provenance
+from chore_eval.metrics import PROTOCOLS, get_protocol
 from chore_eval.model.variants import DEPTH_AWARE
 from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
 from chore_eval.reports.paper import ABLATION_BY_KEY
@@ -60,8 +61,8 @@ DEFAULT_DATASET = Path("work-data/demo/behave")
 #: Output folder without ``-o``: this when no dataset is given, else ``<BEHAVE_ROOT><OUT_SUFFIX>``.
 DEFAULT_OUT = Path("work-data/ablation")
 OUT_SUFFIX = "-chore-ablation"
-#: Protocols of the main tables (Table 2 is always scored body-only).
-PROTOCOLS = ("chore-paper", "rhobin")
+#: Protocols of the main tables: those aligning body and object (Table 2 is always scored body-only).
+TABLE_PROTOCOLS = tuple(name for name, protocol in PROTOCOLS.items() if protocol.alignment == "body+object")
 PROFILES = ("fast", "fast-paper", "release")
 
 #: Prior seconds per unit of work on one core, replaced by the measured rate once a stage of the kind
@@ -425,18 +426,16 @@ class AblationRun:
 
         def execute() -> str:
             from chore_eval.ablation.neural import score_neural_reconstruction
-            from chore_eval.metrics import get_protocol
             from chore_eval.reports.report import write_score_dir
             from chore_eval.reports.scoring import ScoreConfig
 
-            protocol = get_protocol(o.protocol, o.seed)
             config = ScoreConfig(gt_root=str(self.root), pred_root=str(g_pred), method=row.folder,
-                                 protocol=protocol.name, split=o.split, kinect=o.kinect,
-                                 min_visibility=o.min_visibility, joints=False, contacts=False, seed=o.seed)
-            rows = score_neural_reconstruction(config, execution=ExecutionOptions(workers=o.workers))
-            if not rows:
+                                 protocol=get_protocol(o.protocol, o.seed), split=o.split, kinect=o.kinect,
+                                 min_visibility=o.min_visibility, joints=False, contacts=False)
+            scores = score_neural_reconstruction(config, execution=ExecutionOptions(workers=o.workers))
+            if not scores:
                 raise StageFailed("no frames selected")
-            run = write_score_dir(out, rows, config.to_json(), protocol.unit, self.root.name)
+            run = write_score_dir(out, scores, config, self.root.name)
             frames = run.frames[run.frames["status"] == "scored"]
             if not len(frames):
                 first = run.frames["message"].iloc[0]
@@ -697,9 +696,7 @@ class AblationRun:
 
 
 def _named(run):
-    from chore_eval.reports.report import ScoreRun
-
-    return ScoreRun(run.method, run.dataset, run.protocol, run.unit, run.frames, run.meta, label=run.method)
+    return replace(run, label=run.method)
 
 
 def _digest(path: Path) -> str | None:

@@ -22,8 +22,10 @@ from chore_eval.behave.readers import read_mesh, read_object_fit, read_person_fi
 from chore_eval.behave.templates import ObjectTemplate
 from chore_eval.behave.views import read_view_masks
 from chore_eval.geometry.rotations import axis_angle_to_matrix
+from chore_eval.metrics import Reconstruction
 
-__all__ = ["ObjectGroundTruth", "ViewGroundTruth", "load_view_ground_truth"]
+__all__ = ["GroundTruth", "ObjectGroundTruth", "ViewGroundTruth", "load_ground_truth",
+           "load_view_ground_truth"]
 
 BodyMode = Literal["none", "optional", "required"]
 
@@ -161,3 +163,52 @@ def _object(root: BehaveRoot, category: str, calib: ViewCalibration, pkl: Any, p
     return ObjectGroundTruth(vertices=calib.world_to_camera(mesh_world), faces=faces,
                              rotation=R_wl @ axis_angle_to_matrix(fit["angle"]),
                              translation=R_wl @ fit["trans"] + t_wl, template=template, fit_gap=fit_gap)
+
+
+@dataclass
+class GroundTruth:
+    """One frame's GT as the metrics read it, in the view's colour camera frame (metres).
+
+    ``recon``: the person mesh (and its 24 evaluation joints when asked for and a body model poses the
+    fit), the object mesh on the template's faces with its pose; ``template_points``: the centred template
+    (W, 3) the object pose acts on (None without an object); ``K`` (3, 3): the colour intrinsics;
+    ``note``: why the joints are missing when they were asked for.
+    """
+
+    recon: Reconstruction
+    template_points: np.ndarray | None
+    K: np.ndarray
+    note: str = ""
+
+
+def load_ground_truth(root: BehaveRoot, sequence: str, frame: str, kinect: int, *, joints: bool = True,
+                      model_dir: str | None = None) -> GroundTruth:
+    """The GT meshes (and with ``joints`` the evaluation joints, when a body model matches) of one frame
+    in view ``kinect``'s colour camera frame; user body models from ``model_dir``. Raises
+    :class:`BehaveFormatError` for missing or broken files, and when the object fit's mesh and the
+    category's template differ in vertex count."""
+    gt = load_view_ground_truth(root, sequence, frame, kinect, body="optional" if joints else "none",
+                                model_dir=model_dir)
+    recon = Reconstruction(body_vertices=gt.body_vertices, body_faces=gt.body_faces,
+                           joints=None if gt.joints is None else _evaluation_joints(gt.joints))
+    template_points = None
+    if gt.obj is not None:
+        template = gt.obj.template if gt.obj.template is not None else root.template(gt.category)
+        obj_ply = root.sequence(sequence).frame(frame).object_fit_paths()[1]
+        if obj_ply.is_file() and len(gt.obj.vertices) != len(template.vertices):
+            raise BehaveFormatError(obj_ply, "wrong shape", f"{len(gt.obj.vertices)} vertices, the template "
+                                    f"has {len(template.vertices)}")
+        recon.object_vertices = gt.obj.vertices
+        recon.object_faces = template.faces
+        recon.object_rotation = gt.obj.rotation
+        recon.object_translation = gt.obj.translation
+        template_points = template.centred
+    note = f"joint metrics skipped: {gt.body_note}" if gt.body_note else ""
+    return GroundTruth(recon=recon, template_points=template_points, K=gt.calibration.color_K, note=note)
+
+
+def _evaluation_joints(joints: np.ndarray) -> np.ndarray:
+    """The 24 evaluation joints (J, 3) of posed joints (:func:`chore_eval.body.evaluation_joints`)."""
+    from chore_eval.body import evaluation_joints  # torch only where a body is posed
+
+    return evaluation_joints(joints)

@@ -17,7 +17,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -33,6 +33,9 @@ from chore_eval.cli import EXIT_NOTHING_DONE
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
 from chore_eval.metrics import PROTOCOLS, get_protocol
 from chore_eval.reports.methods import LOW_OVERLAP_IOU, RunOptions, available_methods, run_method
+
+if TYPE_CHECKING:
+    from chore_eval.reports.scoring import FrameScore
 
 EXIT_BAD_INPUT = 2
 
@@ -73,7 +76,7 @@ def _method_name(args: argparse.Namespace) -> str:
     return path.parent.name if path.is_file() else path.name
 
 
-def _low_overlap(pred_root: Path, rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+def _low_overlap(pred_root: Path, scores: list[FrameScore]) -> dict[str, Any] | None:
     """The scored frames' fits that miss their object mask, from the run's ``run.json`` (None when the
     run recorded no overlap: another toolkit, or predictions made elsewhere)."""
     try:
@@ -82,7 +85,7 @@ def _low_overlap(pred_root: Path, rows: list[dict[str, Any]]) -> dict[str, Any] 
         return None
     if not isinstance(record, dict):
         return None
-    scored = {(r["sequence"], r["frame"]) for r in rows if r.get("status") in ("scored", "human_track")}
+    scored = {(s.sequence, s.frame) for s in scores if s.status in ("scored", "human_track")}
     views = [v for v in record.get("low", []) if (v.get("sequence"), v.get("frame")) in scored]
     return {"threshold": record.get("threshold"), "views": views}
 
@@ -103,30 +106,30 @@ def cmd_score(args: argparse.Namespace) -> int:
         rhobin = read_rhobin_results(results, kinect=args.kinect)
     elif not pred_root.is_dir():
         raise UsageError(f"{pred_root}: not a folder of predictions (use --format rhobin for a results.pkl)")
-    protocol = get_protocol(args.protocol, args.seed)
     config = ScoreConfig(
         gt_root=str(root.path), pred_root=str(pred_root.resolve()), method=_method_name(args),
-        protocol=protocol.name, prediction_format=args.format, split=args.split, kinect=args.kinect,
+        protocol=get_protocol(args.protocol, args.seed), prediction_format=args.format, split=args.split,
+        kinect=args.kinect,
         min_visibility=args.min_visibility, keep_unknown_visibility=args.keep_unknown_visibility,
         categories=[c for c in args.categories.split(",") if c] if args.categories else None,
         joints=not args.no_joints, contacts=not args.no_contacts, body_model_dir=args.model_dir,
-        seed=args.seed, symmetries=_load_symmetries(args.symmetries),
+        symmetries=_load_symmetries(args.symmetries),
     )
-    rows = score_dataset(config, execution=execution, rhobin=rhobin)
+    scores = score_dataset(config, execution=execution, rhobin=rhobin)
     if rhobin is not None:
-        selected = {(r["sequence"], r["frame"], int(r["kinect"])) for r in rows}
+        selected = {(s.sequence, s.frame, s.kinect) for s in scores}
         unused = sorted(set(rhobin) - selected)
         if unused:
             seq, frame, kinect = unused[0]
             print(f"note: {len(unused)} results.pkl entries match no selected frame, first "
                   f"{seq}/{frame}/k{kinect}", file=sys.stderr)
-    if not rows:
+    if not scores:
         raise UsageError(f"{root.path}: no frames selected (split {args.split}, Kinect {args.kinect}"
                          + (f", categories {args.categories}" if args.categories else "") + ")")
     unmatched = unmatched_predictions(root, pred_root, args.kinect) if rhobin is None else []
-    low_overlap = _low_overlap(pred_root, rows) if rhobin is None else None
-    run = write_score_dir(args.output, rows, config.to_json(), protocol.unit,
-                          args.dataset_name or root.path.name, unmatched=unmatched, low_overlap=low_overlap)
+    low_overlap = _low_overlap(pred_root, scores) if rhobin is None else None
+    run = write_score_dir(args.output, scores, config, args.dataset_name or root.path.name,
+                          unmatched=unmatched, low_overlap=low_overlap)
     c = run.meta["counts"]
     human_track = f", {c['human_track']} for the human track only" if c["human_track"] else ""
     print(f"{config.method}: {c['scored']}/{c['selected']} frames scored{human_track} ({c['low_visibility']} "
@@ -329,7 +332,7 @@ def cmd_ablation(args: argparse.Namespace) -> int:
 
 
 def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
-    from chore_eval.ablation.runner import DEFAULT_DATASET, DEFAULT_OUT, OUT_SUFFIX, PROFILES, PROTOCOLS
+    from chore_eval.ablation.runner import DEFAULT_DATASET, DEFAULT_OUT, OUT_SUFFIX, PROFILES, TABLE_PROTOCOLS
     from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
 
     parser.add_argument("behave_root", nargs="?", default=None, metavar="BEHAVE_ROOT",
@@ -361,7 +364,7 @@ def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--split", choices=("test", "train", "all"), default="test",
                         help="sequences to run and score, from split.json (default test)")
     parser.add_argument("--kinect", type=int, default=1, help="view to fit and score (default 1)")
-    parser.add_argument("--protocol", choices=PROTOCOLS, default="chore-paper",
+    parser.add_argument("--protocol", choices=TABLE_PROTOCOLS, default="chore-paper",
                         help="protocol of the ablation table and Table 1 (Table 2 is always body-only); "
                              "default chore-paper")
     parser.add_argument("--min-visibility", type=float, default=0.3,

@@ -29,6 +29,7 @@ import numpy as np
 
 from chore_eval.behave import BehaveFormatError, read_color
 from chore_eval.behave.demo_layout import DemoImage, NotDemoLayoutError, find_demo_images
+from chore_eval.behave.groundtruth import load_ground_truth
 from chore_eval.behave.layout import shared_root
 from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction
 from chore_eval.behave.templates import ObjectTemplate, TemplateLibrary
@@ -199,8 +200,6 @@ ViewSource = tuple[np.ndarray, np.ndarray, ObjectTemplate | None, Reconstruction
 
 def _behave_view(task: RenderTask) -> ViewSource:
     """(image, K, template, GT or None) of a view of a BEHAVE-format dataset."""
-    from chore_eval.reports.scoring import FrameTask, ScoreConfig, load_ground_truth
-
     root = shared_root(task.data_root)
     sequence, frame_name = task.rel.split("/")
     seq = root.sequence(sequence)
@@ -209,10 +208,7 @@ def _behave_view(task: RenderTask) -> ViewSource:
     K = root.calibration(seq, task.kinect).color_K_for((image.shape[1], image.shape[0]))
     gt = None
     if task.gt:
-        config = ScoreConfig(gt_root=str(root.path), pred_root=task.pred_root, method=task.method,
-                             joints=False)
-        gt = load_ground_truth(root, FrameTask(sequence, frame_name, task.kinect, seq.object, seq.gender),
-                               config).recon
+        gt = load_ground_truth(root, sequence, frame_name, task.kinect, joints=False).recon
     try:
         template = root.template(seq.object)
     except BehaveFormatError:

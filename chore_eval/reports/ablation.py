@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from chore_eval.common.atomic import write_text_atomic
+from chore_eval.metrics import PROTOCOLS, Protocol
 from chore_eval.render.colors import method_colors
 from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
 from chore_eval.reports.comparison import (
@@ -73,16 +74,19 @@ def _csv(frame: pd.DataFrame) -> str:
     return frame.to_csv(index=False, float_format="%.6g", lineterminator="\n")
 
 
-def _unit(entries: list[Entry]) -> str:
-    units = {e.run.unit for e in entries if e.run is not None}
+def _display(entries: list[Entry]) -> Protocol:
+    """The protocol whose display unit the scored entries share (``chore-paper``'s cm when none is
+    scored); ValueError when their units differ."""
+    protocols = [e.run.protocol for e in entries if e.run is not None]
+    units = {p.unit for p in protocols}
     if len(units) > 1:
         raise ValueError(f"cannot compare runs in different units ({', '.join(sorted(units))}): "
                          "score them with the same protocol")
-    return units.pop() if units else "cm"
+    return protocols[0] if protocols else PROTOCOLS["chore-paper"]
 
 
 def _protocols(entries: list[Entry]) -> str:
-    return ", ".join(sorted({e.run.protocol for e in entries if e.run is not None})) or "none"
+    return ", ".join(sorted({e.run.protocol.name for e in entries if e.run is not None})) or "none"
 
 
 def _notes(entries: list[Entry]) -> list[str]:
@@ -156,7 +160,8 @@ def write_ablation(out_dir: str | Path, entries: list[Entry], settings: ReportSe
     if reference not in names:
         raise ValueError(f"no reference row {reference!r} among {', '.join(names)} (the differences are "
                          "taken to it)")
-    unit = _unit(entries)
+    display = _display(entries)
+    unit = display.unit
     comparison = Comparison(entries, unit, settings.seed, settings.resamples)
     orderings = [o for o in ablation_orderings() if o.lhs in names and o.rhs in names]
     frame = comparison_frame(comparison, reference, CHAMFER_METRICS, orderings)
@@ -177,8 +182,8 @@ def write_ablation(out_dir: str | Path, entries: list[Entry], settings: ReportSe
               "![Difference to the full method](ablation_differences.png)", ""]
     scored = {e.label: e.run.frames for e in entries if e.run is not None}
     colors = method_colors(e.label for e in entries)  # one colour per row in the three plots
-    plot_error_cdf(scored, unit, out / "ablation_cdf.png", colors)
-    plot_category_bars(scored, unit, out / "ablation_categories.png", colors)
+    plot_error_cdf(scored, display, out / "ablation_cdf.png", colors)
+    plot_category_bars(scored, display, out / "ablation_categories.png", colors)
     plot_differences(frame, CHAMFER_METRICS, reference, ref_label, unit, out / "ablation_differences.png",
                      colors)
     write_text_atomic(out / "ablation.csv", _csv(frame))
@@ -206,14 +211,18 @@ def method_entries(runs: dict[str, ScoreRun | None], table: dict[str, tuple[floa
 
 @dataclass
 class _MethodTable:
-    """A method table's pieces: the entries, their unit, the comparison frame, the orderings table and
-    each method's label."""
+    """A method table's pieces: the entries, the protocol of their display unit, the comparison frame,
+    the orderings table and each method's label."""
 
     entries: list[Entry]
-    unit: str
+    display: Protocol
     frame: pd.DataFrame
     orderings: pd.DataFrame
     labels: dict[str, str]
+
+    @property
+    def unit(self) -> str:
+        return self.display.unit
 
 
 def _method_table(runs: dict[str, ScoreRun | None], paper: dict, metrics, orderings, key: str,
@@ -221,11 +230,11 @@ def _method_table(runs: dict[str, ScoreRun | None], paper: dict, metrics, orderi
     """Entries of ``runs`` beside the ``paper`` numbers, compared on ``metrics`` against CHORE with the
     paper's ``orderings`` that both sides of which were run (``key`` names the table in orderings.csv)."""
     entries = method_entries(runs, paper, metrics, notes)
-    unit = _unit(entries)
-    comparison = Comparison(entries, unit, settings.seed, settings.resamples)
+    display = _display(entries)
+    comparison = Comparison(entries, display.unit, settings.seed, settings.resamples)
     kept = [o for o in orderings if o.lhs in runs and o.rhs in runs]
     frame = comparison_frame(comparison, "chore", metrics, kept)
-    return _MethodTable(entries, unit, frame, orderings_frame(comparison, kept, key),
+    return _MethodTable(entries, display, frame, orderings_frame(comparison, kept, key),
                         {e.name: e.label for e in entries})
 
 
@@ -250,8 +259,8 @@ def write_table1(out_dir: str | Path, runs: dict[str, ScoreRun | None], settings
     lines += ["## Plots", "", "![Chamfer error CDF](table1_cdf.png)", "",
               "![Chamfer per category](table1_categories.png)", ""]
     scored = {e.label: e.run.frames for e in entries if e.run is not None}
-    plot_error_cdf(scored, unit, out / "table1_cdf.png")
-    plot_category_bars(scored, unit, out / "table1_categories.png")
+    plot_error_cdf(scored, table.display, out / "table1_cdf.png")
+    plot_category_bars(scored, table.display, out / "table1_categories.png")
     write_text_atomic(out / "table1.csv", _csv(frame))
     write_text_atomic(out / "table1.md", "\n".join(lines))
     return ordering_table
@@ -260,7 +269,7 @@ def write_table1(out_dir: str | Path, runs: dict[str, ScoreRun | None], settings
 def _labelled(entry: Entry) -> ScoreRun:
     run = entry.run
     assert run is not None
-    return ScoreRun(run.method, run.dataset, run.protocol, run.unit, run.frames, run.meta, label=entry.label)
+    return replace(run, label=entry.label)
 
 
 def write_table2(out_dir: str | Path, runs: dict[str, ScoreRun | None], settings: ReportSettings,

@@ -20,7 +20,6 @@ import numpy as np
 import pandas as pd
 
 from chore_eval.common.parallel import ExecutionOptions
-from chore_eval.metrics import UNIT_SCALES
 from chore_eval.render.colors import RGB
 
 GALLERY_DIR = "gallery"
@@ -75,7 +74,7 @@ def gallery_tasks(run: Any, color: RGB, out_dir: Path) -> tuple[list[tuple[Any, 
         return [], [], str(exc)
     folder = out_dir / GALLERY_DIR / _folder_name(run.name)
     jobs, rows = [], []
-    scale = UNIT_SCALES[run.unit]
+    scale = run.protocol.unit_scale
     for (rank, row), task in zip(picks, tasks, strict=True):
         task = dataclasses.replace(task, color=color, title=run.name)
         path = folder / f"{rank}.jpg"

@@ -17,7 +17,7 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from chore_eval.common.atomic import atomic_path  # noqa: E402
-from chore_eval.metrics import UNIT_SCALES  # noqa: E402
+from chore_eval.metrics import Protocol  # noqa: E402
 from chore_eval.render.colors import RGB, method_colors  # noqa: E402
 
 PANELS = (("chamfer_human", "SMPL"), ("chamfer_object", "Object"))
@@ -35,11 +35,12 @@ def _scored(df: pd.DataFrame, metric: str, scale: float) -> np.ndarray:
     return np.sort(values * scale)
 
 
-def plot_error_cdf(methods: dict[str, pd.DataFrame], unit: str, path: str | Path,
+def plot_error_cdf(methods: dict[str, pd.DataFrame], protocol: Protocol, path: str | Path,
                    colors: dict[str, RGB] | None = None) -> Path:
-    """Cumulative fraction of frames below each Chamfer error, SMPL and object panels, one line per method
-    (``colors``: {method: RGB}, default :func:`method_colors` of the methods in order)."""
-    scale = UNIT_SCALES[unit]
+    """Cumulative fraction of frames below each Chamfer error (``protocol``'s display unit), SMPL and
+    object panels, one line per method (``colors``: {method: RGB}, default :func:`method_colors` of the
+    methods in order)."""
+    scale, unit = protocol.unit_scale, protocol.unit
     colors = colors or method_colors(methods)
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
     fig.subplots_adjust(left=0.08, right=0.98, bottom=0.15, top=0.9, wspace=0.25)
@@ -64,11 +65,11 @@ def plot_error_cdf(methods: dict[str, pd.DataFrame], unit: str, path: str | Path
     return _save(fig, Path(path))
 
 
-def plot_category_bars(methods: dict[str, pd.DataFrame], unit: str, path: str | Path,
+def plot_category_bars(methods: dict[str, pd.DataFrame], protocol: Protocol, path: str | Path,
                        colors: dict[str, RGB] | None = None) -> Path:
-    """Mean (bar) and std (whisker) Chamfer error per object category, grouped by method, SMPL and object
-    panels (``colors`` as in :func:`plot_error_cdf`)."""
-    scale = UNIT_SCALES[unit]
+    """Mean (bar) and std (whisker) Chamfer error per object category (``protocol``'s display unit),
+    grouped by method, SMPL and object panels (``colors`` as in :func:`plot_error_cdf`)."""
+    scale, unit = protocol.unit_scale, protocol.unit
     colors = colors or method_colors(methods)
     categories = sorted({str(c) for df in methods.values()
                          for c in df.loc[df["status"] == "scored", "category"].dropna()})

@@ -28,11 +28,12 @@ import pandas as pd
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.provenance import write_provenance
+from chore_eval.metrics import Protocol, get_protocol
 from chore_eval.render.colors import method_colors
 from chore_eval.reports.gallery import write_galleries
 from chore_eval.reports.plots import plot_category_bars, plot_error_cdf
+from chore_eval.reports.scoring import FrameScore, ScoreConfig
 from chore_eval.reports.tables import (
-    RHOBIN_COVERAGE,
     category_table,
     counts,
     coverage,
@@ -49,12 +50,12 @@ class ScoreDirError(ValueError):
 
 @dataclass
 class ScoreRun:
-    """One method's scores: its name, dataset, protocol and unit, and the per-frame table."""
+    """One method's scores: its name, dataset, protocol (its display unit included), the per-frame table
+    and score.json's record."""
 
     method: str
     dataset: str
-    protocol: str
-    unit: str
+    protocol: Protocol
     frames: pd.DataFrame
     meta: dict[str, Any]
     label: str = ""  # name shown in comparisons (method, or the folder name for ablations)
@@ -63,37 +64,44 @@ class ScoreRun:
     def name(self) -> str:
         return self.label or self.method
 
+    @property
+    def unit(self) -> str:
+        """The display unit of its distances (the protocol's: "cm" or "mm")."""
+        return self.protocol.unit
+
 
 def _csv_text(df: pd.DataFrame) -> str:
     return df.to_csv(index=False, float_format="%.9g", lineterminator="\n")
 
 
-def write_score_dir(out_dir: str | Path, rows: list[dict[str, Any]], config: dict[str, Any], unit: str,
-                    dataset: str, unmatched: list[str] | None = None,
+def write_score_dir(out_dir: str | Path, scores: list[FrameScore], config: ScoreConfig, dataset: str,
+                    unmatched: list[str] | None = None,
                     low_overlap: dict[str, Any] | None = None) -> ScoreRun:
-    """Write every file of a score folder for ``rows`` (see the module docstring); returns the run.
+    """Write every file of a score folder for ``scores``, scored as ``config`` says (see the module
+    docstring); returns the run.
     ``unmatched``: prediction views with no ground truth (listed in score.json and the report);
     ``low_overlap``: the run's fits that miss their object mask ({"threshold", "views": [{"sequence",
     "frame", "object_mask_iou", ...}]}, from the prediction folder's run.json), flagged in score.json
     and this folder's report."""
     out = Path(out_dir)
-    df = frames_frame(rows)
-    run = ScoreRun(method=config["method"], dataset=dataset, protocol=config["protocol"], unit=unit,
-                   frames=df, meta={})
-    run.meta = {"method": run.method, "dataset": dataset, "protocol": run.protocol, "unit": unit,
-                "counts": counts(df), "object_pose_recall": _json_floats(recall_table(df)), "config": config}
+    df = frames_frame(score.to_row() for score in scores)
+    protocol, record = config.protocol, config.to_json()
+    run = ScoreRun(method=config.method, dataset=dataset, protocol=protocol, frames=df, meta={})
+    run.meta = {"method": run.method, "dataset": dataset, "protocol": protocol.name, "unit": protocol.unit,
+                "counts": counts(df), "object_pose_recall": _json_floats(recall_table(df)), "config": record}
     if unmatched:
         run.meta["unmatched_predictions"] = list(unmatched)
     if low_overlap is not None and low_overlap.get("views"):
         run.meta["low_overlap"] = low_overlap
-    if run.protocol == "rhobin":
-        run.meta["coverage"] = {track: _json_floats(c) for track, c in coverage(df).items()}
+    if protocol.coverage is not None:
+        tracks = coverage(df, protocol.coverage)
+        run.meta["coverage"] = {track: _json_floats(c) for track, c in tracks.items()}
     write_text_atomic(out / "frames.csv", _csv_text(df))
-    write_text_atomic(out / "summary.csv", _csv_text(summary_table(df, unit)))
-    write_text_atomic(out / "categories.csv", _csv_text(category_table(df, unit)))
+    write_text_atomic(out / "summary.csv", _csv_text(summary_table(df, protocol)))
+    write_text_atomic(out / "categories.csv", _csv_text(category_table(df, protocol)))
     write_json_atomic(out / "score.json", run.meta)
-    write_report(out, [run], title=f"{run.method} on {dataset} ({run.protocol} protocol)", fit_flags=True)
-    write_provenance(out, config, {"sampling": int(config.get("seed", 0))})
+    write_report(out, [run], title=f"{run.method} on {dataset} ({protocol.name} protocol)", fit_flags=True)
+    write_provenance(out, record, {"sampling": protocol.seed})
     return run
 
 
@@ -116,8 +124,15 @@ def load_score_dir(path: str | Path) -> ScoreRun:
     for key in ("method", "protocol", "unit", "dataset"):
         if key not in meta:
             raise ScoreDirError(f"{meta_path}: no '{key}' entry")
+    try:
+        protocol = get_protocol(meta["protocol"], int(meta.get("config", {}).get("seed", 0)))
+    except (TypeError, ValueError) as exc:
+        raise ScoreDirError(f"{meta_path}: {exc}") from None
+    if protocol.unit != meta["unit"]:
+        raise ScoreDirError(f"{meta_path}: unit {meta['unit']!r}, but the {protocol.name} protocol's is "
+                            f"{protocol.unit!r}")
     frames["message"] = [m if isinstance(m, str) else "" for m in frames["message"]]  # all-empty: float NaN
-    return ScoreRun(meta["method"], meta["dataset"], meta["protocol"], meta["unit"], frames, meta)
+    return ScoreRun(meta["method"], meta["dataset"], protocol, frames, meta)
 
 
 # ---- markdown -----------------------------------------------------------------------------------------
@@ -131,7 +146,7 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 
 
 def _summary(run: ScoreRun) -> dict[str, tuple[float, float, str]]:
-    table = summary_table(run.frames, run.unit)
+    table = summary_table(run.frames, run.protocol)
     return {r.metric: (r.mean, r.std, r.unit) for r in table.itertuples()}
 
 
@@ -149,11 +164,11 @@ def _object_cell(run: ScoreRun, stats: dict[str, tuple[float, float, str]]) -> s
 def paper_table(runs: list[ScoreRun]) -> list[str]:
     """Dataset | Method | SMPL | Object, Chamfer mean ± std (the paper's Table 1/2 layout)."""
     unit = runs[0].unit
-    mixed = len({run.protocol for run in runs}) > 1
+    mixed = len({run.protocol.name for run in runs}) > 1
     rows = []
     for run in runs:
         stats = _summary(run)
-        name = f"{run.name} ({run.protocol})" if mixed else run.name
+        name = f"{run.name} ({run.protocol.name})" if mixed else run.name
         rows.append([run.dataset, name, mean_std(*stats["chamfer_human"][:2]), _object_cell(run, stats)])
     return _table(["Dataset", "Method", f"SMPL ({unit})", f"Object ({unit})"], rows)
 
@@ -171,7 +186,7 @@ def ablation_table(runs: list[ScoreRun]) -> list[str]:
 def per_category_table(runs: list[ScoreRun]) -> list[str]:
     """Category | frames | SMPL and Object per method."""
     unit = runs[0].unit
-    tables = {run.name: category_table(run.frames, unit).set_index("category") for run in runs}
+    tables = {run.name: category_table(run.frames, run.protocol).set_index("category") for run in runs}
     categories = sorted({c for t in tables.values() for c in t.index})
     header = ["Category"]
     for run in runs:
@@ -218,7 +233,7 @@ def _status_lines(run: ScoreRun, limit: int = 50) -> list[str]:
     unknown = ("kept (--keep-unknown-visibility)" if cfg.get("keep_unknown_visibility")
                else "dropped, as CHORE does")
     human_track = (f", {c.get('human_track', 0)} below the visibility rule scored for the human track only"
-                   if run.protocol == "rhobin" else "")
+                   if run.protocol.human_track else "")
     lines = [
         f"- **{run.name}**: {c['selected']} frames selected (split {cfg.get('split', '?')}, Kinect "
         f"{cfg.get('kinect', '?')}, visible/full object pixels ≥ {cfg.get('min_visibility', '?')}): "
@@ -228,11 +243,12 @@ def _status_lines(run: ScoreRun, limit: int = 50) -> list[str]:
         f"{c['gt_error']} with broken ground truth; visibility unknown (no full mask) for "
         f"{c['visibility_unknown']}."
     ]
-    if run.protocol == "rhobin":
-        for track, cov in coverage(run.frames).items():
+    required = run.protocol.coverage
+    if required is not None:
+        for track, cov in coverage(run.frames, required).items():
             verdict = "complete" if cov["complete"] else "**incomplete** (the challenge would not score it)"
             lines.append(f"  - {track} track coverage: {cov['predicted']}/{cov['frames']} frames predicted "
-                         f"({100 * cov['fraction']:.1f} %; the challenge needs ≥ {100 * RHOBIN_COVERAGE:.1f} "
+                         f"({100 * cov['fraction']:.1f} %; the challenge needs ≥ {100 * required:.1f} "
                          f"%): {verdict}")
     unmatched = run.meta.get("unmatched_predictions") or []
     if unmatched:
@@ -288,7 +304,7 @@ def render_markdown(runs: list[ScoreRun], title: str, ablation: bool = False,
     (sections of :func:`chore_eval.reports.gallery.write_galleries`, when given), frame status."""
     unit = runs[0].unit
     lines = [f"# {title}", ""]
-    protocols = sorted({r.protocol for r in runs})
+    protocols = sorted({r.protocol.name for r in runs})
     lines += [f"Protocol: {', '.join(protocols)}. Chamfer distances in {unit}, mean ± std over scored "
               "frames, after Procrustes alignment (body + object vertices; body only for human-only "
               "predictions and the body-only protocol). Joint and object pose errors are unaligned, in the "
@@ -351,8 +367,8 @@ def write_report(out_dir: str | Path, runs: list[ScoreRun], title: str, ablation
     out = Path(out_dir)
     methods = {run.name: run.frames for run in runs}
     colors = method_colors(methods)
-    plot_error_cdf(methods, runs[0].unit, out / "cdf.png", colors)
-    plot_category_bars(methods, runs[0].unit, out / "categories.png", colors)
+    plot_error_cdf(methods, runs[0].protocol, out / "cdf.png", colors)
+    plot_category_bars(methods, runs[0].protocol, out / "categories.png", colors)
     sections = write_galleries(out, runs, colors, execution) if gallery else None
     path = out / "report.md"
     write_text_atomic(path, render_markdown(runs, title, ablation, sections, fit_flags))
@@ -377,14 +393,13 @@ def write_comparison(out_dir: str | Path, runs: list[ScoreRun], config: dict[str
         raise ValueError(f"two score folders have the same method name ({', '.join(names)}); "
                          "rename one with chore-eval score --method")
     out = Path(out_dir)
-    unit = runs[0].unit
     summaries = []
     categories = []
     for run in runs:
-        s = summary_table(run.frames, unit)
+        s = summary_table(run.frames, run.protocol)
         s.insert(0, "method", run.name)
         summaries.append(s)
-        c = category_table(run.frames, unit)
+        c = category_table(run.frames, run.protocol)
         c.insert(0, "method", run.name)
         categories.append(c)
     write_text_atomic(out / "summary.csv", _csv_text(pd.concat(summaries, ignore_index=True)))

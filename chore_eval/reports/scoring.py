@@ -7,27 +7,29 @@ happened to it: ``status`` is ``scored``, ``missing`` (no prediction), ``unreada
 is broken), ``gt_error`` (a GT file is missing or broken), ``failed`` (prediction and GT do not fit
 together, e.g. different topologies), ``low_visibility`` (excluded by the visibility rule),
 ``no_full_mask`` (no ``obj_rend_full``, so the visibility is unknown: dropped as CHORE does, unless
-``keep_unknown_visibility``) or ``human_track`` (``rhobin`` only: a frame the visibility rule excludes
-from the joint and object tracks, scored for the challenge's human track, which has no visibility
-filter: only :data:`HUMAN_TRACK_METRICS` are kept).
+``keep_unknown_visibility``) or ``human_track`` (protocols with ``human_track``, i.e. ``rhobin``: a
+frame the visibility rule excludes from the joint and object tracks, scored for the challenge's human
+track, which has no visibility filter: only :data:`HUMAN_TRACK_METRICS` are kept).
+
+A row is a :class:`FrameScore`; :meth:`FrameScore.to_row` gives the ``frames.csv`` columns in order.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from chore_eval.behave import BehaveFormatError, BehaveRoot, read_mask
-from chore_eval.behave.groundtruth import load_view_ground_truth
+from chore_eval.behave.groundtruth import GroundTruth, load_ground_truth
 from chore_eval.behave.layout import shared_root
 from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction
 from chore_eval.behave.views import check_mask_size
 from chore_eval.common.parallel import ExecutionOptions
-from chore_eval.metrics import FRAME_METRICS, Reconstruction, get_protocol, score_reconstruction
+from chore_eval.metrics import FRAME_METRICS, PROTOCOLS, Protocol, Reconstruction, score_reconstruction
 
 STATUSES = ("scored", "missing", "unreadable", "gt_error", "failed", "low_visibility", "no_full_mask",
             "human_track")
@@ -35,14 +37,15 @@ STATUSES = ("scored", "missing", "unreadable", "gt_error", "failed", "low_visibi
 HUMAN_TRACK_METRICS = ("v2v_human", "chamfer_human_body", "mpjpe", "pa_mpjpe", "pck", "auc")
 
 
-@dataclass
+@dataclass(frozen=True)
 class ScoreConfig:
-    """What ``chore-eval score`` was asked to do (JSON-serialisable, written to score.json)."""
+    """What ``chore-eval score`` was asked to do (:meth:`to_json` is written to score.json). The
+    protocol's ``seed`` draws the surface samples (``seed`` in the JSON)."""
 
     gt_root: str
     pred_root: str
     method: str
-    protocol: str = "chore-paper"
+    protocol: Protocol = PROTOCOLS["chore-paper"]
     prediction_format: str = "layout"  # "layout" or "rhobin"
     split: str = "test"  # "test", "train" or "all"
     kinect: int = 1
@@ -52,11 +55,56 @@ class ScoreConfig:
     joints: bool = True
     contacts: bool = True
     body_model_dir: str | None = None
-    seed: int = 0
     symmetries: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        return asdict(self)
+        """The configuration as JSON: the protocol by its name, its seed as ``seed`` (before
+        ``symmetries``, the layout score.json has always had)."""
+        out = asdict(self)
+        symmetries = out.pop("symmetries")
+        return {**out, "protocol": self.protocol.name, "seed": self.protocol.seed, "symmetries": symmetries}
+
+
+@dataclass(frozen=True)
+class FrameScore:
+    """One selected frame's outcome (a row of ``frames.csv``; the module docstring lists ``status``).
+
+    ``visibility``: visible / full object pixels (NaN when unknown or not measured); ``alignment``: what
+    the Procrustes was estimated on ("" when not scored); ``metrics``: values of
+    :data:`~chore_eval.metrics.FRAME_METRICS` in SI units (metres, degrees, pixels, fractions; absent ones
+    are NaN); ``extra``: a metric step's own columns (e.g. the neural row's point counts), after them.
+    """
+
+    sequence: str
+    frame: str
+    kinect: int
+    category: str
+    status: str = ""
+    message: str = ""
+    visibility: float = np.nan
+    human_only: bool = False
+    alignment: str = ""
+    metrics: Mapping[str, float] = field(default_factory=dict)
+    extra: Mapping[str, Any] = field(default_factory=dict)
+
+    def to_row(self) -> dict[str, Any]:
+        """The ``frames.csv`` row: identification, status, message, visibility, human_only, alignment,
+        every :data:`~chore_eval.metrics.FRAME_METRICS` value, then ``extra``, in that column order."""
+        row: dict[str, Any] = {"sequence": self.sequence, "frame": self.frame, "kinect": self.kinect,
+                               "category": self.category, "status": self.status, "message": self.message,
+                               "visibility": self.visibility, "human_only": self.human_only,
+                               "alignment": self.alignment}
+        row.update({m: self.metrics.get(m, np.nan) for m in FRAME_METRICS})
+        row.update(self.extra)
+        return row
+
+    def with_metrics(self, values: Mapping[str, Any]) -> FrameScore:
+        """This frame with a metric step's output (:data:`FrameScorer`): its ``alignment``, its
+        :data:`~chore_eval.metrics.FRAME_METRICS` values, anything else into ``extra``."""
+        metrics = {k: v for k, v in values.items() if k in FRAME_METRICS}
+        extra = {k: v for k, v in values.items() if k not in FRAME_METRICS and k != "alignment"}
+        return replace(self, alignment=str(values.get("alignment", self.alignment)), metrics=metrics,
+                       extra={**self.extra, **extra})
 
 
 @dataclass(frozen=True)
@@ -111,46 +159,6 @@ def unmatched_predictions(root: BehaveRoot, pred_root: str | Path, kinect: int) 
     return out
 
 
-# ---- per-process caches (each worker builds its own once) -------------------------------------------
-
-def _evaluation_joints(joints: np.ndarray) -> np.ndarray:
-    from chore_eval.body import evaluation_joints  # torch only where a body is posed
-
-    return evaluation_joints(joints)
-
-
-# ---- ground truth ----------------------------------------------------------------------------------
-
-@dataclass
-class GroundTruth:
-    recon: Reconstruction
-    template_points: np.ndarray | None  # centred template (W, 3) the GT object pose acts on
-    K: np.ndarray
-    note: str = ""  # why joint metrics are skipped, when they are
-
-
-def load_ground_truth(root: BehaveRoot, task: FrameTask, config: ScoreConfig) -> GroundTruth:
-    """GT meshes (and joints when asked) of one frame in view ``task.kinect``'s colour camera frame."""
-    gt = load_view_ground_truth(root, task.sequence, task.frame, task.kinect,
-                                body="optional" if config.joints else "none", model_dir=config.body_model_dir)
-    joints = None if gt.joints is None else _evaluation_joints(gt.joints)
-    recon = Reconstruction(body_vertices=gt.body_vertices, body_faces=gt.body_faces, joints=joints)
-    template_points = None
-    if gt.obj is not None:
-        template = gt.obj.template if gt.obj.template is not None else root.template(task.category)
-        obj_ply = root.sequence(task.sequence).frame(task.frame).object_fit_paths()[1]
-        if obj_ply.is_file() and len(gt.obj.vertices) != len(template.vertices):
-            raise BehaveFormatError(obj_ply, "wrong shape", f"{len(gt.obj.vertices)} vertices, the template "
-                                    f"has {len(template.vertices)}")
-        recon.object_vertices = gt.obj.vertices
-        recon.object_faces = template.faces
-        recon.object_rotation = gt.obj.rotation
-        recon.object_translation = gt.obj.translation
-        template_points = template.centred
-    note = f"joint metrics skipped: {gt.body_note}" if gt.body_note else ""
-    return GroundTruth(recon=recon, template_points=template_points, K=gt.calibration.color_K, note=note)
-
-
 # ---- predictions -----------------------------------------------------------------------------------
 
 def prediction_reconstruction(pred: Prediction, gt: GroundTruth, root: BehaveRoot, task: FrameTask,
@@ -161,12 +169,12 @@ def prediction_reconstruction(pred: Prediction, gt: GroundTruth, root: BehaveRoo
     vertices, faces = person.vertices, person.faces
     joints = None
     if vertices is None or (gt.recon.joints is not None and person.has_parameters):
-        from chore_eval.body import shared_body_model_for_mesh
+        from chore_eval.body import evaluation_joints, shared_body_model_for_mesh
 
         model = shared_body_model_for_mesh(len(gt.recon.body_vertices), task.gender, config.body_model_dir)
         # Joints alone (no skinning) when the prediction brings its own mesh.
         posed = model.pose_arrays(person.pose, person.betas, person.trans, vertices=vertices is None)
-        joints = _evaluation_joints(posed.joints)
+        joints = evaluation_joints(posed.joints)
         if vertices is None:
             vertices = posed.vertices
         if faces is None:
@@ -198,41 +206,38 @@ def visibility(root: BehaveRoot, task: FrameTask) -> float:
 
 
 #: ``scorer(recon, gt, protocol, rng, task, config) -> metrics``: the metric step of :func:`score_frame`
-#: (a module-level function, so that workers can receive it). It may raise PredictionMissingError
-#: (status ``missing``) or ValueError / OSError (``failed``).
-FrameScorer = Callable[[Reconstruction, GroundTruth, Any, np.random.Generator, FrameTask, ScoreConfig],
+#: (a module-level function, so that workers can receive it): {metric: value} with the ``alignment``
+#: (:meth:`FrameScore.with_metrics`). It may raise PredictionMissingError (status ``missing``) or
+#: ValueError / OSError (``failed``).
+FrameScorer = Callable[[Reconstruction, GroundTruth, Protocol, np.random.Generator, FrameTask, ScoreConfig],
                        dict[str, Any]]
 
 
-def mesh_scorer(recon: Reconstruction, gt: GroundTruth, protocol, rng: np.random.Generator, task: FrameTask,
-                config: ScoreConfig) -> dict[str, Any]:
+def mesh_scorer(recon: Reconstruction, gt: GroundTruth, protocol: Protocol, rng: np.random.Generator,
+                task: FrameTask, config: ScoreConfig) -> dict[str, Any]:
     """The default metric step: every metric of :func:`chore_eval.metrics.score_reconstruction`."""
     return score_reconstruction(recon, gt.recon, protocol, rng, K=gt.K, template_points=gt.template_points,
                                 symmetries=config.symmetries.get(task.category), contacts=config.contacts)
 
 
-def score_frame(task: FrameTask, config: ScoreConfig, scorer: FrameScorer = mesh_scorer) -> dict[str, Any]:
-    """One row of the per-frame table (see the module docstring for ``status``) with the metric step
+def score_frame(task: FrameTask, config: ScoreConfig, scorer: FrameScorer = mesh_scorer) -> FrameScore:
+    """One frame's :class:`FrameScore` (see the module docstring for ``status``) with the metric step
     ``scorer``. Runs in a worker."""
-    row: dict[str, Any] = {"sequence": task.sequence, "frame": task.frame, "kinect": task.kinect,
-                           "category": task.category, "status": "", "message": "", "visibility": np.nan,
-                           "human_only": False, "alignment": ""}
-    row.update(dict.fromkeys(FRAME_METRICS, np.nan))
+    score = FrameScore(task.sequence, task.frame, task.kinect, task.category)
+    protocol = config.protocol
     root = shared_root(config.gt_root)
     excluded, why = "", ""  # the visibility rule's verdict ("low_visibility" or "no_full_mask") and why
     try:
         if config.min_visibility > 0:
-            row["visibility"] = visibility(root, task)
-            if np.isnan(row["visibility"]) and not config.keep_unknown_visibility:
+            score = replace(score, visibility=visibility(root, task))
+            if np.isnan(score.visibility) and not config.keep_unknown_visibility:
                 excluded, why = "no_full_mask", f"no k{task.kinect}.obj_rend_full: visibility unknown"
-            elif row["visibility"] < config.min_visibility:
-                excluded, why = "low_visibility", f"visibility {row['visibility']:.2f}"
-            if excluded and config.protocol != "rhobin":
-                row.update(status=excluded, message=why if excluded == "no_full_mask" else "")
-                return row
+            elif score.visibility < config.min_visibility:
+                excluded, why = "low_visibility", f"visibility {score.visibility:.2f}"
+            if excluded and not protocol.human_track:
+                return replace(score, status=excluded, message=why if excluded == "no_full_mask" else "")
     except BehaveFormatError as exc:
-        row.update(status="gt_error", message=exc.reason(root.path))
-        return row
+        return replace(score, status="gt_error", message=exc.reason(root.path))
     try:
         if config.prediction_format == "rhobin":
             if task.rhobin is None:
@@ -241,59 +246,51 @@ def score_frame(task: FrameTask, config: ScoreConfig, scorer: FrameScorer = mesh
         else:
             pred = read_prediction(config.pred_root, task.sequence, task.frame, task.kinect)
     except PredictionMissingError as exc:
-        row.update(status="missing", message=str(exc))
-        return row
+        return replace(score, status="missing", message=str(exc))
     except BehaveFormatError as exc:
-        row.update(status="unreadable", message=exc.reason(config.pred_root))
-        return row
-    row["human_only"] = pred.human_only
-    if excluded:  # rhobin: the human track only, whose metrics do not look at the object
+        return replace(score, status="unreadable", message=exc.reason(config.pred_root))
+    score = replace(score, human_only=pred.human_only)
+    if excluded:  # the human track only, whose metrics do not look at the object
         pred = Prediction(person=pred.person, obj=None, source=pred.source)
     try:
-        gt = load_ground_truth(root, task, config)
+        gt = load_ground_truth(root, task.sequence, task.frame, task.kinect, joints=config.joints,
+                               model_dir=config.body_model_dir)
     except BehaveFormatError as exc:
-        row.update(status="gt_error", message=exc.reason(root.path))
-        return row
+        return replace(score, status="gt_error", message=exc.reason(root.path))
     try:
         recon = prediction_reconstruction(pred, gt, root, task, config)
-        protocol = get_protocol(config.protocol, config.seed)
         rng = protocol.frame_rng(f"{task.sequence}/{task.frame}/k{task.kinect}")
         metrics = scorer(recon, gt, protocol, rng, task, config)
     except PredictionMissingError as exc:
-        row.update(status="missing", message=str(exc))
-        return row
+        return replace(score, status="missing", message=str(exc))
     except (ValueError, OSError) as exc:  # BehaveFormatError and the body model's errors included
-        row.update(status="failed", message=str(exc))
-        return row
-    row.update(metrics)
-    row["status"] = "scored"
-    row["message"] = gt.note
+        return replace(score, status="failed", message=str(exc))
+    score = replace(score.with_metrics(metrics), status="scored", message=gt.note)
     if excluded:
-        row.update({m: np.nan for m in FRAME_METRICS if m not in HUMAN_TRACK_METRICS}, alignment="",
-                   status="human_track",
-                   message="; ".join(filter(None, [f"human track only ({why})", gt.note])))
-    return row
+        kept = {m: v for m, v in score.metrics.items() if m in HUMAN_TRACK_METRICS}
+        score = replace(score, metrics=kept, alignment="", status="human_track",
+                        message="; ".join(filter(None, [f"human track only ({why})", gt.note])))
+    return score
 
 
-def _score_task(task: FrameTask, run: tuple[ScoreConfig, FrameScorer]) -> dict[str, Any]:
+def _score_task(task: FrameTask, run: tuple[ScoreConfig, FrameScorer]) -> FrameScore:
     """:func:`score_frame` of a task with the run's (configuration, metric step), sent once per worker."""
     return score_frame(task, *run)
 
 
 def score_dataset(config: ScoreConfig, execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008
                   rhobin: dict[tuple[str, str, int], Prediction] | None = None,
-                  progress: bool | None = None, scorer: FrameScorer = mesh_scorer) -> list[dict[str, Any]]:
-    """Rows of every selected frame in (sequence, frame) order, scored as ``execution`` says with the
-    metric step ``scorer``."""
+                  progress: bool | None = None, scorer: FrameScorer = mesh_scorer) -> list[FrameScore]:
+    """The :class:`FrameScore` of every selected frame in (sequence, frame) order, scored as ``execution``
+    says with the metric step ``scorer``."""
     root = shared_root(config.gt_root)
     tasks = select_frames(root, config, rhobin)
-    rows: list[dict[str, Any] | None] = [None] * len(tasks)
+    scores: list[FrameScore | None] = [None] * len(tasks)
     for index, result in execution.map(_score_task, tasks, shared=(config, scorer), desc="scoring",
                                        unit="frame", disable_progress=progress is False):
         if isinstance(result, Exception):  # a bug, not bad input: keep the frame, say what happened
             task = tasks[index]
-            result = {"sequence": task.sequence, "frame": task.frame, "kinect": task.kinect,
-                      "category": task.category, "status": "failed",
-                      "message": f"{type(result).__name__}: {result}"}
-        rows[index] = result
-    return [r for r in rows if r is not None]
+            result = FrameScore(task.sequence, task.frame, task.kinect, task.category, status="failed",
+                                message=f"{type(result).__name__}: {result}")
+        scores[index] = result
+    return [r for r in scores if r is not None]

@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from chore_eval.metrics import UNIT_SCALES, object_pose_recalls
+from chore_eval.metrics import UNIT_SCALES, Protocol, object_pose_recalls
 
 #: (metric, label, unit key) in report order; unit key "protocol" means the protocol's unit (cm or mm).
 SUMMARY_METRICS: tuple[tuple[str, str, str], ...] = (
@@ -37,9 +37,6 @@ COUNT_COLUMNS = ("selected", "scored", "missing", "unreadable", "gt_error", "fai
                  "no_full_mask", "human_track")
 #: Statuses whose rows hold metrics (``human_track`` rows only the human track's, the rest NaN).
 METRIC_STATUSES = ("scored", "human_track")
-#: The RHOBIN challenge's coverage rule: a track is scored only when at least this fraction of its
-#: frames has a prediction (CVPR'23 joint track; its CVPR'24 tracks required 98 % of the images).
-RHOBIN_COVERAGE = 0.975
 
 
 def frames_frame(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
@@ -54,13 +51,15 @@ def frames_frame(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
     return df
 
 
-def unit_of(unit_key: str, protocol_unit: str) -> str:
-    return protocol_unit if unit_key == "protocol" else unit_key
+def unit_of(unit_key: str, protocol: Protocol) -> str:
+    """The unit a :data:`SUMMARY_METRICS` unit key stands for under ``protocol``."""
+    return protocol.unit if unit_key == "protocol" else unit_key
 
 
-def _scale(unit_key: str, protocol_unit: str) -> float:
-    unit = unit_of(unit_key, protocol_unit)
-    return UNIT_SCALES.get(unit, 1.0)
+def _scale(unit_key: str, protocol: Protocol) -> float:
+    """SI value → the key's unit: the protocol's display scale, metres → mm, or 1 (degrees, pixels,
+    fractions)."""
+    return protocol.unit_scale if unit_key == "protocol" else UNIT_SCALES.get(unit_key, 1.0)
 
 
 def counts(df: pd.DataFrame) -> dict[str, int]:
@@ -74,9 +73,9 @@ def counts(df: pd.DataFrame) -> dict[str, int]:
     return out
 
 
-def coverage(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
-    """The challenge's coverage rule per track: frames, predicted, fraction, complete (≥
-    :data:`RHOBIN_COVERAGE`). Human track: every selected frame with readable GT; joint track: those
+def coverage(df: pd.DataFrame, required: float) -> dict[str, dict[str, Any]]:
+    """The challenge's coverage rule per track: frames, predicted, fraction, complete (≥ ``required``,
+    a protocol's ``coverage``). Human track: every selected frame with readable GT; joint track: those
     the visibility rule keeps. Predicted = scored (``failed`` and ``unreadable`` predictions count as
     not predicted, as the challenge could not score them)."""
     status = df["status"] if len(df) else pd.Series(dtype=str)
@@ -88,18 +87,18 @@ def coverage(df: pd.DataFrame) -> dict[str, dict[str, Any]]:
         n, k = int(frames.sum()), int((frames & predicted).sum())
         fraction = k / n if n else float("nan")
         out[track] = {"frames": n, "predicted": k, "fraction": fraction,
-                      "complete": bool(n) and fraction >= RHOBIN_COVERAGE}
+                      "complete": bool(n) and fraction >= required}
     return out
 
 
-def summary_table(df: pd.DataFrame, protocol_unit: str) -> pd.DataFrame:
+def summary_table(df: pd.DataFrame, protocol: Protocol) -> pd.DataFrame:
     """One row per metric over the frames that hold metrics (:data:`METRIC_STATUSES`): label, unit,
-    mean, std, median, frames (non-NaN count)."""
+    mean, std, median, frames (non-NaN count); distances in ``protocol``'s display unit or mm."""
     scored = df[df["status"].isin(METRIC_STATUSES)]
     records = []
     for metric, label, unit_key in SUMMARY_METRICS:
-        values = scored[metric].astype(float).dropna() * _scale(unit_key, protocol_unit)
-        records.append({"metric": metric, "label": label, "unit": unit_of(unit_key, protocol_unit),
+        values = scored[metric].astype(float).dropna() * _scale(unit_key, protocol)
+        records.append({"metric": metric, "label": label, "unit": unit_of(unit_key, protocol),
                         "mean": values.mean() if len(values) else np.nan,
                         "std": values.std(ddof=0) if len(values) else np.nan,
                         "median": values.median() if len(values) else np.nan,
@@ -119,11 +118,11 @@ def recall_table(df: pd.DataFrame) -> dict[str, float]:
     return out
 
 
-def category_table(df: pd.DataFrame, protocol_unit: str,
+def category_table(df: pd.DataFrame, protocol: Protocol,
                    metrics: tuple[str, ...] = ("chamfer_human", "chamfer_object")) -> pd.DataFrame:
-    """Per object category: frames scored, then mean and std of each metric (protocol unit)."""
+    """Per object category: frames scored, then mean and std of each metric (``protocol``'s unit)."""
     scored = df[df["status"] == "scored"]
-    scale = UNIT_SCALES[protocol_unit]
+    scale = protocol.unit_scale
     records = []
     for category, group in sorted(scored.groupby("category"), key=lambda item: str(item[0])):
         record: dict[str, Any] = {"category": category, "frames": int(len(group))}
