@@ -55,20 +55,19 @@ class Resolved:
 
 def resolve(folder: Path, variant: str) -> Resolved:
     """The checkpoint of ``variant`` in ``folder``; a file of another variant is a CheckpointSetError."""
-    from chore_eval.model.checkpoint import load_checkpoint
+    from chore_eval.model.checkpoint import read_checkpoint
 
     path = find_checkpoint(folder, variant)
     if path is None:
         return Resolved(variant, None, f"no {variant} checkpoint in {folder} (looked for {variant}.pt and "
                                        f"{variant}/checkpoints/step_*.pt)")
-    state = load_checkpoint(path)
-    found = state.get("variant")
+    checkpoint = read_checkpoint(path)
+    found = checkpoint.variant
     if found not in VARIANTS:
         raise CheckpointSetError(f"{path}: the checkpoint names no known variant ({found!r})")
     if found != variant:
         raise CheckpointSetError(f"{path}: a {found} checkpoint where the {variant} one was expected")
-    steps = state.get("step")
-    return Resolved(variant, path, digest=file_sha256(path), steps=steps if isinstance(steps, int) else None)
+    return Resolved(variant, path, digest=file_sha256(path), steps=checkpoint.step)
 
 
 def training_note(resolved: Resolved, reference: Resolved | None) -> str:

@@ -53,7 +53,7 @@ from chore_eval.fitting.config import (
 from chore_eval.fitting.fields import predictor_fields
 from chore_eval.fitting.init import FitTemplate, fit_template
 from chore_eval.model import reference
-from chore_eval.model.checkpoint import checkpoint_file, load_checkpoint, model_from_checkpoint
+from chore_eval.model.checkpoint import checkpoint_file, model_from_checkpoint, read_checkpoint
 from chore_eval.model.inputs import prepare_test_view
 from chore_eval.model.predictor import ChorePredictor
 from chore_eval.model.release_input import TEST_INPUT_CHOICES, resolve_test_input
@@ -162,8 +162,6 @@ class ChoreOptions:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> ChoreOptions:
         checkpoint = args.chore_checkpoint or default_checkpoint()
-        if checkpoint is not None:  # a file that is not a network stops the run before any view
-            model_from_checkpoint(checkpoint)
         return cls(checkpoint=None if checkpoint is None else str(checkpoint), profile=args.chore_profile,
                    device=args.chore_device, precision=args.chore_precision,
                    test_input=args.chore_test_input, init=args.chore_init,
@@ -203,15 +201,13 @@ def network_precision(test_input: str, requested: str) -> str:
 
 @functools.lru_cache(maxsize=2)
 def _network(path: str, device: str, precision: str, test_input: str = "auto") -> _Network:
-    state = load_checkpoint(path)
-    config = state["config"]
-    variant = str(state.get("variant") or "depth-aware")
-    target = str(config.get("train", {}).get("rotation_target", "pca"))
-    resolved = resolve_test_input(test_input, str(config.get("weights_format", "toolkit")))
-    predictor = ChorePredictor.from_checkpoint(path, device=device,
-                                               precision=network_precision(resolved, precision))
+    checkpoint = read_checkpoint(path)
+    resolved = resolve_test_input(test_input, checkpoint.weights_format)
+    predictor = ChorePredictor.from_record(checkpoint, device=device,
+                                           precision=network_precision(resolved, precision))
     # A release experiment folder is recorded as the .tar file chosen from it.
-    return _Network(predictor, variant, target, str(state.get("release", {}).get("file", path)), resolved)
+    recorded = str(checkpoint.path) if "release" in checkpoint.state else path
+    return _Network(predictor, checkpoint.variant, checkpoint.rotation_target, recorded, resolved)
 
 
 @functools.lru_cache(maxsize=32)

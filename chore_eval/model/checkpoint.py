@@ -4,7 +4,10 @@ Everything stored is a tensor, number, string, list or dict, so ``torch.load(wei
 reads it. Files are written atomically (temporary name, then rename), so a killed run never leaves a
 half-written checkpoint.
 
-The readers (:func:`load_checkpoint`, :func:`model_from_checkpoint`) also take the CHORE release's
+:func:`read_checkpoint` reads a file once into a :class:`Checkpoint` record (variant, rotation target,
+configuration, step, seed, weights format, and the stored state); :meth:`Checkpoint.network` builds its
+network. The readers (:func:`read_checkpoint`, :func:`load_checkpoint`, the layout as stored, and
+:func:`model_from_checkpoint`) also take the CHORE release's
 weights: its experiment folder (``experiments/chore-release`` of ``chore-pretrained.zip``; the file is
 chosen as the release chooses it, :func:`release_checkpoint_file`) or one of its trainer's ``.tar``
 files (``{training_time, epoch, model_state_dict, optimizer_state_dict}``, names prefixed ``module.``).
@@ -18,6 +21,7 @@ from __future__ import annotations
 import io
 import pickle
 import re
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,6 +41,7 @@ from chore_eval.model.release_weights import (
     release_to_toolkit,
     strip_ddp_prefix,
 )
+from chore_eval.model.variants import DEPTH_AWARE
 
 _NAME = re.compile(r"^step_(\d{7,})\.pt$")
 #: The release trainer's file names: ``checkpoint_{h}h:{m}m:{s}s_{training seconds}.tar``.
@@ -45,6 +50,55 @@ _RELEASE_NAME = re.compile(r"^checkpoint_\d+h:\d+m:\d+s_(\d+(?:\.\d*)?(?:[eE][+-
 
 class CheckpointError(ValueError):
     """A checkpoint that cannot be read; the message names the file."""
+
+
+@dataclass(frozen=True)
+class Checkpoint:
+    """One checkpoint, read once (:func:`read_checkpoint`).
+
+    ``path``: the file read (for a release experiment folder, the ``.tar`` chosen from it);
+    ``config``: its configuration; ``variant``: the variant it records (:data:`DEFAULT_VARIANT` when it
+    records none); ``step`` and ``seed``: its training step and seed (None when not recorded, e.g. the
+    release's files); ``state``: everything stored, in the toolkit's layout (``model``: the weights,
+    ``config``: the configuration as stored, ``optimizer``, ``scheduler``, ``total_steps``, ...).
+    """
+
+    path: Path
+    config: ChoreConfig
+    variant: str
+    step: int | None
+    seed: int | None
+    state: dict[str, Any]
+
+    @property
+    def rotation_target(self) -> str:
+        """What its rotation head predicts: "pca" or "matrix" (``config.train.rotation_target``)."""
+        return self.config.train.rotation_target
+
+    @property
+    def weights_format(self) -> str:
+        """Where its weights came from: "toolkit" or "chore-release" (``config.weights_format``)."""
+        return self.config.weights_format
+
+    def network(self, device: str | torch.device = "cpu") -> ChoreNet:
+        """Its network with its weights (strict), in eval mode, on ``device``; CheckpointError naming the
+        file when configuration and weights do not match."""
+        try:
+            model = ChoreNet(self.config.model)
+        except (ValueError, TypeError) as exc:
+            raise CheckpointError(f"{self.path}: not a valid configuration ({exc})") from None
+        weights = self.state["model"]
+        if not isinstance(weights, dict):
+            raise CheckpointError(f"{self.path}: its weights are {_holds(weights)}, not a state dict")
+        problem = _strict_mismatch(model, weights)
+        if problem:
+            raise CheckpointError(f"{self.path}: configuration and weights do not match ({problem})")
+        model.load_state_dict(weights)
+        return model.to(device).eval()
+
+
+#: The variant of a checkpoint that records none (the toolkit's first files were all depth-aware).
+DEFAULT_VARIANT = DEPTH_AWARE
 
 
 def checkpoint_path(folder: str | Path, step: int) -> Path:
@@ -189,26 +243,32 @@ def prune_checkpoints(folder: str | Path, keep: int) -> None:
         path.unlink(missing_ok=True)
 
 
+def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") -> Checkpoint:
+    """The :class:`Checkpoint` of a file (or a release experiment folder), read once with
+    :func:`load_checkpoint`; CheckpointError naming the file when it or its configuration cannot be
+    read."""
+    file = checkpoint_file(path)
+    state = load_checkpoint(file, map_location=map_location)
+    try:
+        config = config_from_dict(state["config"])
+    except (ValueError, TypeError, AttributeError, KeyError) as exc:
+        raise CheckpointError(f"{file}: not a valid configuration ({exc})") from None
+    return Checkpoint(path=file, config=config, variant=str(state.get("variant") or DEFAULT_VARIANT),
+                      step=_integer(state.get("step")), seed=_integer(state.get("seed")), state=state)
+
+
+def _integer(value: Any) -> int | None:
+    """A stored step or seed as an int (None when absent or not an integer)."""
+    return value if isinstance(value, int) else None
+
+
 def model_from_checkpoint(
     path: str | Path, device: str | torch.device = "cpu"
 ) -> tuple[ChoreNet, ChoreConfig]:
     """The network of a checkpoint (eval mode, on ``device``) and its configuration. The file is read
     onto the CPU (the release's tensors were saved on ``cuda:0``) and the network then moved."""
-    state = load_checkpoint(path, map_location="cpu")
-    path = state.get("release", {}).get("file", path)
-    try:
-        config = config_from_dict(state["config"])
-        model = ChoreNet(config.model)
-    except (ValueError, TypeError) as exc:
-        raise CheckpointError(f"{path}: not a valid configuration ({exc})") from None
-    weights = state["model"]
-    if not isinstance(weights, dict):
-        raise CheckpointError(f"{path}: its weights are {_holds(weights)}, not a state dict")
-    problem = _strict_mismatch(model, weights)
-    if problem:
-        raise CheckpointError(f"{path}: configuration and weights do not match ({problem})")
-    model.load_state_dict(weights)
-    return model.to(device).eval(), config
+    checkpoint = read_checkpoint(path, map_location="cpu")
+    return checkpoint.network(device), checkpoint.config
 
 
 def _names(names: list[str]) -> str:

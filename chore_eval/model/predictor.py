@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from chore_eval.model.checkpoint import model_from_checkpoint
+from chore_eval.model.checkpoint import Checkpoint, read_checkpoint
 from chore_eval.model.config import ChoreConfig
 from chore_eval.model.data import network_tensor
 from chore_eval.model.decoders import ALL_HEADS, check_heads
@@ -101,10 +101,18 @@ class ChorePredictor:
     def from_checkpoint(
         cls, path: str | Path, device: str = "auto", precision: str = "auto"
     ) -> ChorePredictor:
+        """The predictor of the checkpoint at ``path`` (:meth:`from_record`)."""
+        return cls.from_record(read_checkpoint(path), device, precision)
+
+    @classmethod
+    def from_record(cls, checkpoint: Checkpoint, device: str = "auto",
+                    precision: str = "auto") -> ChorePredictor:
+        """The predictor of a checkpoint already read
+        (:func:`~chore_eval.model.checkpoint.read_checkpoint`): its network on ``device`` ("auto": CUDA
+        when available), in ``precision``."""
         if device == "auto":
             device = "cuda" if torch.cuda.is_available() else "cpu"
-        model, config = model_from_checkpoint(path, device)
-        return cls(model, config, device, precision)
+        return cls(checkpoint.network(device), checkpoint.config, device, precision)
 
     def _autocast(self) -> torch.autocast:
         return precision_autocast(self.precision.precision, self.device)

@@ -34,7 +34,7 @@ from typing import Any
 
 import torch
 
-from chore_eval.model.checkpoint import list_checkpoints, load_checkpoint, write_torch_atomic
+from chore_eval.model.checkpoint import list_checkpoints, read_checkpoint, write_torch_atomic
 from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
 #: Folder of the committed reference checkpoints (package data).
@@ -82,10 +82,11 @@ def export_checkpoint(source: str | Path, destination: str | Path,
     """Write the inference part of training checkpoint ``source`` to ``destination`` (atomically):
     weights cast to ``dtype`` (floating tensors only), configuration, variant, seed and step; the bytes
     depend on these only (:func:`~chore_eval.model.checkpoint.write_torch_atomic`)."""
-    state = load_checkpoint(source)
+    checkpoint = read_checkpoint(source)
+    state = checkpoint.state
     weights = {k: v.to(dtype) if v.is_floating_point() else v for k, v in state["model"].items()}
-    slim = {"model": weights, "config": state["config"], "variant": state.get("variant", DEPTH_AWARE),
-            "seed": state.get("seed"), "step": state.get("step"), "total_steps": state.get("total_steps"),
+    slim = {"model": weights, "config": state["config"], "variant": checkpoint.variant,
+            "seed": checkpoint.seed, "step": checkpoint.step, "total_steps": state.get("total_steps"),
             "toolkit_version": state.get("toolkit_version"), "weights_dtype": str(dtype).split(".")[-1]}
     return write_torch_atomic(destination, slim)
 

@@ -33,13 +33,14 @@ from tqdm import tqdm
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.provenance import write_provenance
 from chore_eval.model.checkpoint import (
+    Checkpoint,
     checkpoint_path,
     list_checkpoints,
-    load_checkpoint,
     prune_checkpoints,
+    read_checkpoint,
     save_checkpoint,
 )
-from chore_eval.model.config import ChoreConfig, config_from_dict, with_variant
+from chore_eval.model.config import ChoreConfig, with_variant
 from chore_eval.model.data import ItemSet, find_items, has_split, step_indices, steps_per_epoch
 from chore_eval.model.evaluation import evaluate_items
 from chore_eval.model.losses import LOSS_TERMS, chore_loss
@@ -175,31 +176,33 @@ def train(options: TrainOptions) -> TrainResult:
 
 
 def _start(options: TrainOptions, run_dir: Path, device: torch.device):
-    """(options with the run's variant and seed, configuration, checkpoint state or None, existing
-    checkpoints): a fresh run, or the newest checkpoint's run when resuming."""
+    """(options with the run's variant and seed, configuration, the checkpoint resumed from or None,
+    existing checkpoints): a fresh run, or the newest checkpoint's run when resuming."""
     ckpt_dir = run_dir / "checkpoints"
     existing = list_checkpoints(ckpt_dir)
     if options.resume:
         if not existing:
             raise TrainingError(f"{run_dir}: --resume given but there is no checkpoint in {ckpt_dir}")
-        state = load_checkpoint(existing[-1][1], map_location=device)
-        config, variant, seed = config_from_dict(state["config"]), state["variant"], int(state["seed"])
+        resumed = read_checkpoint(existing[-1][1], map_location=device)
+        if resumed.seed is None or resumed.step is None:
+            raise TrainingError(f"{resumed.path}: records no seed or step, so the run cannot resume")
+        config, variant, seed = resumed.config, resumed.variant, resumed.seed
     else:
         if existing:
             raise TrainingError(f"{run_dir}: already holds checkpoints; pass --resume or choose a new folder")
-        state = None
+        resumed = None
         config, variant, seed = with_variant(options.config, options.variant), options.variant, options.seed
-    return TrainOptions(**{**options.__dict__, "variant": variant, "seed": seed}), config, state, existing
+    return TrainOptions(**{**options.__dict__, "variant": variant, "seed": seed}), config, resumed, existing
 
 
-def _total_steps(options: TrainOptions, epochs: int, per_epoch: int, state: dict | None) -> int:
+def _total_steps(options: TrainOptions, epochs: int, per_epoch: int, resumed: Checkpoint | None) -> int:
     """The run's length: ``--steps``, else ``--epochs``, else the resumed run's, else the configuration's."""
     if options.steps is not None:
         total = options.steps
     elif options.epochs is not None:
         total = options.epochs * per_epoch
-    elif state is not None:
-        total = int(state["total_steps"])
+    elif resumed is not None:
+        total = int(resumed.state["total_steps"])
     else:
         total = epochs * per_epoch
     if total < 1:
@@ -213,7 +216,7 @@ class _Run:
     def __init__(self, options: TrainOptions, world_size: int, rank: int, device: torch.device) -> None:
         self.run_dir = Path(options.run_dir)
         self.world_size, self.rank, self.device = world_size, rank, device
-        options, config, state, self.existing = _start(options, self.run_dir, device)
+        options, config, resumed, self.existing = _start(options, self.run_dir, device)
         self.options, self.variant, self.seed = options, options.variant, options.seed
         # The checkpoints and config.json hold the resolved precision, so a resumed run keeps it.
         self.precision = choose_precision(config.train.precision, device)
@@ -226,8 +229,8 @@ class _Run:
             raise TrainingError(f"{options.prep_root}: no {self.variant} training items")
         tc = self.tc = config.train
         self.per_epoch = steps_per_epoch(len(train_paths), tc.batch_size, world_size)
-        self.total_steps = total = _total_steps(options, tc.epochs, self.per_epoch, state)
-        self._build_model(state)
+        self.total_steps = total = _total_steps(options, tc.epochs, self.per_epoch, resumed)
+        self._build_model(resumed)
         self.train_items = ItemSet(train_paths, config, self.seed, options.cache_items, augment=True)
         self.val_items = ItemSet(val_paths or train_paths, config, self.seed,
                                  min(options.cache_items, tc.val_items))
@@ -238,11 +241,11 @@ class _Run:
             self.run_dir.mkdir(parents=True, exist_ok=True)
             write_json_atomic(self.run_dir / "config.json", settings)
             write_provenance(self.run_dir, settings, {"seed": self.seed})
-            if state is not None:
+            if resumed is not None:
                 self.log.resume(self.start_step)
 
-    def _build_model(self, state: dict | None) -> None:
-        """Network (seeded), Adam and the step-decay schedule, restored from ``state`` when resuming."""
+    def _build_model(self, resumed: Checkpoint | None) -> None:
+        """Network (seeded), Adam and the step-decay schedule, restored from ``resumed`` when resuming."""
         tc, total = self.tc, self.total_steps
         torch.manual_seed(self.seed)
         self.model = ChoreNet(self.config.model).to(self.device)
@@ -251,11 +254,12 @@ class _Run:
             self.optimizer, lambda s: lr_factor(s, total, tc.lr_decay_at, tc.lr_gamma)
         )
         self.start_step = 0
-        if state is not None:
+        if resumed is not None:
+            state = resumed.state
             self.model.load_state_dict(state["model"])
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
-            self.start_step = int(state["step"])
+            self.start_step = resumed.step
         self.net: torch.nn.Module = self.model
         if self.world_size > 1:
             self.net = torch.nn.parallel.DistributedDataParallel(
