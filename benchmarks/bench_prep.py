@@ -175,7 +175,7 @@ def memory_run(root: Path, out: Path, items: int) -> None:
     for i in range(items):
         frame, kinect = views[i % len(views)]
         rows = prepare_item(ItemTask(str(root), str(out), SEQUENCE, frame, kinect, config, overwrite=True))
-        assert rows[0]["status"] == "done", rows
+        assert rows[0].status == "done", rows
     print(json.dumps({"items": items, "peak_rss_mib": peak_rss_mib()}))
 
 
@@ -231,7 +231,7 @@ def item_comparison(root: Path, out: Path, config: PrepConfig, counts: tuple[int
 
     task = ItemTask(str(root), str(out), SEQUENCE, frame, 1, config, overwrite=True)
 
-    def reference_item() -> list[dict]:
+    def reference_item() -> list:
         with reference_targets():
             return prepare_item(task)
 
@@ -251,7 +251,7 @@ def item_comparison(root: Path, out: Path, config: PrepConfig, counts: tuple[int
             times[name]["wall"].append(wall)
             times[name]["cpu"].append(cpu)
     ours, prev, ref, rows = values["ours"], values["previous"], values["libigl default"], values["item"]
-    assert rows[0]["status"] == "done" and values["reference item"][0]["status"] == "done", rows
+    assert rows[0].status == "done" and values["reference item"][0].status == "done", rows
     gap = max(float(np.abs(prev[k] - ours[k]).max()) for k in (0, 1))
     if not np.array_equal(prev[2], ours[2]) or gap > 1e-6:
         raise SystemExit("the previous (Open3D) stage disagrees with ours beyond float32 rounding")

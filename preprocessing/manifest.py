@@ -1,11 +1,17 @@
-"""``OUT/manifest.csv``: one row per (item, variant) with its status, reason, scale and time."""
+"""``OUT/manifest.csv``: one row per (item, variant) with its status, reason, scale and time.
+
+This run's rows are :class:`ManifestEntry` records (:meth:`ManifestEntry.to_row` gives the CSV row);
+the rows of an earlier run are read back as strings (:func:`read_manifest`).
+"""
 
 from __future__ import annotations
 
 import csv
 import io
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from chore_eval.common.atomic import write_text_atomic
 
@@ -13,22 +19,45 @@ MANIFEST_COLUMNS = ("item", "sequence", "frame", "kinect", "variant", "status", 
 STATUSES = ("done", "skipped", "failed")
 
 
-def manifest_row(sequence: str, frame: str, kinect: int | None, variant: str, status: str, reason: str = "",
-                 scale: float | None = None, seconds: float | None = None) -> dict:
-    """One manifest row: the item ``<sequence>/<frame>[/k<kinect>]`` (no view: a whole frame), its
-    variant and status, the reason, the depth-aware scale (6 decimals) and the seconds spent (3)."""
-    item = f"{sequence}/{frame}" + ("" if kinect is None else f"/k{kinect}")
-    return {
-        "item": item,
-        "sequence": sequence,
-        "frame": frame,
-        "kinect": "" if kinect is None else kinect,
-        "variant": variant,
-        "status": status,
-        "reason": reason,
-        "scale": "" if scale is None else round(float(scale), 6),
-        "seconds": "" if seconds is None else round(seconds, 3),
-    }
+@dataclass(frozen=True)
+class ManifestEntry:
+    """What happened to one (item, variant) in this run: the item's sequence, frame and view (``kinect``
+    None: a whole frame), its variant, ``status`` (one of :data:`STATUSES`) and ``reason``, the
+    depth-aware ``scale`` (None when not made) and the ``seconds`` spent (None when not measured)."""
+
+    sequence: str
+    frame: str
+    kinect: int | None
+    variant: str
+    status: str
+    reason: str = ""
+    scale: float | None = None
+    seconds: float | None = None
+
+    @property
+    def item(self) -> str:
+        """``<sequence>/<frame>[/k<kinect>]``."""
+        return f"{self.sequence}/{self.frame}" + ("" if self.kinect is None else f"/k{self.kinect}")
+
+    @property
+    def key(self) -> tuple[str, str]:
+        """(item, variant): its identity in the manifest (:func:`row_key` of its row)."""
+        return self.item, self.variant
+
+    def to_row(self) -> dict[str, Any]:
+        """The manifest row (:data:`MANIFEST_COLUMNS`): "" for what is absent, the scale to 6 decimals,
+        the seconds to 3."""
+        return {
+            "item": self.item,
+            "sequence": self.sequence,
+            "frame": self.frame,
+            "kinect": "" if self.kinect is None else self.kinect,
+            "variant": self.variant,
+            "status": self.status,
+            "reason": self.reason,
+            "scale": "" if self.scale is None else round(float(self.scale), 6),
+            "seconds": "" if self.seconds is None else round(self.seconds, 3),
+        }
 
 
 def row_key(row: dict) -> tuple[str, str]:

@@ -21,7 +21,7 @@ from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.provenance import changed_settings, describe_changes, write_provenance
 from chore_eval.model.items import read_splits
-from preprocessing.manifest import manifest_row, read_manifest, row_key, write_manifest
+from preprocessing.manifest import ManifestEntry, read_manifest, row_key, write_manifest
 from preprocessing.prepare import KEPT_REASON, RECOMPUTED_PREFIX, ItemTask, PrepConfig, prepare_item
 
 MANIFEST_EVERY_S = 10.0
@@ -125,9 +125,9 @@ def _remove_skipped_outputs(out: Path, skip: PlannedSkip, variants: tuple[str, .
             path.unlink(missing_ok=True)
 
 
-def _skip_rows(skip: PlannedSkip, variants: tuple[str, ...]) -> list[dict]:
-    return [manifest_row(skip.sequence, skip.frame, skip.kinect, variant, "skipped", skip.reason, seconds=0.0)
-            for variant in variants]
+def _skip_entries(skip: PlannedSkip, variants: tuple[str, ...]) -> list[ManifestEntry]:
+    return [ManifestEntry(skip.sequence, skip.frame, skip.kinect, variant, "skipped", skip.reason,
+                          seconds=0.0) for variant in variants]
 
 
 def _write_splits(out: Path, root: BehaveRoot, sequences: set[str]) -> None:
@@ -193,13 +193,13 @@ def prepare_dataset(
     except ValueError as exc:
         raise PrepInputError(str(exc)) from None
     tasks = [ItemTask(str(behave.path), str(out), s, f, k, config, overwrite) for s, f, k in items]
-    current = [row for skip in skips for row in _skip_rows(skip, config.variants)]
+    current = [entry for skip in skips for entry in _skip_entries(skip, config.variants)]
     for skip in skips:
         _remove_skipped_outputs(out, skip, config.variants)
-    keys = {row_key(row) for row in current}
+    keys = {entry.key for entry in current}
     keys |= {(task.item, variant) for task in tasks for variant in config.variants}
     carried = [row for row in previous if row_key(row) not in keys]  # items of other splits or views
-    write_manifest(manifest_path, carried + current)
+    write_manifest(manifest_path, carried + [entry.to_row() for entry in current])
 
     last_write, write_cost = time.monotonic(), 0.0
     for index, result in execution.map(
@@ -208,21 +208,21 @@ def prepare_dataset(
         if isinstance(result, BaseException):  # a worker died or could not run the task
             task = tasks[index]
             reason = f"{type(result).__name__}: {result}"
-            result = [manifest_row(task.sequence, task.frame, task.kinect, v, "failed", reason)
+            result = [ManifestEntry(task.sequence, task.frame, task.kinect, v, "failed", reason)
                       for v in config.variants]
         current.extend(result)
         # Rewrite at most every MANIFEST_EVERY_S, and never spend more than ~5 % of the run on it.
         if time.monotonic() - last_write > max(MANIFEST_EVERY_S, 20 * write_cost):
             started = time.monotonic()
-            write_manifest(manifest_path, carried + current)
+            write_manifest(manifest_path, carried + [entry.to_row() for entry in current])
             last_write = time.monotonic()
             write_cost = last_write - started
-    write_manifest(manifest_path, carried + current)
+    write_manifest(manifest_path, carried + [entry.to_row() for entry in current])
     _remove_stray_temporaries(out, config.variants)  # of attempts whose worker died (Ray retries them)
 
     summary = PrepSummary(manifest=manifest_path)
-    for row in current:
-        setattr(summary, row["status"], getattr(summary, row["status"]) + 1)
-        summary.kept += row["status"] == "done" and row["reason"] == KEPT_REASON
-        summary.recomputed += row["status"] == "done" and row["reason"].startswith(RECOMPUTED_PREFIX)
+    for entry in current:
+        setattr(summary, entry.status, getattr(summary, entry.status) + 1)
+        summary.kept += entry.status == "done" and entry.reason == KEPT_REASON
+        summary.recomputed += entry.status == "done" and entry.reason.startswith(RECOMPUTED_PREFIX)
     return summary

@@ -37,7 +37,7 @@ from chore_eval.model.variants import (
     depth_aware_scale,
     scale_skip_reason,
 )
-from preprocessing.manifest import manifest_row
+from preprocessing.manifest import ManifestEntry
 from preprocessing.targets import QuerySettings, ViewGeometry, variant_targets
 
 #: GT meshes and the fits' poses must agree to this (metres), else the item fails.
@@ -162,8 +162,9 @@ def load_view_inputs(
     return ViewInputs(geometry, rgb, person_mask, object_mask, K)
 
 
-def _row(task: ItemTask, variant: str, status: str, reason: str, scale: float | None, seconds: float) -> dict:
-    return manifest_row(task.sequence, task.frame, task.kinect, variant, status, reason, scale, seconds)
+def _row(task: ItemTask, variant: str, status: str, reason: str, scale: float | None,
+         seconds: float) -> ManifestEntry:
+    return ManifestEntry(task.sequence, task.frame, task.kinect, variant, status, reason, scale, seconds)
 
 
 def _existing_scale(path: Path) -> float | int | None:
@@ -193,8 +194,8 @@ def _reason(exc: BaseException, root: Path) -> str:
     return text if isinstance(exc, ValueError) else f"{type(exc).__name__}: {text}"
 
 
-def prepare_item(task: ItemTask) -> list[dict]:
-    """Prepare every requested variant of one item; returns one manifest row per variant.
+def prepare_item(task: ItemTask) -> list[ManifestEntry]:
+    """Prepare every requested variant of one item; returns one manifest entry per variant.
 
     Valid existing files are kept unless ``task.overwrite``. A depth-aware scale outside the configured
     range skips every variant of the item. Errors become ``failed`` rows; nothing is raised.

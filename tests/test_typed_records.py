@@ -94,3 +94,19 @@ def test_the_fitter_reads_its_checkpoint_file_once(tmp_path, monkeypatch) -> Non
     assert reads == [path]
     assert (net.variant, net.rotation_target, net.path) == ("direct-perspective", "pca", str(path))
     assert net.predictor.config == config
+
+
+def test_a_manifest_entry_row_is_the_csv_row(tmp_path) -> None:
+    from preprocessing.manifest import MANIFEST_COLUMNS, ManifestEntry, read_manifest, row_key, write_manifest
+
+    entry = ManifestEntry("Date03_Sub04_box", "t0003.000", 1, "depth-aware", "done", "", 1.23456789, 0.98765)
+    row = entry.to_row()
+    assert tuple(row) == MANIFEST_COLUMNS and row_key(row) == entry.key
+    assert (row["item"], row["kinect"], row["scale"], row["seconds"]) == (
+        "Date03_Sub04_box/t0003.000/k1", 1, 1.234568, 0.988)
+    frame = ManifestEntry("Date03_Sub04_box", "t0004.000", None, "depth-aware", "skipped", "no person fit")
+    assert (frame.item, frame.to_row()["kinect"], frame.to_row()["scale"]) == ("Date03_Sub04_box/t0004.000",
+                                                                              "", "")
+    back = read_manifest(write_manifest(tmp_path / "manifest.csv", [frame.to_row(), row]))
+    assert [r["item"] for r in back] == [entry.item, frame.item]
+    assert back[0]["scale"] == "1.234568" and back[1]["seconds"] == ""
