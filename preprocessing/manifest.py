@@ -15,7 +15,9 @@ from typing import Any
 
 from chore_eval.common.atomic import write_text_atomic
 
+#: The columns of ``manifest.csv``, in order.
 MANIFEST_COLUMNS = ("item", "sequence", "frame", "kinect", "variant", "status", "reason", "scale", "seconds")
+#: What can happen to an (item, variant).
 STATUSES = ("done", "skipped", "failed")
 
 
