@@ -162,7 +162,7 @@ def write_ablation(out_dir: str | Path, entries: list[Entry], settings: ReportSe
                          "taken to it)")
     display = _display(entries)
     unit = display.unit
-    comparison = Comparison(entries, unit, settings.seed, settings.resamples)
+    comparison = Comparison(entries, display, settings.seed, settings.resamples)
     orderings = [o for o in ablation_orderings() if o.lhs in names and o.rhs in names]
     frame = comparison_frame(comparison, reference, CHAMFER_METRICS, orderings)
     ordering_table = orderings_frame(comparison, orderings, "ablation")
@@ -231,7 +231,7 @@ def _method_table(runs: dict[str, ScoreRun | None], paper: dict, metrics, orderi
     paper's ``orderings`` that both sides of which were run (``key`` names the table in orderings.csv)."""
     entries = method_entries(runs, paper, metrics, notes)
     display = _display(entries)
-    comparison = Comparison(entries, display.unit, settings.seed, settings.resamples)
+    comparison = Comparison(entries, display, settings.seed, settings.resamples)
     kept = [o for o in orderings if o.lhs in runs and o.rhs in runs]
     frame = comparison_frame(comparison, "chore", metrics, kept)
     return _MethodTable(entries, display, frame, orderings_frame(comparison, kept, key),

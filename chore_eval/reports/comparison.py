@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from chore_eval.metrics import UNIT_SCALES
+from chore_eval.metrics import UNIT_SCALES, Protocol
 from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES, Interval, paired_bootstrap
 from chore_eval.reports.paper import PAPER_UNIT, Ordering
 from chore_eval.reports.report import ScoreRun
@@ -46,12 +46,14 @@ class Metric:
 
 
 class Comparison:
-    """Paired differences between entries on ``metrics``, each computed once (and negated when asked the
-    other way round), every one from its own seeded random stream."""
+    """Paired differences between entries on ``metrics`` in ``display``'s unit, each computed once (and
+    negated when asked the other way round), every one from its own seeded random stream."""
 
-    def __init__(self, entries: list[Entry], unit: str, seed: int, resamples: int = DEFAULT_RESAMPLES):
+    def __init__(self, entries: list[Entry], display: Protocol, seed: int,
+                 resamples: int = DEFAULT_RESAMPLES):
         self.entries = {e.name: e for e in entries}
-        self.unit = unit
+        self.display = display
+        self.unit = display.unit
         self.seed = seed
         self.resamples = resamples
         self._cache: dict[tuple[str, str, str], Interval] = {}
@@ -67,7 +69,7 @@ class Comparison:
         key = (lhs, rhs, metric)
         if key not in self._cache:
             self._cache[key] = paired_bootstrap(a.run.frames, b.run.frames, metric, seed=self.seed,
-                                                key=f"{lhs}-{rhs}:{metric}", scale=UNIT_SCALES[self.unit],
+                                                key=f"{lhs}-{rhs}:{metric}", scale=self.display.unit_scale,
                                                 resamples=self.resamples)
         return self._cache[key]
 
@@ -113,7 +115,7 @@ def comparison_frame(comparison: Comparison, reference: str, metrics: list[Metri
                      orderings: list[Ordering]) -> pd.DataFrame:
     """One row per entry: mean, std, frames, paper value, difference to ``reference`` with its interval,
     and the verdict of the ordering between this entry and the reference on each metric."""
-    scale = UNIT_SCALES[comparison.unit]
+    scale = comparison.display.unit_scale
     records = []
     for entry in comparison.entries.values():
         record: dict[str, Any] = {"name": entry.name, "label": entry.label,
