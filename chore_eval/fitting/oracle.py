@@ -130,12 +130,11 @@ def score_against_gt(view: OracleView, prediction: Prediction, seed: int = 0) ->
         pred.object_vertices, pred.object_faces = obj.vertices, obj.faces
         pred.object_rotation, pred.object_translation = obj.rotation, obj.translation
     scores: dict[str, float] = {}
-    for protocol in ("body-only", "chore-paper"):
-        out = score_reconstruction(pred, view.gt, get_protocol(protocol, seed), np.random.default_rng(seed),
-                                   K=view.camera.K,
+    for protocol in (get_protocol("body-only", seed), get_protocol("chore-paper", seed)):
+        out = score_reconstruction(pred, view.gt, protocol, np.random.default_rng(seed), K=view.camera.K,
                                    template_points=view.template.vertices if obj is not None else None,
                                    contacts=False)
-        if protocol == "body-only" and "chamfer_object" in out:
+        if protocol.alignment == "body" and "chamfer_object" in out:
             scores["chamfer_object_body"] = out["chamfer_object"]
         else:
             scores.update(out)
