@@ -1,15 +1,17 @@
 """Score a folder of predictions against a BEHAVE-format ground truth, frame by frame, on all cores.
 
 This is the I/O side of ``chore-eval score``: select the test frames as the paper does, load GT meshes from
-the fit files (moved into the scored view's colour camera frame), load each prediction, and hand both to
-the pure :func:`chore_eval.metrics.score_reconstruction`. Every selected frame yields one row, whatever
-happened to it: ``status`` is ``scored``, ``missing`` (no prediction), ``unreadable`` (a prediction file
-is broken), ``gt_error`` (a GT file is missing or broken), ``failed`` (prediction and GT do not fit
-together, e.g. different topologies), ``low_visibility`` (excluded by the visibility rule),
-``no_full_mask`` (no ``obj_rend_full``, so the visibility is unknown: dropped as CHORE does, unless
-``keep_unknown_visibility``) or ``human_track`` (protocols with ``human_track``, i.e. ``rhobin``: a
-frame the visibility rule excludes from the joint and object tracks, scored for the challenge's human
-track, which has no visibility filter: only :data:`HUMAN_TRACK_METRICS` are kept).
+the fit files (moved into the scored view's colour camera frame:
+:func:`chore_eval.behave.groundtruth.load_ground_truth`), load each prediction, and hand both to the pure
+:func:`chore_eval.metrics.score_reconstruction` under the configuration's
+:class:`~chore_eval.metrics.Protocol`. Every selected frame yields one row, whatever happened to it:
+``status`` is ``scored``, ``missing`` (no prediction), ``unreadable`` (a prediction file is broken),
+``gt_error`` (a GT file is missing or broken), ``failed`` (prediction and GT do not fit together, e.g.
+different topologies), ``low_visibility`` (excluded by the visibility rule), ``no_full_mask`` (no
+``obj_rend_full``, so the visibility is unknown: dropped as CHORE does, unless ``keep_unknown_visibility``)
+or ``human_track`` (protocols with ``human_track``, i.e. ``rhobin``: a frame the visibility rule excludes
+from the joint and object tracks, scored for the challenge's human track, which has no visibility filter:
+only :data:`HUMAN_TRACK_METRICS` are kept).
 
 A row is a :class:`FrameScore`; :meth:`FrameScore.to_row` gives the ``frames.csv`` columns in order.
 """
@@ -58,8 +60,8 @@ class ScoreConfig:
     symmetries: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
-        """The configuration as JSON: the protocol by its name, its seed as ``seed`` (before
-        ``symmetries``, the layout score.json has always had)."""
+        """The configuration as JSON (score.json's ``config``): the fields in order, the protocol by its
+        name, its seed as ``seed`` just before ``symmetries``."""
         out = asdict(self)
         symmetries = out.pop("symmetries")
         return {**out, "protocol": self.protocol.name, "seed": self.protocol.seed, "symmetries": symmetries}
