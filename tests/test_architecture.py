@@ -77,13 +77,8 @@ def test_importing_every_library_module_loads_no_upper_package():
 #: The packages of ``chore_eval`` from the lowest floor to the highest (ARCHITECTURE.md, "Floors"): a
 #: module may import its own package and any lower floor, never a higher one. ``chore_eval`` is the root
 #: package itself (``__version__``), ``demo`` the module ``chore_eval/demo.py``.
-FLOORS = ("chore_eval", "common", "geometry", "body", "behave", "metrics", "synth", "render", "model",
+FLOORS = ("chore_eval", "common", "geometry", "metrics", "body", "behave", "synth", "render", "model",
           "reports", "fitting", "ablation", "cli", "demo")
-
-#: Imports that still point up while another change moves what they import, as (file, imported module).
-#: The frame ground-truth loader moves from reports/scoring.py to behave/ (beside the other BEHAVE
-#: readers); delete the entry when that lands.
-PENDING_MOVES = frozenset({("chore_eval/render/views.py", "chore_eval.reports.scoring")})
 
 
 @dataclass(frozen=True)
@@ -157,15 +152,12 @@ def library_imports(library: Path, base: Path) -> list[LibraryImport]:
     return sorted(found, key=lambda imp: (imp.source, imp.line, imp.module))
 
 
-def upward_imports(imports: list[LibraryImport], floors: tuple[str, ...] = FLOORS,
-                   pending: frozenset[tuple[str, str]] = PENDING_MOVES) -> list[str]:
+def upward_imports(imports: list[LibraryImport], floors: tuple[str, ...] = FLOORS) -> list[str]:
     """The imports of a package on a floor above the importer's (or of a package missing from
     ``floors``), as "file:line: imports module (importer -> imported)"."""
     rank = {name: floor for floor, name in enumerate(floors)}
     offenders = []
     for imp in imports:
-        if (imp.source, imp.module) in pending:
-            continue
         if imp.importer not in rank or imp.imported not in rank:
             offenders.append(f"{imp} [a package missing from FLOORS]")
         elif rank[imp.imported] > rank[imp.importer]:
@@ -173,14 +165,12 @@ def upward_imports(imports: list[LibraryImport], floors: tuple[str, ...] = FLOOR
     return offenders
 
 
-def package_cycles(imports: list[LibraryImport], pending: frozenset[tuple[str, str]] = PENDING_MOVES
-                   ) -> list[list[str]]:
+def package_cycles(imports: list[LibraryImport]) -> list[list[str]]:
     """Circles in the graph of packages (an edge: any import of one by another), each as the packages
     along it with the first repeated at the end: every circle a depth-first walk meets, once each."""
     graph: dict[str, set[str]] = {}
     for imp in imports:
-        if (imp.source, imp.module) not in pending:
-            graph.setdefault(imp.importer, set()).add(imp.imported)
+        graph.setdefault(imp.importer, set()).add(imp.imported)
     cycles: dict[frozenset[str], list[str]] = {}
     done: set[str] = set()
 
@@ -215,11 +205,6 @@ def test_floors_name_every_library_package_once():
     assert packages | {"chore_eval"} == set(FLOORS)
 
 
-def test_pending_moves_are_still_there():
-    """An entry of PENDING_MOVES whose import is gone must be deleted."""
-    present = {(imp.source, imp.module) for imp in library_imports(LIBRARY, REPO)}
-    assert PENDING_MOVES <= present
-
 
 def test_the_floor_checker_sees_lazy_and_relative_imports(tmp_path):
     library = tmp_path / "chore_eval"
@@ -239,7 +224,7 @@ def test_the_floor_checker_sees_lazy_and_relative_imports(tmp_path):
     (library / "fitting" / "init.py").write_text("from ..geometry import bad\n")
     imports = library_imports(library, tmp_path)
     floors = ("chore_eval", "common", "geometry", "model", "fitting")
-    offenders = upward_imports(imports, floors, frozenset())
+    offenders = upward_imports(imports, floors)
     assert offenders == [
         "chore_eval/geometry/bad.py:4: imports chore_eval.fitting.init (geometry -> fitting)"
         " [floor fitting is above geometry]",
@@ -248,12 +233,8 @@ def test_the_floor_checker_sees_lazy_and_relative_imports(tmp_path):
         "chore_eval/geometry/bad.py:6: imports chore_eval.fitting (geometry -> fitting) [floor fitting is "
         "above geometry]",
     ]
-    assert package_cycles(imports, frozenset()) == [["fitting", "geometry", "fitting"],
-                                                    ["geometry", "model", "geometry"]]
-    pending = frozenset({("chore_eval/geometry/bad.py", "chore_eval.fitting.init"),
-                         ("chore_eval/geometry/bad.py", "chore_eval.fitting")})
-    assert upward_imports(imports, floors, pending) == offenders[1:2]
-    assert "missing from FLOORS" in upward_imports(imports, floors[:3], frozenset())[0]
+    assert package_cycles(imports) == [["fitting", "geometry", "fitting"], ["geometry", "model", "geometry"]]
+    assert "missing from FLOORS" in upward_imports(imports, floors[:3])[0]
 
 
 # ---- method discovery ---------------------------------------------------------------------------------
