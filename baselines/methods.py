@@ -12,6 +12,7 @@ Their options are one :class:`PhosaOptions` record, built once from the command 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import functools
 from dataclasses import dataclass, field
 from typing import Any
@@ -25,14 +26,15 @@ from baselines.phosa.init import (
     box_matched_translation,
     initialise_object,
 )
-from baselines.phosa.optimise import JointConfig, Scene, optimise_scene
+from baselines.phosa.optimise import RESCUE_MASK_ANCHOR, JointConfig, JointResult, Scene, optimise_scene
 from baselines.phosa.placement import place_human
 from chore_eval.behave import BehaveRoot, FrameRef
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
 from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.behave.views import ViewInputs, read_view_inputs
 from chore_eval.common.argtypes import count, non_negative, positive
-from chore_eval.fitting.silhouette import RenderBox
+from chore_eval.fitting.rescue import LOW_OVERLAP_IOU, OverlapRescue, rescue_anchor, rescue_fit
+from chore_eval.fitting.silhouette import RenderBox, mask_overlap
 from chore_eval.geometry.masks import mask_bbox
 from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
 
@@ -40,13 +42,15 @@ from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext,
 @dataclass(frozen=True)
 class PhosaOptions:
     """Options of ``--method phosa`` and ``--method naive``: the body model, the initialisation and joint
-    stage settings, the heuristics table (None: ``baselines/heuristics.yaml``) and whether views with
-    existing prediction files are recomputed."""
+    stage settings, the heuristics table (None: ``baselines/heuristics.yaml``), the mask-anchor weight of
+    the overlap rescue (``rescue``, 0: off; :func:`joint_stage`) and whether views with existing
+    prediction files are recomputed."""
 
     body: BodyModelOptions = field(default_factory=BodyModelOptions)
     init: InitConfig = field(default_factory=InitConfig)
     joint: JointConfig = field(default_factory=JointConfig)
     heuristics: str | None = None
+    rescue: float = RESCUE_MASK_ANCHOR
     overwrite: bool = False
 
     @property
@@ -59,7 +63,7 @@ class PhosaOptions:
                    init=InitConfig(hypotheses=args.phosa_hypotheses, refine=args.phosa_refine,
                                    steps=args.phosa_init_steps),
                    joint=JointConfig(steps=args.phosa_steps, w_mask_anchor=args.phosa_mask_anchor),
-                   heuristics=args.phosa_heuristics,
+                   heuristics=args.phosa_heuristics, rescue=args.phosa_rescue,
                    overwrite=args.phosa_overwrite)
 
 
@@ -155,6 +159,27 @@ def run_naive(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
     return Prediction(person=view.person, obj=_naive_object(view, box))
 
 
+def joint_stage(scene: Scene, template: CategoryTemplate, rotation: np.ndarray, translation: np.ndarray,
+                options: PhosaOptions) -> tuple[JointResult, OverlapRescue]:
+    """The joint stage from the initial pose (rotation (3, 3), translation (3,), camera frame, metres),
+    with the overlap rescue: when the object's silhouette ends with an IoU below
+    :data:`~chore_eval.fitting.rescue.LOW_OVERLAP_IOU` with ``scene.obj_mask`` (the measure of
+    ``k<view>.overlap.json``), the stage runs again from the same start with the mask anchor at
+    ``options.rescue`` and the result with the higher IoU is kept. An always-on
+    ``--phosa-mask-anchor`` (``options.joint.w_mask_anchor`` > 0) or ``options.rescue`` 0 leaves it off."""
+    def fit(joint: JointConfig) -> JointResult:
+        return optimise_scene(scene, rotation, translation, joint, cull_backfaces=template.closed)
+
+    def iou(result: JointResult) -> float:
+        placed = template.prediction(result.rotation, result.translation, result.obj_scale).vertices
+        return mask_overlap(placed, template.faces, scene.K, scene.obj_mask, scene.person_mask).iou
+
+    anchor, reason = rescue_anchor(options.rescue, options.joint.w_mask_anchor)
+    return rescue_fit(fit(options.joint), iou,
+                      lambda weight: fit(dataclasses.replace(options.joint, w_mask_anchor=weight)),
+                      anchor, reason)
+
+
 def run_phosa(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
     """PHOSA on one view: placed mocap human, object initialised from rotation hypotheses and refined
     jointly with the person's scale under the interaction, depth-order, collision and prior terms."""
@@ -176,12 +201,12 @@ def run_phosa(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
                   body_parts=np.asarray(view.model.part_labels), K=inputs.K, obj_mask=inputs.obj_mask,
                   person_mask=inputs.person_mask,
                   heuristics=_heuristics(options.heuristics_path)[template.category])
-    result = optimise_scene(scene, init.rotation, init.translation, options.joint,
-                            cull_backfaces=template.closed)
+    result, rescue = joint_stage(scene, template, init.rotation, init.translation, options)
     scaled = PersonPrediction(pose=person.pose, betas=person.betas, trans=person.trans,
                               vertices=result.person_scale * person.vertices, faces=person.faces)
     return Prediction(person=scaled,
-                      obj=template.prediction(result.rotation, result.translation, result.obj_scale))
+                      obj=template.prediction(result.rotation, result.translation, result.obj_scale),
+                      rescue=rescue.to_json())
 
 
 def add_phosa_arguments(parser: argparse.ArgumentParser) -> None:
@@ -202,6 +227,13 @@ def add_phosa_arguments(parser: argparse.ArgumentParser) -> None:
                              "centroid during the joint stage (default 0: off). On a photo whose FrankMocap "
                              "arm misses the held object, the contact term otherwise drags the object off "
                              "its mask (e.g. 10; see k<view>.overlap.json)")
+    parser.add_argument("--phosa-rescue", type=non_negative(float), default=RESCUE_MASK_ANCHOR, metavar="W",
+                        help="mask-anchor weight of the overlap rescue (default "
+                             f"{RESCUE_MASK_ANCHOR:g}; 0: off): a joint stage whose object ends with a "
+                             f"silhouette IoU below {LOW_OVERLAP_IOU} with its mask runs again from the same "
+                             "start with the mask anchor at W, and the fit with the higher IoU is kept; a "
+                             "fit that lands is left as it is (k<view>.overlap.json 'rescue'). Off while "
+                             "--phosa-mask-anchor anchors every fit")
     parser.add_argument("--phosa-heuristics", default=None,
                         help="heuristics table (YAML) to use instead of baselines/heuristics.yaml")
     parser.add_argument("--phosa-overwrite", action="store_true",

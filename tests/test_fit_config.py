@@ -14,7 +14,7 @@ from chore_eval.fitting.optim import EarlyStop, release_decay, run_phase
 
 def test_profiles_keep_the_release_weights_but_fast_pinit_and_cut_steps() -> None:
     release, fast, paper = fit_profile("release"), fit_profile("fast"), fit_profile("fast-paper")
-    assert release.weights == FitWeights()
+    assert release.weights == FitWeights(rescue_anchor=0.0)  # the release has no overlap rescue
     for cfg in (fast, paper):  # every weight the release's but the FrankMocap-pose term's
         assert cfg.weights == FitWeights(pinit=FAST_PINIT) and FAST_PINIT < FitWeights().pinit
     for cfg in (release, fast, paper):

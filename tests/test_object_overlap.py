@@ -67,11 +67,15 @@ def test_a_fit_off_its_mask_is_flagged_in_the_run_and_the_score_report(synth_roo
     import dataclasses
 
     from baselines.methods import run_naive
+    from chore_eval.fitting.rescue import OverlapRescue
     from chore_eval.reports import methods
+
+    # what a fitter's rescue reports when its second fit did no better
+    tried = OverlapRescue(10.0, ran=True, iou_before=0.0, iou_after=0.0).to_json()
 
     def run_shifted(frame, kinect, context):  # the naive floor, moved 1 m sideways: off every mask
         prediction = run_naive(frame, kinect, context)
-        return dataclasses.replace(prediction, obj=dataclasses.replace(
+        return dataclasses.replace(prediction, rescue=tried, obj=dataclasses.replace(
             prediction.obj, translation=prediction.obj.translation + [1.0, 0.0, 0.0],
             vertices=None if prediction.obj.vertices is None else prediction.obj.vertices + [1.0, 0.0, 0.0]))
 
@@ -84,8 +88,15 @@ def test_a_fit_off_its_mask_is_flagged_in_the_run_and_the_score_report(synth_roo
         assert main(["run", "--method", "shifted", str(synth_root), "-o", str(pred), "--workers", "1"]) == 0
         record = json.loads((pred / "run.json").read_text())
         views, low = record["written"], record["object_overlap"]["low"]
-        assert f"{views} of {views} fitted objects miss their mask" in capsys.readouterr().err
+        err = capsys.readouterr().err
+        assert f"{views} of {views} fitted objects miss their mask" in err
+        assert f"the overlap rescue ran on {views} of {views} views" in err and "0 kept the rescued" in err
         assert len(low) == views and all(v["object_mask_iou"] == 0.0 for v in low)
+        rescues = record["object_overlap"]["rescues"]
+        assert len(rescues) == views and record["object_overlap"]["rescued"] == 0
+        first = rescues[0]
+        view = json.loads((pred / first["sequence"] / first["frame"] / "k1.overlap.json").read_text())
+        assert view["rescue"] == tried
         out = tmp_path / "score"
         assert main(["score", str(pred), "--gt", str(synth_root), "--no-joints", "--workers", "1",
                      "--min-visibility", "0", "-o", str(out)]) == 0

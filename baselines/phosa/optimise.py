@@ -35,6 +35,10 @@ from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.masks import mask_bbox
 
 MAX_PART_POINTS = 400
+#: The mask-anchor weight of the overlap rescue (:mod:`chore_eval.fitting.rescue`): a joint stage whose
+#: object ends off its mask runs again from the same start with this anchor. On the release's example
+#: photo W = 10 keeps the ball on its mask (IoU 0.82 instead of 0.00; reports/object_overlap/README.md).
+RESCUE_MASK_ANCHOR = 10.0
 
 
 @dataclass

@@ -184,11 +184,15 @@ class ObjectPrediction:
 @dataclass(frozen=True)
 class Prediction:
     """One view's prediction: the person and the object (None: a human-only prediction), both in that
-    view's colour camera frame; ``source`` says where it was read from (empty for a fresh one)."""
+    view's colour camera frame; ``source`` says where it was read from (empty for a fresh one);
+    ``rescue`` the fitter's overlap rescue record (:meth:`chore_eval.fitting.rescue.OverlapRescue.to_json`,
+    None when the method has none or the prediction was read back), which the run writes to
+    ``k<view>.overlap.json``, not to the prediction files."""
 
     person: PersonPrediction
     obj: ObjectPrediction | None = None
     source: str = ""
+    rescue: dict[str, Any] | None = None
 
     @property
     def human_only(self) -> bool:

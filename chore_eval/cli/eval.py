@@ -31,8 +31,9 @@ from chore_eval.behave import (
 from chore_eval.behave.demo_layout import DEMO_KINECT, PhotoSet, parse_intrinsics
 from chore_eval.cli import EXIT_NOTHING_DONE
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
+from chore_eval.fitting.rescue import LOW_OVERLAP_IOU
 from chore_eval.metrics import PROTOCOLS, get_protocol
-from chore_eval.reports.methods import LOW_OVERLAP_IOU, RunOptions, available_methods, run_method
+from chore_eval.reports.methods import RunOptions, available_methods, run_method
 
 EXIT_BAD_INPUT = 2
 
@@ -272,6 +273,10 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"warning: {len(result.low_overlap)} of {result.overlap_measured} fitted objects miss their "
               f"mask (silhouette IoU < {LOW_OVERLAP_IOU}; run.json object_overlap), first {where}: IoU "
               f"{first['object_mask_iou']:.2f}{offset}", file=sys.stderr)
+    if result.rescues:
+        print(f"note: the overlap rescue ran on {len(result.rescues)} of {result.written} views (the object "
+              f"missed its mask and was fitted again with the mask anchor); {result.rescued} kept the "
+              "rescued fit (run.json object_overlap.rescues)", file=sys.stderr)
     if not result.written:
         print(f"chore-eval: error: no view was predicted ({len(result.failures)} failed)", file=sys.stderr)
         return EXIT_NOTHING_DONE

@@ -10,6 +10,8 @@ FrankMocap estimate); :func:`to_prediction` turns its :class:`ViewFit` into the 
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,6 +34,8 @@ from chore_eval.fitting.init import (
     object_init,
 )
 from chore_eval.fitting.object import ObjectFit, fit_object
+from chore_eval.fitting.rescue import rescue_anchor, rescue_fit
+from chore_eval.fitting.silhouette import mask_overlap
 from chore_eval.geometry.procrustes import similarity_transform
 
 
@@ -95,12 +99,47 @@ def fit_view(fields: FieldQuery, camera: FitCamera, model, template: FitTemplate
         start, before = time.perf_counter(), counted.snapshot()
         obj_start = object_init(estimates, center, human.body_center, human.height_ratio, template, config,
                                 rng, rotation_target)
-        obj = fit_object(counted, camera, human, np.asarray(model.faces), np.asarray(model.part_labels),
-                         template, obj_start, obj_mask, person_mask, config, rng)
+        obj = fit_object_rescued(counted, camera, human, np.asarray(model.faces),
+                                 np.asarray(model.part_labels), template, obj_start, obj_mask, person_mask,
+                                 config, rng)
         stage("object", start, before)
     return ViewFit(human=human, obj=obj, camera=camera, t_fix=map_back(camera, human.body_center),
                    estimates=estimates, human_init=start_pose, object_init=obj_start, config=config,
                    timings=timings, queries=queries)
+
+
+def fit_object_rescued(fields: FieldQuery, camera: FitCamera, human: HumanFit, body_faces: np.ndarray,
+                       body_parts: np.ndarray, template: FitTemplate, init: ObjectInit,
+                       obj_mask: np.ndarray | None, person_mask: np.ndarray | None, config: FitConfig,
+                       rng: np.random.Generator) -> ObjectFit:
+    """:func:`~chore_eval.fitting.object.fit_object` (same arguments) with the overlap rescue.
+
+    The fitted object is mapped to the real camera as its prediction is (:func:`object_prediction`) and
+    its silhouette's IoU with ``obj_mask`` measured with ``camera.K``, as ``k<view>.overlap.json`` does.
+    Below :data:`~chore_eval.fitting.rescue.LOW_OVERLAP_IOU` the stage runs again (O1–O3, same start,
+    same random draws) with the mask anchor at ``config.weights.rescue_anchor``, which moves an object
+    whose silhouette misses its mask after O1 onto the mask's centroid and holds it there; the fit with
+    the higher IoU is returned, its ``rescue`` the record. Off with ``rescue_anchor`` 0, an always-on
+    ``mask_anchor``, no object mask or the silhouette switched off (the rescue is a silhouette term)."""
+    t_fix = map_back(camera, human.body_center)
+    draws = copy.deepcopy(rng)  # the refit starts from the same random state as the first fit
+
+    def fit(cfg: FitConfig, generator: np.random.Generator) -> ObjectFit:
+        return fit_object(fields, camera, human, body_faces, body_parts, template, init, obj_mask,
+                          person_mask, cfg, generator)
+
+    def iou(obj: ObjectFit) -> float:
+        placed = object_prediction(camera, t_fix, obj.R, obj.t, obj.s, template,
+                                   config.quirks.object_pixel_map_back).vertices
+        return mask_overlap(placed, template.faces, camera.K, obj_mask, person_mask).iou
+
+    anchor, reason = rescue_anchor(config.weights.rescue_anchor, config.weights.mask_anchor)
+    if anchor and (obj_mask is None or not config.ablation.silhouette):
+        anchor, reason = 0.0, "no object mask" if obj_mask is None else "silhouette switched off"
+    kept, record = rescue_fit(fit(config, rng), iou,
+                              lambda weight: fit(config.replace(weights={"mask_anchor": weight}), draws),
+                              anchor, reason)
+    return dataclasses.replace(kept, rescue=record)
 
 
 def to_prediction(fit: ViewFit, faces: np.ndarray, template: FitTemplate | None) -> Prediction:
@@ -113,12 +152,13 @@ def to_prediction(fit: ViewFit, faces: np.ndarray, template: FitTemplate | None)
     h = fit.human
     person = PersonPrediction(pose=h.pose, betas=h.betas, trans=h.trans + fit.t_fix,
                               vertices=h.vertices + fit.t_fix, faces=np.asarray(faces, dtype=np.int64))
-    obj = None
+    obj = rescue = None
     if fit.obj is not None and template is not None:
         o = fit.obj
         obj = object_prediction(fit.camera, fit.t_fix, o.R, o.t, o.s, template,
                                 fit.config.quirks.object_pixel_map_back)
-    return Prediction(person=person, obj=obj)
+        rescue = None if o.rescue is None else o.rescue.to_json()
+    return Prediction(person=person, obj=obj, rescue=rescue)
 
 
 def object_prediction(camera: FitCamera, t_fix: np.ndarray, R: np.ndarray, t: np.ndarray, s: float,
@@ -149,7 +189,8 @@ def _phases(phases: dict) -> dict[str, Any]:
 def fit_record(fit: ViewFit) -> dict[str, Any]:
     """The JSON-ready ``k<view>.chore.json`` record: camera (zoom ratio, K_eff, crop), ``t_fix``, the
     initialisation, the final undecayed weighted terms, steps and early stops per phase, contact counts,
-    timings and point queries per stage, and the full configuration (profile, quirks, ablation)."""
+    the overlap rescue (``object.rescue``), timings and point queries per stage, and the full
+    configuration (profile, quirks, ablation)."""
     est = fit.estimates
     init: dict[str, Any] = {
         "estimates": {"mode": est.mode, "counts": est.counts, "body_center": est.body_center.tolist(),
@@ -178,7 +219,8 @@ def fit_record(fit: ViewFit) -> dict[str, Any]:
         record["object"] = {"phases": _phases(o.phases), "contacts": o.contacts, "R": o.R.tolist(),
                             "t": o.t.tolist(), "s": float(o.s),
                             "R_init": None if o.R_init is None else np.asarray(o.R_init).tolist(),
-                            "skipped": o.skipped}
+                            "skipped": o.skipped,
+                            "rescue": None if o.rescue is None else o.rescue.to_json()}
     return record
 
 

@@ -46,6 +46,10 @@ STEPS_PER_ITERATION = 10
 #: (reports/chore_fitter/train_views.md). The simulated FrankMocap's error is chore-synth's choice, so
 #: real FrankMocap output may want more: ``FitWeights(pinit=25.0)`` or the ``release`` profile.
 FAST_PINIT = 8.0
+#: The mask-anchor weight of the overlap rescue (``FitWeights.rescue_anchor``): on the release's example
+#: photo ``--chore-mask-anchor 1000`` keeps the ball on its mask (IoU 0.92 instead of 0.00;
+#: reports/object_overlap/README.md).
+RESCUE_MASK_ANCHOR = 1000.0
 
 
 def _check(value: str, choices: tuple[str, ...], what: str) -> None:
@@ -78,9 +82,14 @@ class FitWeights:
     trans: float = 100.0
     contact: float = 900.0
     collide: float = 9.0
-    #: :func:`~chore_eval.fitting.silhouette.mask_anchor_loss` in O2 and O3 (0: off, the release and
-    #: every profile; ``--chore-mask-anchor``).
+    #: :func:`~chore_eval.fitting.silhouette.mask_anchor_loss` in O2 and O3 for every fit (0: off, the
+    #: release and every profile; ``--chore-mask-anchor``).
     mask_anchor: float = 0.0
+    #: The mask-anchor weight of the overlap rescue (:mod:`chore_eval.fitting.rescue`, ``--chore-rescue``;
+    #: 0: off; on in the fast profiles, off in ``release``, which has none): an object fit that ends off
+    #: its mask is fitted again, O1–O3 from the same start, with ``mask_anchor`` at this weight. Unused
+    #: while ``mask_anchor`` > 0.
+    rescue_anchor: float = RESCUE_MASK_ANCHOR
 
     def mask_at(self, resolution: int) -> float:
         """The silhouette weight for a ``resolution``² render: ``mask·(256/resolution)²``."""
@@ -359,7 +368,8 @@ def fit_profile(name: str = "fast") -> FitConfig:
     if name == "release":
         return FitConfig(name="release", human=HumanSchedule(), obj=ObjectSchedule(),
                          quirks=FitQuirks.release(), init="neural",
-                         estimates=EstimateSchedule(generator="release"))
+                         estimates=EstimateSchedule(generator="release"),
+                         weights=FitWeights(rescue_anchor=0.0))
     human = HumanSchedule(kpt_steps=230, body_points=1500, early_stop="plateau")
     obj = ObjectSchedule(udf_steps=100, sil_steps=150, contact_steps=150, object_points=1000,
                          sil_resolution=128, sil_resolution_large=96, early_stop="none")

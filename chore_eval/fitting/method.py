@@ -44,6 +44,7 @@ from chore_eval.fitting.chore import ViewFit, fit_record, fit_view, neural_point
 from chore_eval.fitting.config import (
     INIT_MODES,
     PROFILES,
+    RESCUE_MASK_ANCHOR,
     ROTATION_INITS,
     TRANSLATION_INITS,
     FitConfig,
@@ -52,6 +53,7 @@ from chore_eval.fitting.config import (
 )
 from chore_eval.fitting.fields import predictor_fields
 from chore_eval.fitting.init import FitTemplate, fit_template
+from chore_eval.fitting.rescue import LOW_OVERLAP_IOU
 from chore_eval.model import reference
 from chore_eval.model.checkpoint import checkpoint_file, load_checkpoint, model_from_checkpoint
 from chore_eval.model.inputs import prepare_test_view
@@ -114,6 +116,7 @@ class ChoreOptions:
     overwrite: bool = False
     body: BodyModelOptions = field(default_factory=BodyModelOptions)
     mask_anchor: float = 0.0
+    rescue: float | None = None
     threads: int = FIT_THREADS
 
     def __post_init__(self) -> None:
@@ -153,6 +156,8 @@ class ChoreOptions:
             obj.update(sil_resolution=self.sil_resolution, sil_resolution_large=None)
         if self.mask_anchor:
             config = config.replace(weights={"mask_anchor": self.mask_anchor})
+        if self.rescue is not None:
+            config = config.replace(weights={"rescue_anchor": self.rescue})
         return config.replace(
             human=human, obj=obj, init=self.init or config.init, pose_prior_file=self.pose_prior,
             quirks=FitQuirks.release() if self.release_quirks else config.quirks,
@@ -175,7 +180,7 @@ class ChoreOptions:
                    pose_prior=args.chore_pose_prior, release_quirks=args.chore_release_quirks,
                    save_neural=args.chore_save_neural, overwrite=args.chore_overwrite,
                    body=BodyModelOptions.from_args(args), mask_anchor=args.chore_mask_anchor,
-                   threads=args.chore_threads)
+                   rescue=args.chore_rescue, threads=args.chore_threads)
 
 
 # ---- cached per process ------------------------------------------------------------------------------
@@ -425,6 +430,12 @@ def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
              "(default 0: off, as the release). When the network's object offset starts the object off its "
              "mask, the silhouette has no overlap to pull with and the contact term drags the object to the "
              "body (e.g. 1000; see k<view>.overlap.json)")
+    add("--chore-rescue", type=non_negative(float), default=None, metavar="W",
+        help=f"mask-anchor weight of the overlap rescue (default {RESCUE_MASK_ANCHOR:g} with the fast "
+             f"profiles, 0 with release, which has none; 0: off): an object fit whose silhouette ends with "
+             f"an IoU below {LOW_OVERLAP_IOU} with its mask is fitted again (O1-O3, same start) with "
+             "--chore-mask-anchor W, and the fit with the higher IoU is kept; a fit that lands is left as it "
+             "is (k<view>.overlap.json 'rescue'). Off while --chore-mask-anchor anchors every fit")
     add("--chore-save-neural", action="store_true",
         help="also write k<view>.neural.npz (the points the estimates were taken on; ablation row a)")
     add("--chore-threads", type=count, default=FIT_THREADS, metavar="N",

@@ -44,6 +44,7 @@ from chore_eval.fitting.losses import (
     translation_anchor,
 )
 from chore_eval.fitting.optim import EarlyStop, PhaseResult, early_stop_rule, release_decay, run_phase
+from chore_eval.fitting.rescue import OverlapRescue
 from chore_eval.fitting.silhouette import (
     RenderBox,
     mask_anchor_loss,
@@ -181,7 +182,8 @@ class ObjectFit:
     ``R_init`` the rotation actually started from (one of ``ObjectInit.candidates``); ``phases`` O1–O3
     (a skipped phase has 0 steps); ``contacts`` counts for ``chore.json`` (the fixed body's contact
     vertices, the last O3 step's object contact points, part pairs, which fallback was used, steps with
-    the term present); ``skipped`` why a phase did not run or ended early.
+    the term present); ``skipped`` why a phase did not run or ended early; ``rescue`` what the overlap
+    rescue did (:func:`chore_eval.fitting.chore.fit_object_rescued`; None from :func:`fit_object`).
     """
 
     R: np.ndarray
@@ -192,6 +194,7 @@ class ObjectFit:
     phases: dict[str, PhaseResult] = field(default_factory=dict)
     contacts: dict[str, Any] = field(default_factory=dict)
     skipped: dict[str, str] = field(default_factory=dict)
+    rescue: OverlapRescue | None = None
 
 
 def _early_stop(schedule: ObjectSchedule) -> EarlyStop:

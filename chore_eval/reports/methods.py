@@ -54,6 +54,7 @@ from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.plugins import group_entry_points
 from chore_eval.common.provenance import changed_settings, describe_changes, json_ready, write_provenance
 from chore_eval.common.rng import keyed_rng
+from chore_eval.fitting.rescue import KEPT_RESCUED, LOW_OVERLAP_IOU
 
 __all__ = [
     "METHOD_GROUP", "METHODS", "BodyModelOptions", "MethodSpec", "RunContext", "RunMismatchError",
@@ -249,18 +250,22 @@ def available_methods() -> dict[str, MethodSpec]:
 @dataclass
 class RunResult:
     """Counts, the views that could not be predicted (with the reason), how many predicted objects had
-    their mask overlap measured, and the views whose object misses its mask (:data:`LOW_OVERLAP_IOU`)."""
+    their mask overlap measured, the views whose object misses its mask (:data:`LOW_OVERLAP_IOU`), and
+    the views whose fit the method's overlap rescue fitted again (:mod:`chore_eval.fitting.rescue`:
+    sequence, frame, IoU before and after, which fit was kept)."""
 
     written: int = 0
     failures: list[dict[str, str]] = field(default_factory=list)
     overlap_measured: int = 0
     low_overlap: list[dict[str, Any]] = field(default_factory=list)
+    rescues: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def rescued(self) -> int:
+        """Views whose rescued fit was kept."""
+        return sum(1 for r in self.rescues if r["kept"] == KEPT_RESCUED)
 
 
-#: IoU of a fitted object's silhouette with its mask below which the fit is flagged as missing its mask
-#: (in ``k<view>.overlap.json``, ``run.json`` and the score report); the measured distribution it rests on
-#: is in reports/object_overlap/README.md.
-LOW_OVERLAP_IOU = 0.25
 #: The per-view record of the overlap, beside the view's prediction files: ``k<view>.<OVERLAP_RECORD>``.
 OVERLAP_RECORD = "overlap.json"
 
@@ -349,7 +354,8 @@ def _run_record(run: RunOptions, settings: dict[str, Any], result: RunResult | N
         return {**record, "finished": False, "settings": settings}
     return {**record, "written": result.written, "failures": result.failures,
             "object_overlap": {"threshold": LOW_OVERLAP_IOU, "measured": result.overlap_measured,
-                               "low": result.low_overlap},
+                               "low": result.low_overlap, "rescues": result.rescues,
+                               "rescued": result.rescued},
             "settings": settings}
 
 
@@ -393,7 +399,8 @@ def _open_view(task: _ViewTask, run: RunOptions
 def _overlap(frame: FrameRef, kinect: int, calibration: ViewCalibration, root: BehaveRoot | TemplateLibrary,
              prediction: Prediction) -> dict[str, Any] | None:
     """The predicted object's :class:`~chore_eval.fitting.silhouette.MaskOverlap` with the view's object
-    mask (JSON-ready, with the threshold and verdict), None for a human-only prediction."""
+    mask (JSON-ready, with the threshold and verdict), None for a human-only prediction. The method's
+    overlap rescue, if it has one, is recorded by the caller."""
     if prediction.obj is None:
         return None
     from chore_eval.behave.views import read_view_masks
@@ -421,15 +428,31 @@ def _run_task(task: _ViewTask, shared: tuple[RunOptions, Any]) -> dict[str, Any]
                      obj=prediction.obj)
     folder = prediction_paths(run.output, frame.sequence, frame, run.kinect)["person_pkl"].parent
     record_path = folder / f"k{run.kinect}.{OVERLAP_RECORD}"
+    rescue = prediction.rescue if not prediction.source else _previous_rescue(record_path, run.method)
     try:
         overlap = _overlap(frame, run.kinect, calibration, root, prediction)
     except (BehaveFormatError, ValueError, OSError) as exc:  # the prediction stands; say why it is unmeasured
         overlap = {"object_mask_iou": None, "error": plain_reason(exc)}
     if overlap is None:
         record_path.unlink(missing_ok=True)
-    else:
-        write_json_atomic(record_path, {"method": run.method, **overlap})
-    return {"overlap": overlap}
+        return {"overlap": None, "rescue": None}
+    if rescue is not None:
+        overlap["rescue"] = rescue
+    write_json_atomic(record_path, {"method": run.method, **overlap})
+    return {"overlap": overlap, "rescue": rescue}
+
+
+def _previous_rescue(record_path: Path, method: str) -> dict[str, Any] | None:
+    """The rescue record a resumed view's overlap record holds (the view is read back, not fitted again:
+    its rescue is the one that made it), None without one."""
+    try:
+        record = json.loads(record_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(record, dict) or record.get("method") != method:
+        return None
+    rescue = record.get("rescue")
+    return rescue if isinstance(rescue, dict) else None
 
 
 def _absolute(run: RunOptions) -> RunOptions:
@@ -485,7 +508,11 @@ def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
                                     "reason": plain_reason(outcome, where)})
         else:
             result.written += 1
-            overlap = outcome["overlap"]
+            overlap, rescue = outcome["overlap"], outcome["rescue"]
+            if rescue is not None and rescue.get("ran"):
+                task = tasks[index]
+                result.rescues.append({"sequence": task.sequence, "frame": task.frame,
+                                       **{k: rescue.get(k) for k in ("iou_before", "iou_after", "kept")}})
             if overlap is not None and overlap.get("object_mask_iou") is not None:
                 result.overlap_measured += 1
                 if overlap["low"]:
@@ -495,6 +522,7 @@ def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
                                                "centre_offset_px": overlap["centre_offset_px"]})
     result.failures.sort(key=lambda f: (f["sequence"], f["frame"]))
     result.low_overlap.sort(key=lambda f: (f["sequence"], f["frame"]))
+    result.rescues.sort(key=lambda f: (f["sequence"], f["frame"]))
     write_json_atomic(run.output / RUN_RECORD, _run_record(run, settings, result))
     write_provenance(run.output, json_ready({"run": run, "method_options": method_options}),
                      {"method": run.seed})
