@@ -13,6 +13,12 @@ from dataclasses import dataclass
 
 from chore_eval.reports.paper import ABLATION_BY_KEY
 
+#: Options of every fitted row, before the row's own: the overlap rescue off
+#: (``docs/fitter.md#the-overlap-rescue``). The rows measure the paper's components, which the release
+#: runs without a rescue; a rescue would repair exactly the misses a removed component causes (on the
+#: demo's two sequences it refits views of rows b, c and e) and so hide its effect.
+CHORE_ROW_ARGS: tuple[str, ...] = ("--chore-rescue", "0")
+
 
 @dataclass(frozen=True)
 class RowSpec:
@@ -70,7 +76,7 @@ class BaselineSpec:
 
 
 BASELINES: tuple[BaselineSpec, ...] = (
-    BaselineSpec("phosa", ("table1", "table2")),
+    BaselineSpec("phosa", ("table1", "table2"), ("--phosa-rescue", "0")),  # as the rows: no rescue
     BaselineSpec("naive", ("table1",)),
     BaselineSpec("mocap", ("table2",)),
 )

@@ -45,7 +45,7 @@ from typing import Any
 import pandas as pd
 
 from chore_eval.ablation import checkpoints as ckpt
-from chore_eval.ablation.rows import BASELINES, ROWS, BaselineSpec, RowSpec
+from chore_eval.ablation.rows import BASELINES, CHORE_ROW_ARGS, ROWS, BaselineSpec, RowSpec
 from chore_eval.cli import EXIT_NOTHING_DONE
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
 from chore_eval.common.parallel import ExecutionOptions, default_workers
@@ -377,7 +377,7 @@ class AblationRun:
         def argv() -> list[str]:
             args = ["run", "--method", row.method, str(self.root), "-o", str(pred), *self._common_run_args()]
             if row.method == "chore":
-                args += ["--chore-profile", self.options.profile, *self.options.fit_args]
+                args += ["--chore-profile", self.options.profile, *CHORE_ROW_ARGS, *self.options.fit_args]
             if row.checkpoint_option and row.checkpoint:
                 args += [row.checkpoint_option, str(self._checkpoint(row.checkpoint).path)]
             return args + list(row.args)
