@@ -33,9 +33,9 @@ from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Pr
 from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.behave.views import ViewInputs, read_view_inputs
 from chore_eval.common.argtypes import count, non_negative, positive
-from chore_eval.fitting.rescue import LOW_OVERLAP_IOU, OverlapRescue, rescue_anchor, rescue_fit
-from chore_eval.fitting.silhouette import RenderBox, mask_overlap
+from chore_eval.fitting.rescue import OverlapRescue, rescue_anchor, rescue_fit
 from chore_eval.geometry.masks import mask_bbox
+from chore_eval.render.silhouette import LOW_OVERLAP_IOU, RenderBox, mask_overlap
 from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
 
 
@@ -163,7 +163,7 @@ def joint_stage(scene: Scene, template: CategoryTemplate, rotation: np.ndarray, 
                 options: PhosaOptions) -> tuple[JointResult, OverlapRescue]:
     """The joint stage from the initial pose (rotation (3, 3), translation (3,), camera frame, metres),
     with the overlap rescue: when the object's silhouette ends with an IoU below
-    :data:`~chore_eval.fitting.rescue.LOW_OVERLAP_IOU` with ``scene.obj_mask`` (the measure of
+    :data:`~chore_eval.render.silhouette.LOW_OVERLAP_IOU` with ``scene.obj_mask`` (the measure of
     ``k<view>.overlap.json``), the stage runs again from the same start with the mask anchor at
     ``options.rescue`` and the result with the higher IoU is kept. An always-on
     ``--phosa-mask-anchor`` (``options.joint.w_mask_anchor`` > 0) or ``options.rescue`` 0 leaves it off."""
@@ -245,6 +245,7 @@ def preflight_phosa(options: PhosaOptions) -> None:
     _heuristics(options.heuristics_path)
 
 
+#: The PHOSA-style baseline (entry point ``phosa``).
 PHOSA = MethodSpec(run=run_phosa, help="PHOSA-style heuristic baseline (object + human, CPU)",
                    add_arguments=add_phosa_arguments, make_options=PhosaOptions.from_args,
                    preflight=preflight_phosa)

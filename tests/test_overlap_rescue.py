@@ -12,8 +12,8 @@ from baselines.phosa.optimise import JointConfig, optimise_scene
 from chore_eval.fitting.chore import fit_object_rescued
 from chore_eval.fitting.config import RESCUE_MASK_ANCHOR, fit_profile
 from chore_eval.fitting.method import ChoreOptions
-from chore_eval.fitting.rescue import KEPT_FIRST, KEPT_RESCUED, LOW_OVERLAP_IOU, rescue_anchor, rescue_fit
-from chore_eval.fitting.silhouette import mask_overlap
+from chore_eval.fitting.rescue import KEPT_FIRST, KEPT_RESCUED, rescue_anchor, rescue_fit
+from chore_eval.render.silhouette import LOW_OVERLAP_IOU, mask_overlap
 from tests.test_fit_mask_anchor import off_mask  # noqa: F401  (the CHORE fixture: a field 0.5 m off)
 from tests.test_fit_object import _config, _perturbed, make_scene
 from tests.test_phosa_mask_anchor import K, photo  # noqa: F401  (the PHOSA fixture: a raised ball)
@@ -47,7 +47,7 @@ def test_the_rescue_is_off_when_switched_off_or_when_every_fit_is_anchored():
     kept, record = rescue_fit("first", lambda fit: 0.0, _never, anchor=0.0, reason="switched off")
     assert kept == "first" and record.to_json() == {
         "enabled": False, "ran": False, "threshold": LOW_OVERLAP_IOU, "anchor": 0.0, "iou_before": None,
-        "iou_after": None, "kept": KEPT_FIRST, "reason": "switched off"}
+        "iou_after": None, "kept": KEPT_FIRST, "rescued": False, "reason": "switched off"}
 
 
 def test_the_fast_profiles_rescue_and_the_release_profile_does_not():

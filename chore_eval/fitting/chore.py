@@ -35,8 +35,8 @@ from chore_eval.fitting.init import (
 )
 from chore_eval.fitting.object import ObjectFit, fit_object
 from chore_eval.fitting.rescue import rescue_anchor, rescue_fit
-from chore_eval.fitting.silhouette import mask_overlap
 from chore_eval.geometry.procrustes import similarity_transform
+from chore_eval.render.silhouette import mask_overlap
 
 
 @dataclass
@@ -116,7 +116,7 @@ def fit_object_rescued(fields: FieldQuery, camera: FitCamera, human: HumanFit, b
 
     The fitted object is mapped to the real camera as its prediction is (:func:`object_prediction`) and
     its silhouette's IoU with ``obj_mask`` measured with ``camera.K``, as ``k<view>.overlap.json`` does.
-    Below :data:`~chore_eval.fitting.rescue.LOW_OVERLAP_IOU` the stage runs again (O1–O3, same start,
+    Below :data:`~chore_eval.render.silhouette.LOW_OVERLAP_IOU` the stage runs again (O1–O3, same start,
     same random draws) with the mask anchor at ``config.weights.rescue_anchor``, which moves an object
     whose silhouette misses its mask after O1 onto the mask's centroid and holds it there; the fit with
     the higher IoU is returned, its ``rescue`` the record. Off with ``rescue_anchor`` 0, an always-on

@@ -2,13 +2,14 @@
 again from the same start with the mask anchor on, and the better of the two is kept.
 
 A miss is an IoU of the rendered object silhouette with the view's object mask below
-:data:`LOW_OVERLAP_IOU` (:func:`chore_eval.fitting.silhouette.mask_overlap`, the measure every run writes
+:data:`~chore_eval.render.silhouette.LOW_OVERLAP_IOU` (:func:`chore_eval.render.silhouette.mask_overlap`, the
+measure every run writes
 to ``k<view>.overlap.json``). The second fit adds
-:func:`~chore_eval.fitting.silhouette.mask_anchor_loss`, which reaches an object however far it has left
+:func:`~chore_eval.render.silhouette.mask_anchor_loss`, which reaches an object however far it has left
 its mask's render box (``reports/object_overlap/README.md``: on the release's example photo both methods
 lose the ball that way). A fit that lands is returned untouched, so the rescue changes nothing where the
 methods already worked. The methods supply the fit, its IoU and the refit; this module makes the decision
-and its record. No heavy imports: the run's summary reads the threshold from here.
+and its record.
 """
 
 from __future__ import annotations
@@ -17,10 +18,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
-#: IoU of a fitted object's silhouette with its mask below which the fit misses its mask: flagged in
-#: ``k<view>.overlap.json``, ``run.json`` and the score report, and rescued by the fitters. The measured
-#: distribution it rests on is in reports/object_overlap/README.md.
-LOW_OVERLAP_IOU = 0.25
+from chore_eval.render.silhouette import LOW_OVERLAP_IOU
 
 #: Which fit a rescue kept.
 KEPT_FIRST, KEPT_RESCUED = "first", "rescued"
@@ -58,7 +56,7 @@ class OverlapRescue:
 
         record = {"enabled": self.anchor > 0, "ran": self.ran, "threshold": self.threshold,
                   "anchor": self.anchor, "iou_before": rounded(self.iou_before),
-                  "iou_after": rounded(self.iou_after), "kept": self.kept}
+                  "iou_after": rounded(self.iou_after), "kept": self.kept, "rescued": self.rescued}
         return {**record, "reason": self.reason} if self.reason else record
 
 

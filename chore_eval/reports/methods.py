@@ -54,7 +54,8 @@ from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.plugins import group_entry_points
 from chore_eval.common.provenance import changed_settings, describe_changes, json_ready, write_provenance
 from chore_eval.common.rng import keyed_rng
-from chore_eval.fitting.rescue import KEPT_RESCUED, LOW_OVERLAP_IOU
+from chore_eval.render.silhouette import LOW_OVERLAP_IOU
+from chore_eval.synth.templates import PROCEDURAL_TEMPLATES
 
 __all__ = [
     "METHOD_GROUP", "METHODS", "BodyModelOptions", "MethodSpec", "RunContext", "RunMismatchError",
@@ -251,8 +252,8 @@ def available_methods() -> dict[str, MethodSpec]:
 class RunResult:
     """Counts, the views that could not be predicted (with the reason), how many predicted objects had
     their mask overlap measured, the views whose object misses its mask (:data:`LOW_OVERLAP_IOU`), and
-    the views whose fit the method's overlap rescue fitted again (:mod:`chore_eval.fitting.rescue`:
-    sequence, frame, IoU before and after, which fit was kept)."""
+    the views whose fit the method's overlap rescue fitted again (``chore_eval.fitting.rescue``:
+    sequence, frame, IoU before and after, which fit was kept, whether it is the rescued one)."""
 
     written: int = 0
     failures: list[dict[str, str]] = field(default_factory=list)
@@ -263,9 +264,11 @@ class RunResult:
     @property
     def rescued(self) -> int:
         """Views whose rescued fit was kept."""
-        return sum(1 for r in self.rescues if r["kept"] == KEPT_RESCUED)
+        return sum(1 for r in self.rescues if r["rescued"])
 
 
+#: The fields of a method's rescue record that ``run.json`` lists per rescued view.
+RESCUE_SUMMARY = ("iou_before", "iou_after", "kept", "rescued")
 #: The per-view record of the overlap, beside the view's prediction files: ``k<view>.<OVERLAP_RECORD>``.
 OVERLAP_RECORD = "overlap.json"
 
@@ -368,7 +371,7 @@ def plain_reason(exc: BaseException, where: Path | None = None) -> str:
 
 @functools.lru_cache(maxsize=4)
 def _templates(folder: Path | None) -> TemplateLibrary:
-    return TemplateLibrary(folder)
+    return TemplateLibrary(folder, builtin=PROCEDURAL_TEMPLATES)
 
 
 @dataclass(frozen=True)
@@ -398,13 +401,13 @@ def _open_view(task: _ViewTask, run: RunOptions
 
 def _overlap(frame: FrameRef, kinect: int, calibration: ViewCalibration, root: BehaveRoot | TemplateLibrary,
              prediction: Prediction) -> dict[str, Any] | None:
-    """The predicted object's :class:`~chore_eval.fitting.silhouette.MaskOverlap` with the view's object
+    """The predicted object's :class:`~chore_eval.render.silhouette.MaskOverlap` with the view's object
     mask (JSON-ready, with the threshold and verdict), None for a human-only prediction. The method's
     overlap rescue, if it has one, is recorded by the caller."""
     if prediction.obj is None:
         return None
     from chore_eval.behave.views import read_view_masks
-    from chore_eval.fitting.silhouette import mask_overlap
+    from chore_eval.render.silhouette import mask_overlap
 
     person, obj = read_view_masks(frame, kinect, calibration)
     vertices, faces = prediction.obj.mesh(root.template(frame.sequence.object))
@@ -512,7 +515,7 @@ def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
             if rescue is not None and rescue.get("ran"):
                 task = tasks[index]
                 result.rescues.append({"sequence": task.sequence, "frame": task.frame,
-                                       **{k: rescue.get(k) for k in ("iou_before", "iou_after", "kept")}})
+                                       **{k: rescue.get(k) for k in RESCUE_SUMMARY}})
             if overlap is not None and overlap.get("object_mask_iou") is not None:
                 result.overlap_measured += 1
                 if overlap["low"]:

@@ -375,6 +375,13 @@ def edge_loss(rendered: torch.Tensor, distance: torch.Tensor | np.ndarray,
     return (rendered * dist).sum(dim=(-2, -1)) / dist.numel()
 
 
+#: IoU of a fitted object's silhouette with its mask below which the fit misses its mask: flagged in
+#: ``k<view>.overlap.json``, ``run.json`` and the score report, and the start of the fitters' overlap
+#: rescue (:mod:`chore_eval.fitting.rescue`). The measured distribution it rests on is in
+#: reports/object_overlap/README.md.
+LOW_OVERLAP_IOU = 0.25
+
+
 @dataclass(frozen=True)
 class MaskOverlap:
     """How a fitted object's silhouette meets its mask: ``iou`` of the rendered silhouette with the
