@@ -83,6 +83,8 @@ nitpick_ignore = [
     # Type aliases, which autodoc renders by name.
     ("py:class", "chore_eval.geometry.camera.Array"),
     ("py:class", "Runner"),
+    # Type variables, which autodoc renders by name too.
+    ("py:class", "chore_eval.fitting.rescue.Fit"),
 ]
 nitpick_ignore_regex += [
     (r"py:class", r".*\._[A-Za-z].*"),  # private helper classes in annotations
