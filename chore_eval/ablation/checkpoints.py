@@ -17,7 +17,8 @@ from chore_eval.common.provenance import file_sha256
 from chore_eval.model.reference import REFERENCE_DIR
 from chore_eval.model.variants import DEPTH_AWARE, DIRECT_PERSPECTIVE, WEAK_PERSPECTIVE
 
-VARIANTS = (DEPTH_AWARE, WEAK_PERSPECTIVE, DIRECT_PERSPECTIVE)  # the ablation's order (rows g, b, c)
+#: The checkpoint variants the ablation needs, in its order (rows g, b, c).
+ABLATION_VARIANTS = (DEPTH_AWARE, WEAK_PERSPECTIVE, DIRECT_PERSPECTIVE)
 
 
 class CheckpointSetError(ValueError):
@@ -63,7 +64,7 @@ def resolve(folder: Path, variant: str) -> Resolved:
                                        f"{variant}/checkpoints/step_*.pt)")
     checkpoint = read_checkpoint(path)
     found = checkpoint.variant
-    if found not in VARIANTS:
+    if found not in ABLATION_VARIANTS:
         raise CheckpointSetError(f"{path}: the checkpoint names no known variant ({found!r})")
     if found != variant:
         raise CheckpointSetError(f"{path}: a {found} checkpoint where the {variant} one was expected")

@@ -340,7 +340,8 @@ class AblationRun:
         recipe = read_recipe(source / "recipe.json")
         work = self.out / "training"
         needed = {row.checkpoint for row in self.rows if row.checkpoint}
-        variants = tuple(v for v in ckpt.VARIANTS if v in needed and v in recipe.get("checkpoints", {}))
+        recorded = recipe.get("checkpoints", {})
+        variants = tuple(v for v in ckpt.ABLATION_VARIANTS if v in needed and v in recorded)
         data = data_commands(work, variants, recipe)
 
         def run(commands: list[list[str]]) -> str:

@@ -34,10 +34,9 @@ from chore_eval.model.variants import (
     DEPTH_AWARE,
     DIRECT_PERSPECTIVE,
     VARIANT_PROJECTION,
+    VARIANTS,
     WEAK_PERSPECTIVE,
 )
-
-VARIANTS = tuple(VARIANT_PROJECTION)
 
 
 @dataclass(frozen=True)
