@@ -13,12 +13,15 @@ optimised (as in the release, whose hand prior is therefore a no-op). All in the
 
 from __future__ import annotations
 
+import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 
+from chore_eval.body.model import BodyModel
 from chore_eval.body.skeleton import body_center as joints_body_center
 from chore_eval.fitting.camera import FitCamera, project_uv
 from chore_eval.fitting.config import FitConfig
@@ -107,6 +110,106 @@ def _height(vertices: torch.Tensor) -> float:
     return float(y.max() - y.min())
 
 
+class _BodyParams:
+    """The body parameters of the human stage (float32, batch 1) from ``init``: ``trans`` (1, 3), the
+    global orientation (1, 3), the body pose (1, 63) and the hands (1, P − 66, never optimised), betas[:2]
+    and betas[2:]; ``pose0`` (1, P) the FrankMocap pose of the ``pinit`` term, ``betas0`` (1, L) the
+    start's betas."""
+
+    def __init__(self, init: HumanInit) -> None:
+        dtype = torch.float32
+        pose = torch.as_tensor(init.pose, dtype=dtype)[None]
+        self.betas0 = torch.as_tensor(init.betas, dtype=dtype)[None]
+        self.trans = torch.as_tensor(init.trans, dtype=dtype).reshape(1, 3).clone().requires_grad_(True)
+        self.global_pose = pose[:, :3].clone().requires_grad_(True)
+        self.body_pose = pose[:, 3:66].clone().requires_grad_(True)
+        self.hands = pose[:, 66:].clone()
+        self.top_betas = self.betas0[:, :2].clone().requires_grad_(True)
+        self.other_betas = self.betas0[:, 2:].clone().requires_grad_(True)
+        self.pose0 = torch.as_tensor(init.pose0, dtype=dtype)[None]
+
+    def full_pose(self) -> torch.Tensor:
+        return torch.cat([self.global_pose, self.body_pose, self.hands], dim=1)
+
+    def full_betas(self) -> torch.Tensor:
+        return torch.cat([self.top_betas, self.other_betas], dim=1)
+
+    def posed(self, model: BodyModel) -> tuple[torch.Tensor, torch.Tensor]:
+        """(vertices (V, 3), joints (J, 3)) of ``model`` at the current parameters."""
+        out = model(pose=self.full_pose(), betas=self.full_betas(), trans=self.trans)
+        return out.vertices.squeeze(0), out.joints.squeeze(0)
+
+    def pose_free(self, free: bool) -> None:
+        """Whether the orientation, the body pose and betas[2:] are optimised (not in H1)."""
+        for p in (self.global_pose, self.body_pose, self.other_betas):
+            p.requires_grad_(free)
+
+
+@dataclass(frozen=True, eq=False)
+class _HumanTerms:
+    """The human stage's per-step terms (``run_phase``'s ``terms(k)`` through :meth:`phase`): the vertex
+    ``subset`` (M,) queried with ``heads`` and its part ``labels`` (M,); ``keypoints`` (25, 3) or None;
+    ``prior`` (mean, factor) or None; ``z_target`` the MidHip depth (fit frame, metres)."""
+
+    fields: FieldQuery
+    camera: FitCamera
+    model: BodyModel
+    config: FitConfig
+    params: _BodyParams
+    subset: torch.Tensor
+    labels: torch.Tensor
+    heads: tuple[str, ...]
+    keypoints: torch.Tensor | None
+    prior: tuple[torch.Tensor, ...] | None
+    z_target: float
+
+    def phase(self, name: str) -> Callable[[int], dict[str, torch.Tensor]]:
+        """``terms(k)`` of phase ``name`` (H3 adds the keypoint term)."""
+        return functools.partial(self.terms, name)
+
+    def terms(self, phase: str, _k: int) -> dict[str, torch.Tensor]:
+        """The weighted terms at the current parameters."""
+        w, h, body_pose = self.config.weights, self.config.human, self.params.body_pose
+        vertices, joints = self.params.posed(self.model)
+        f = self.fields(vertices[self.subset], self.heads)
+        kp = self.model.body25(vertices, joints)
+        out = {
+            "df_h": w.df_h * clamped_udf(f.udf_human, h.udf_clamp),
+            "part": w.part * part_term(f.part_logits, self.labels, h.part_reference_vertices),
+            "smplz": w.smplz * depth_term(kp[8, 2], self.z_target),
+            "pinit": w.pinit * pose_init_term(body_pose, self.params.pose0),
+        }
+        if self.prior is not None:
+            out["pose"] = w.pose_prior * gaussian_pose_prior(body_pose, *self.prior)
+        if phase == "H3" and self.keypoints is not None:
+            uv = project_uv(self.camera, kp)
+            out["j2d"] = w.j2d * keypoint_term(uv, self.keypoints, self.camera.crop_side, h.kp_min_conf,
+                                               h.j2d_reference)
+        return out
+
+
+def _decay(config: FitConfig, phase: str) -> Callable[[int], float] | None:
+    """The release's uniform decay of ``phase`` when ``quirks.uniform_decay_human`` is on."""
+    return release_decay(phase) if config.quirks.uniform_decay_human else None
+
+
+def _run_phases(params: _BodyParams, terms: _HumanTerms, config: FitConfig) -> dict[str, PhaseResult]:
+    """H1, H2 and H3 (see the module docstring)."""
+    h, acc = config.human, config.quirks.accumulate_grad_human
+    params.pose_free(False)
+    adam = torch.optim.Adam([params.top_betas, params.trans], lr=h.lr_global)
+    phases = {"H1": run_phase("H1", adam, h.global_steps, terms.phase("H1"), accumulate=acc,
+                              decay=_decay(config, "H1"))}
+    params.pose_free(True)
+    adam = torch.optim.Adam([params.trans, params.global_pose, params.body_pose, params.top_betas,
+                             params.other_betas], lr=h.lr_pose, betas=(0.9, 0.999))
+    phases["H2"] = run_phase("H2", adam, h.pose_steps, terms.phase("H2"), accumulate=acc,
+                             decay=_decay(config, "H2"))
+    phases["H3"] = run_phase("H3", adam, h.kpt_steps, terms.phase("H3"), accumulate=acc,
+                             decay=_decay(config, "H3"), early_stop=_early_stop(config))
+    return phases
+
+
 def fit_human(fields: FieldQuery, camera: FitCamera, model, init: HumanInit, openpose: np.ndarray | None,
               config: FitConfig, rng: np.random.Generator, z_target: float,
               pose_prior: tuple[np.ndarray, np.ndarray] | None = None) -> HumanFit:
@@ -116,80 +219,32 @@ def fit_human(fields: FieldQuery, camera: FitCamera, model, init: HumanInit, ope
     the ``smplz`` term (z0, or the predicted depth for the direct variant); ``pose_prior`` (mean (63,),
     factor (63, 63)) a user-supplied Gaussian. ``rng`` draws the vertex subset.
     """
-    w, h, q = config.weights, config.human, config.quirks
-    dtype = torch.float32
-    pose = torch.as_tensor(init.pose, dtype=dtype)[None]
-    betas = torch.as_tensor(init.betas, dtype=dtype)[None]
-    trans = torch.as_tensor(init.trans, dtype=dtype).reshape(1, 3).clone().requires_grad_(True)
-    global_pose = pose[:, :3].clone().requires_grad_(True)
-    body_pose = pose[:, 3:66].clone().requires_grad_(True)
-    hands = pose[:, 66:].clone()
-    top_betas = betas[:, :2].clone().requires_grad_(True)
-    other_betas = betas[:, 2:].clone().requires_grad_(True)
-    pose0 = torch.as_tensor(init.pose0, dtype=dtype)[None]
-
+    h, q, dtype = config.human, config.quirks, torch.float32
+    params = _BodyParams(init)
     labels_all = np.asarray(model.part_labels)
     subset = stratified_vertices(labels_all, vertex_areas(model.template, model.faces), h.body_points,
                                  h.min_points_per_part, rng)
-    subset_t = torch.as_tensor(subset)
-    labels = torch.as_tensor(labels_all[subset], dtype=torch.long)
-    heads = ALL_HEADS if q.all_heads else ("udf", "parts")
-    keypoints = None if openpose is None else torch.as_tensor(np.asarray(openpose), dtype=dtype)
-    prior = None if pose_prior is None else tuple(torch.as_tensor(a, dtype=dtype) for a in pose_prior)
-
-    def posed():
-        out = model(pose=torch.cat([global_pose, body_pose, hands], dim=1),
-                    betas=torch.cat([top_betas, other_betas], dim=1), trans=trans)
-        return out.vertices.squeeze(0), out.joints.squeeze(0)
-
-    def terms_for(phase: str):
-        def terms(_k: int) -> dict[str, torch.Tensor]:
-            vertices, joints = posed()
-            f = fields(vertices[subset_t], heads)
-            kp = model.body25(vertices, joints)
-            out = {
-                "df_h": w.df_h * clamped_udf(f.udf_human, h.udf_clamp),
-                "part": w.part * part_term(f.part_logits, labels, h.part_reference_vertices),
-                "smplz": w.smplz * depth_term(kp[8, 2], z_target),
-                "pinit": w.pinit * pose_init_term(body_pose, pose0),
-            }
-            if prior is not None:
-                out["pose"] = w.pose_prior * gaussian_pose_prior(body_pose, *prior)
-            if phase == "H3" and keypoints is not None:
-                out["j2d"] = w.j2d * keypoint_term(project_uv(camera, kp), keypoints, camera.crop_side,
-                                                   h.kp_min_conf, h.j2d_reference)
-            return out
-        return terms
-
-    def decay(phase: str):
-        return release_decay(phase) if q.uniform_decay_human else None
+    terms = _HumanTerms(
+        fields=fields, camera=camera, model=model, config=config, params=params,
+        subset=torch.as_tensor(subset), labels=torch.as_tensor(labels_all[subset], dtype=torch.long),
+        heads=ALL_HEADS if q.all_heads else ("udf", "parts"),
+        keypoints=None if openpose is None else torch.as_tensor(np.asarray(openpose), dtype=dtype),
+        prior=None if pose_prior is None else tuple(torch.as_tensor(a, dtype=dtype) for a in pose_prior),
+        z_target=z_target)
 
     with torch.no_grad():
-        height0 = _height(posed()[0])
-    phases: dict[str, PhaseResult] = {}
-    for p in (global_pose, body_pose, other_betas):
-        p.requires_grad_(False)
-    adam = torch.optim.Adam([top_betas, trans], lr=h.lr_global)
-    phases["H1"] = run_phase("H1", adam, h.global_steps, terms_for("H1"), accumulate=q.accumulate_grad_human,
-                             decay=decay("H1"))
-    for p in (global_pose, body_pose, other_betas):
-        p.requires_grad_(True)
-    adam = torch.optim.Adam([trans, global_pose, body_pose, top_betas, other_betas], lr=h.lr_pose,
-                            betas=(0.9, 0.999))
-    phases["H2"] = run_phase("H2", adam, h.pose_steps, terms_for("H2"), accumulate=q.accumulate_grad_human,
-                             decay=decay("H2"))
-    phases["H3"] = run_phase("H3", adam, h.kpt_steps, terms_for("H3"), accumulate=q.accumulate_grad_human,
-                             decay=decay("H3"), early_stop=_early_stop(config))
+        height0 = _height(params.posed(model)[0])
+    phases = _run_phases(params, terms, config)
 
     with torch.no_grad():
-        height_ratio = _height(posed()[0]) / height0
+        height_ratio = _height(params.posed(model)[0]) / height0
         if q.drop_lower_betas:
-            other_betas.copy_(betas[:, 2:])
-        vertices, joints = posed()
-    out_pose = torch.cat([global_pose, body_pose, hands], dim=1)[0].detach().numpy().astype(np.float64)
-    out_betas = torch.cat([top_betas, other_betas], dim=1)[0].detach().numpy().astype(np.float64)
+            params.other_betas.copy_(params.betas0[:, 2:])
+        vertices, joints = params.posed(model)
     joints_np = joints.detach().numpy().astype(np.float64)
-    return HumanFit(pose=out_pose, betas=out_betas, trans=trans[0].detach().numpy().astype(np.float64),
+    return HumanFit(pose=params.full_pose()[0].detach().numpy().astype(np.float64),
+                    betas=params.full_betas()[0].detach().numpy().astype(np.float64),
+                    trans=params.trans[0].detach().numpy().astype(np.float64),
                     vertices=vertices.detach().numpy().astype(np.float64), joints=joints_np,
                     body_center=np.asarray(joints_body_center(joints_np)), height_ratio=height_ratio,
                     phases=phases, body_points=len(subset))

@@ -19,10 +19,14 @@ R as a raw 3×3 projected to SO(3) at every forward pass with the optional 1e-4 
 :func:`chore_eval.fitting.optim.run_phase`. The body is fixed, so its centre estimate, its contact set
 and its signed-distance BVH are computed once (:func:`fixed_body`): the release's values, without its
 per-step re-skinning and re-query of the body. Each phase queries only the heads its terms read.
+
+:func:`fit_object` builds an :class:`ObjectStage` (what stays fixed through O1–O3, and the term builders)
+and runs it.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,8 +35,8 @@ import roma
 import torch
 
 from chore_eval.fitting.camera import FitCamera
-from chore_eval.fitting.config import FitConfig, ObjectSchedule
-from chore_eval.fitting.fields import FieldQuery
+from chore_eval.fitting.config import FitConfig, FitQuirks, ObjectSchedule
+from chore_eval.fitting.fields import FieldQuery, PointFields
 from chore_eval.fitting.human import HumanFit
 from chore_eval.fitting.init import FitTemplate, ObjectInit
 from chore_eval.fitting.losses import (
@@ -204,6 +208,11 @@ def _early_stop(schedule: ObjectSchedule) -> EarlyStop:
                            plateau_min_steps=int(schedule.plateau_min_fraction * schedule.contact_steps))
 
 
+def _decay(quirks: FitQuirks, phase: str) -> Callable[[int], float] | None:
+    """The release's uniform decay of ``phase`` when ``quirks.uniform_decay_object`` is on."""
+    return release_decay(phase) if quirks.uniform_decay_object else None
+
+
 def _silhouette_target(template: FitTemplate, obj_mask: np.ndarray | None, person_mask: np.ndarray | None,
                        config: FitConfig) -> tuple[MaskTarget | None, int, str | None]:
     """O2's target, its render resolution, and why O2 is skipped (None when it runs)."""
@@ -238,6 +247,199 @@ def _recentre_off_mask(pose: ObjectPose, template: FitTemplate, camera: FitCamer
         pose.t.copy_(torch.as_tensor(centre / float(pose.s), dtype=pose.t.dtype))
 
 
+@dataclass(frozen=True, eq=False)
+class ObjectStage:
+    """One view's object stage with everything that stays fixed through O1–O3 (fit frame, metres).
+
+    ``samples`` P (N, 3) and ``vertices`` (V, 3) the template's surface samples and vertices (float32);
+    ``body`` the fixed body; ``target`` O2's mask target (None: O2 is skipped), rendered at
+    ``resolution``; ``anchor_mask`` (centroid (2,) pixels, side) of the object mask when the mask anchor
+    is on (None: off); ``skip_reason`` why O2 is skipped (None: it runs). The term builders take the
+    current :class:`ObjectPose`; :meth:`run` fits it.
+    """
+
+    fields: FieldQuery
+    camera: FitCamera
+    template: FitTemplate
+    config: FitConfig
+    body: FixedBody
+    samples: torch.Tensor
+    vertices: torch.Tensor
+    target: MaskTarget | None
+    resolution: int
+    anchor_mask: tuple[np.ndarray, float] | None
+    skip_reason: str | None = None
+
+    @classmethod
+    def build(cls, fields: FieldQuery, camera: FitCamera, human: HumanFit, body_faces: np.ndarray,
+              body_parts: np.ndarray, template: FitTemplate, samples: np.ndarray, obj_mask: np.ndarray | None,
+              person_mask: np.ndarray | None, config: FitConfig) -> ObjectStage:
+        """The stage of :func:`fit_object`'s arguments (``samples`` the start's template samples)."""
+        body = fixed_body(fields, human.vertices, body_faces, body_parts, config.obj.contact_threshold)
+        target, resolution, why = _silhouette_target(template, obj_mask, person_mask, config)
+        on = config.weights.mask_anchor > 0 and obj_mask is not None
+        return cls(fields=fields, camera=camera, template=template, config=config, body=body,
+                   samples=torch.as_tensor(np.asarray(samples), dtype=torch.float32),
+                   vertices=torch.as_tensor(np.asarray(template.vertices), dtype=torch.float32),
+                   target=target, resolution=resolution,
+                   anchor_mask=mask_centroid_and_side(obj_mask) if on else None, skip_reason=why)
+
+    def posed_samples(self, pose: ObjectPose, R: torch.Tensor, heads: tuple[str, ...]
+                      ) -> tuple[torch.Tensor, PointFields]:
+        """The posed samples O = s·(R·P + t) (N, 3) and the fields' answer there for ``heads``."""
+        O = pose.posed(self.samples, R)
+        return O, self.fields(O, heads=heads)
+
+    def udf_terms(self, pose: ObjectPose, O: torch.Tensor, out: PointFields) -> dict[str, torch.Tensor]:
+        """O1's weighted terms at the posed samples ``O`` with the fields' answer ``out``."""
+        w, sched = self.config.weights, self.config.obj
+        terms = {"object": w.object * clamped_udf(out.udf_object, sched.udf_clamp),
+                 "scale": w.scale * scale_prior(pose.s)}
+        if self.config.ablation.ocent:
+            centre = object_center_term(pose.s * pose.t, out.object_offset, self.body.center)
+            terms["ocent"] = w.ocent * centre
+        return terms
+
+    def silhouette(self, pose: ObjectPose, R: torch.Tensor) -> torch.Tensor:
+        """The weighted occlusion-aware silhouette term of the template posed with ``R``; ()."""
+        camera, target = self.camera, self.target
+        verts = pose.posed(self.vertices, R)
+        if camera.orthographic:  # weak perspective: u = f·x/z0 + c, i.e. the mesh rendered flat at z0
+            verts = torch.cat([verts[:, :2], torch.full_like(verts[:, 2:], camera.z0)], dim=1)
+        cull = self.template.closed and not camera.orthographic
+        sigma = self.config.obj.sil_sigma
+        sil = render_silhouette(verts, self.template.faces, camera.K_eff, target.box, sigma,
+                                cull_backfaces=cull)
+        return self.config.weights.mask_at(self.resolution) * target.loss(sil)
+
+    def start_rotation(self, init: ObjectInit) -> np.ndarray:
+        """(3, 3) the rotation to start from: ``init.R``, or with several candidates (field-best4) the one
+        with the lowest object + mask loss at the start."""
+        candidates = np.asarray(init.candidates, dtype=np.float64).reshape(-1, 3, 3)
+        if len(candidates) <= 1:
+            return np.asarray(init.R, dtype=np.float64)
+        scores = []
+        with torch.no_grad():
+            for R_c in candidates:
+                start = ObjectPose(R_c, init.t, init.s)
+                R = start.rotation()
+                O, out = self.posed_samples(start, R, ("udf",))
+                score = self.config.weights.object * clamped_udf(out.udf_object, self.config.obj.udf_clamp)
+                scores.append(float(score + (self.silhouette(start, R) if self.target is not None else 0.0)))
+        return candidates[int(np.argmin(scores))]
+
+    def with_mask_anchor(self, pose: ObjectPose, terms: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """``terms`` plus the opt-in anchor of the object's projected centre s·t on its mask's centroid."""
+        if self.anchor_mask is None:
+            return terms
+        centre = pose.s * pose.t
+        if self.camera.orthographic:
+            centre = torch.cat([centre[:2], torch.full_like(centre[2:], self.camera.z0)])
+        anchor = mask_anchor_loss(centre, self.camera.K_eff, *self.anchor_mask)
+        return {**terms, "mask_anchor": self.config.weights.mask_anchor * anchor}
+
+    def contact_terms(self, O: torch.Tensor, out: PointFields, contacts: dict[str, Any]
+                      ) -> dict[str, torch.Tensor]:
+        """O3's weighted contact (when switched on and present; its counts go to ``contacts``) and
+        collision terms at the posed samples ``O``."""
+        w, sched, terms = self.config.weights, self.config.obj, {}
+        if self.config.ablation.contact:
+            hinge = sched.contact_threshold if self.config.quirks.contact_hinge else 0.0
+            value, info = contact_term(self.body.vertices, self.body.labels, self.body.contact, O,
+                                       out.part_logits.detach().argmax(dim=1),
+                                       (out.udf_human < sched.contact_threshold).detach(), hinge)
+            contacts.update(info.as_dict())
+            if value is not None:
+                contacts["steps_with_term"] += 1
+                terms["contact"] = w.contact * value
+        terms["collide"] = w.collide * collision_loss(O, self.body.query)
+        return terms
+
+    def run(self, init: ObjectInit, generator: torch.Generator) -> ObjectFit:
+        """O1–O3 from ``init`` (``generator`` the SVD noise); see the module docstring."""
+        sched, quirks = self.config.obj, self.config.quirks
+        R_init = self.start_rotation(init)
+        pose = ObjectPose(R_init, init.t, init.s, quirks.rotation_param, quirks.svd_noise, generator)
+        terms = _PhaseTerms(self, pose, {} if self.skip_reason is None else {"O2": self.skip_reason})
+        acc = quirks.accumulate_grad_object
+        phases = {"O1": run_phase("O1", torch.optim.Adam([pose.t, pose.rot, pose.s], lr=sched.lr),
+                                  sched.udf_steps, terms.o1, accumulate=acc, decay=_decay(quirks, "O1"))}
+        if self.anchor_mask is not None and self.target is not None:
+            _recentre_off_mask(pose, self.template, self.camera, self.target, self.anchor_mask[0])
+        if self.target is not None:
+            terms.anchor = pose.t.detach().clone()
+            phases["O2"] = run_phase("O2", torch.optim.Adam([pose.rot, pose.s, pose.t], lr=sched.lr),
+                                     sched.sil_steps, terms.o2, accumulate=acc, decay=_decay(quirks, "O2"))
+        else:
+            phases["O2"] = PhaseResult("O2")
+        phases["O3"] = run_phase("O3", torch.optim.Adam([pose.t, pose.s], lr=sched.lr_contact),
+                                 sched.contact_steps, terms.o3, accumulate=acc, decay=_decay(quirks, "O3"),
+                                 early_stop=_early_stop(sched))
+        if not self.config.ablation.contact:
+            terms.contacts["switched_off"] = True
+        R, t, s = pose.result()
+        vertices = s * (np.asarray(self.template.vertices, dtype=np.float64) @ R.T + t)
+        return ObjectFit(R=R, t=t, s=s, vertices=vertices, R_init=R_init, phases=phases,
+                         contacts=terms.contacts, skipped=terms.skipped)
+
+
+class _PhaseTerms:
+    """The per-step terms of O1–O3 for one :class:`ObjectPose` (``run_phase``'s ``terms(k)``), with the
+    state they carry between steps: the last finite pose, O2's translation anchor, O3's rotated
+    samples R·P (constant while R has no noise to redraw), the contact counts and why phases ended."""
+
+    def __init__(self, stage: ObjectStage, pose: ObjectPose, skipped: dict[str, str]) -> None:
+        self.stage, self.pose, self.skipped = stage, pose, skipped
+        self.last_good = pose.state()
+        self.anchor: torch.Tensor | None = None
+        self.rotated: torch.Tensor | None = None
+        self.contacts: dict[str, Any] = {"body_contacts_fixed": int(stage.body.contact.sum()),
+                                         "steps_with_term": 0}
+
+    def guarded(self, make_terms: Callable[[], dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+        """The phase's terms, or an empty dict (which ends the phase, back at the last finite pose) at
+        the first non-finite parameter or term."""
+        terms = make_terms() if self.pose.finite() else None
+        if terms is None or not all(bool(torch.isfinite(v)) for v in terms.values()):
+            self.pose.restore(self.last_good)
+            self.skipped.setdefault("nonfinite", "a non-finite loss or parameter ended a phase early")
+            return {}
+        self.last_good = self.pose.state()
+        return terms
+
+    def o1(self, k: int) -> dict[str, torch.Tensor]:
+        return self.guarded(self._o1)
+
+    def o2(self, k: int) -> dict[str, torch.Tensor]:
+        return self.guarded(self._o2)
+
+    def o3(self, k: int) -> dict[str, torch.Tensor]:
+        return self.guarded(self._o3)
+
+    def _o1(self) -> dict[str, torch.Tensor]:
+        O, out = self.stage.posed_samples(self.pose, self.pose.rotation(), UDF_HEADS)
+        return self.stage.udf_terms(self.pose, O, out)
+
+    def _o2(self) -> dict[str, torch.Tensor]:
+        pose, w = self.pose, self.stage.config.weights
+        return self.stage.with_mask_anchor(pose, {"mask": self.stage.silhouette(pose, pose.rotation()),
+                                                  "scale": w.scale * scale_prior(pose.s),
+                                                  "trans": w.trans * translation_anchor(pose.t, self.anchor)})
+
+    def _o3(self) -> dict[str, torch.Tensor]:
+        stage, pose = self.stage, self.pose
+        if self.rotated is not None and pose.noise == 0:
+            O = pose.s * (self.rotated + pose.t)  # = pose.posed(P, R), R unchanged
+            out = stage.fields(O, heads=CONTACT_HEADS)
+        else:
+            with torch.no_grad():  # R is frozen in O3 (the release still redraws its SVD noise)
+                R = pose.rotation()
+                self.rotated = stage.samples @ R.T
+            O, out = stage.posed_samples(pose, R, CONTACT_HEADS)
+        terms = {**stage.udf_terms(pose, O, out), **stage.contact_terms(O, out, self.contacts)}
+        return stage.with_mask_anchor(pose, terms)
+
+
 def fit_object(fields: FieldQuery, camera: FitCamera, human: HumanFit, body_faces: np.ndarray,
                body_parts: np.ndarray, template: FitTemplate, init: ObjectInit, obj_mask: np.ndarray | None,
                person_mask: np.ndarray | None, config: FitConfig, rng: np.random.Generator) -> ObjectFit:
@@ -248,133 +450,9 @@ def fit_object(fields: FieldQuery, camera: FitCamera, human: HumanFit, body_face
     ``object + mask`` loss at the start is kept); ``obj_mask`` (visible object) and ``person_mask`` are
     (H, W) in the pixels ``camera.K_eff`` projects to (None: no silhouette phase); ``rng`` the view's
     seeded generator (the SVD noise when ``quirks.svd_noise`` > 0). Same inputs and rng state, same fit.
+    Builds the :class:`ObjectStage` and runs it.
     """
-    sched, w, quirks, abl = config.obj, config.weights, config.quirks, config.ablation
     generator = torch.Generator().manual_seed(int(rng.integers(2**62)))
-    P = torch.as_tensor(np.asarray(init.samples), dtype=torch.float32)
-    T = torch.as_tensor(np.asarray(template.vertices), dtype=torch.float32)
-    body = fixed_body(fields, human.vertices, body_faces, body_parts, sched.contact_threshold)
-    target, resolution, why = _silhouette_target(template, obj_mask, person_mask, config)
-    skipped = {} if why is None else {"O2": why}
-    cull = template.closed and not camera.orthographic
-
-    def posed_samples(pose: ObjectPose, R: torch.Tensor, heads: tuple[str, ...]):
-        O = pose.posed(P, R)
-        return O, fields(O, heads=heads)
-
-    def udf_terms(pose: ObjectPose, O: torch.Tensor, out) -> dict[str, torch.Tensor]:
-        terms = {"object": w.object * clamped_udf(out.udf_object, sched.udf_clamp),
-                 "scale": w.scale * scale_prior(pose.s)}
-        if abl.ocent:
-            terms["ocent"] = w.ocent * object_center_term(pose.s * pose.t, out.object_offset, body.center)
-        return terms
-
-    def silhouette(pose: ObjectPose, R: torch.Tensor) -> torch.Tensor:
-        verts = pose.posed(T, R)
-        if camera.orthographic:  # weak perspective: u = f·x/z0 + c, i.e. the mesh rendered flat at z0
-            verts = torch.cat([verts[:, :2], torch.full_like(verts[:, 2:], camera.z0)], dim=1)
-        sil = render_silhouette(verts, template.faces, camera.K_eff, target.box, sched.sil_sigma,
-                                cull_backfaces=cull)
-        return w.mask_at(resolution) * target.loss(sil)
-
-    R_init = np.asarray(init.R, dtype=np.float64)
-    candidates = np.asarray(init.candidates, dtype=np.float64).reshape(-1, 3, 3)
-    if len(candidates) > 1:  # field-best4: the lowest object + mask loss at the start
-        scores = []
-        with torch.no_grad():
-            for R_c in candidates:
-                start = ObjectPose(R_c, init.t, init.s)
-                R = start.rotation()
-                O, out = posed_samples(start, R, ("udf",))
-                score = w.object * clamped_udf(out.udf_object, sched.udf_clamp)
-                scores.append(float(score + (silhouette(start, R) if target is not None else 0.0)))
-        R_init = candidates[int(np.argmin(scores))]
-    pose = ObjectPose(R_init, init.t, init.s, quirks.rotation_param, quirks.svd_noise, generator)
-    last_good = [pose.state()]
-
-    def guarded(make_terms) -> dict[str, torch.Tensor]:
-        """The phase's terms, or an empty dict (which ends the phase, back at the last finite pose) at
-        the first non-finite parameter or term."""
-        terms = make_terms() if pose.finite() else None
-        if terms is None or not all(bool(torch.isfinite(v)) for v in terms.values()):
-            pose.restore(last_good[0])
-            skipped.setdefault("nonfinite", "a non-finite loss or parameter ended a phase early")
-            return {}
-        last_good[0] = pose.state()
-        return terms
-
-    def o1_terms(k: int) -> dict[str, torch.Tensor]:
-        def make():
-            O, out = posed_samples(pose, pose.rotation(), UDF_HEADS)
-            return udf_terms(pose, O, out)
-        return guarded(make)
-
-    anchor: list[torch.Tensor] = []
-
-    on_mask = mask_centroid_and_side(obj_mask) if w.mask_anchor > 0 and obj_mask is not None else None
-
-    def mask_anchor_terms(terms: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """``terms`` plus the opt-in anchor of the object's projected centre s·t on its mask's centroid."""
-        if on_mask is None:
-            return terms
-        centre = pose.s * pose.t
-        if camera.orthographic:
-            centre = torch.cat([centre[:2], torch.full_like(centre[2:], camera.z0)])
-        return {**terms, "mask_anchor": w.mask_anchor * mask_anchor_loss(centre, camera.K_eff, *on_mask)}
-
-    def o2_terms(k: int) -> dict[str, torch.Tensor]:
-        return guarded(lambda: mask_anchor_terms({"mask": silhouette(pose, pose.rotation()),
-                                                  "scale": w.scale * scale_prior(pose.s),
-                                                  "trans": w.trans * translation_anchor(pose.t, anchor[0])}))
-
-    contacts: dict[str, Any] = {"body_contacts_fixed": int(body.contact.sum()), "steps_with_term": 0}
-
-    rotated: list[torch.Tensor] = []  # R·P, constant through O3 when R has no noise to redraw
-
-    def o3_terms(k: int) -> dict[str, torch.Tensor]:
-        def make():
-            if rotated and pose.noise == 0:
-                O = pose.s * (rotated[0] + pose.t)  # = pose.posed(P, R), R unchanged
-                out = fields(O, heads=CONTACT_HEADS)
-            else:
-                with torch.no_grad():  # R is frozen in O3 (the release still redraws its SVD noise)
-                    R = pose.rotation()
-                    rotated[:] = [P @ R.T]
-                O, out = posed_samples(pose, R, CONTACT_HEADS)
-            terms = udf_terms(pose, O, out)
-            if abl.contact:
-                value, info = contact_term(body.vertices, body.labels, body.contact, O,
-                                           out.part_logits.detach().argmax(dim=1),
-                                           (out.udf_human < sched.contact_threshold).detach(),
-                                           sched.contact_threshold if quirks.contact_hinge else 0.0)
-                contacts.update(info.as_dict())
-                if value is not None:
-                    contacts["steps_with_term"] += 1
-                    terms["contact"] = w.contact * value
-            terms["collide"] = w.collide * collision_loss(O, body.query)
-            return mask_anchor_terms(terms)
-        return guarded(make)
-
-    def decay(phase: str):
-        return release_decay(phase) if quirks.uniform_decay_object else None
-
-    acc = quirks.accumulate_grad_object
-    phases = {"O1": run_phase("O1", torch.optim.Adam([pose.t, pose.rot, pose.s], lr=sched.lr),
-                              sched.udf_steps, o1_terms, accumulate=acc, decay=decay("O1"))}
-    if on_mask is not None and target is not None:
-        _recentre_off_mask(pose, template, camera, target, on_mask[0])
-    if target is not None:
-        anchor.append(pose.t.detach().clone())
-        phases["O2"] = run_phase("O2", torch.optim.Adam([pose.rot, pose.s, pose.t], lr=sched.lr),
-                                 sched.sil_steps, o2_terms, accumulate=acc, decay=decay("O2"))
-    else:
-        phases["O2"] = PhaseResult("O2")
-    phases["O3"] = run_phase("O3", torch.optim.Adam([pose.t, pose.s], lr=sched.lr_contact),
-                             sched.contact_steps, o3_terms, accumulate=acc, decay=decay("O3"),
-                             early_stop=_early_stop(sched))
-    if not abl.contact:
-        contacts["switched_off"] = True
-    R, t, s = pose.result()
-    vertices = s * (np.asarray(template.vertices, dtype=np.float64) @ R.T + t)
-    return ObjectFit(R=R, t=t, s=s, vertices=vertices, R_init=R_init, phases=phases, contacts=contacts,
-                     skipped=skipped)
+    stage = ObjectStage.build(fields, camera, human, body_faces, body_parts, template, init.samples, obj_mask,
+                              person_mask, config)
+    return stage.run(init, generator)
