@@ -109,13 +109,13 @@ def network_run(root: BehaveRoot, seq, frame, kinect: int, checkpoint: str, prof
     options = ChoreOptions(checkpoint=checkpoint, profile=profile, device="cpu", human_steps=human_steps,
                            object_steps=object_steps)
     start, cpu_start = time.perf_counter(), time.process_time()
-    problem = view_problem(root, frame, kinect, root.calibration(seq, kinect), options)
+    view = view_problem(root, frame, kinect, root.calibration(seq, kinect), options)
     encode = time.perf_counter() - start
-    counted = CountingFields(problem.fields)
-    fit = problem.fit(np.random.default_rng(0), counted)
+    counted = CountingFields(view.problem.fields)
+    fit = view.fit(np.random.default_rng(0), counted)
     phases = {**fit.human.phases, **(fit.obj.phases if fit.obj else {})}
     row = {"encode": encode, **fit.timings, "total": encode + sum(fit.timings.values()),
-           "queries": fit.queries, "precision": problem.network.predictor.precision.describe(),
+           "queries": fit.queries, "precision": view.network.predictor.precision.describe(),
            "steps": {k: p.steps for k, p in phases.items()}, "fraction": fraction,
            "cpu": time.process_time() - cpu_start, "load": load_average()}
     if fraction < 1:  # each phase's time per step × its full step count, the rest of the stage as run

@@ -2,10 +2,10 @@
 human stage → object init → object stage → the rigid map back to the real camera; and the outputs it
 writes.
 
-:func:`fit_view` is pure computation on arrays (the fields, the camera, the masks, OpenPose and the
-FrankMocap estimate); :func:`to_prediction` turns its :class:`ViewFit` into the prediction record
-``chore-eval score`` reads (real camera frame, metres); :func:`fit_record` into the
-``k<view>.chore.json`` record; :func:`neural_points` into the ``k<view>.neural.npz`` arrays.
+:func:`fit_view` is pure computation on the arrays of a :class:`ViewProblem` (the fields, the camera,
+the masks, OpenPose and the FrankMocap estimate); :func:`to_prediction` turns its :class:`ViewFit` into
+the prediction record ``chore-eval score`` reads (real camera frame, metres); :func:`fit_record` into
+the ``k<view>.chore.json`` record; :func:`neural_points` into the ``k<view>.neural.npz`` arrays.
 """
 
 from __future__ import annotations
@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
+from chore_eval.body.model import BodyModel
 from chore_eval.fitting.camera import FitCamera, map_back, map_points_back
 from chore_eval.fitting.config import FitConfig
 from chore_eval.fitting.fields import CountingFields, FieldQuery
@@ -61,20 +62,40 @@ class ViewFit:
     queries: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
-def fit_view(fields: FieldQuery, camera: FitCamera, model, template: FitTemplate | None,
-             person_mask: np.ndarray, obj_mask: np.ndarray, openpose: np.ndarray | None,
-             mocap_pose: np.ndarray, mocap_betas: np.ndarray, config: FitConfig, rng: np.random.Generator,
-             rotation_target: str = "pca", pose_prior: tuple[np.ndarray, np.ndarray] | None = None
-             ) -> ViewFit:
+@dataclass(frozen=True, eq=False)
+class ViewProblem:
+    """One view's fit problem, all on arrays (fit frame of ``camera`` unless said otherwise).
+
+    ``fields`` the network's (or exact) fields in the fit frame; ``model`` the body model
+    (``--body-model``); ``template`` the category's template (None: human only); ``person_mask`` and
+    ``obj_mask`` (H, W) in the pixels ``camera.K`` describes, ``obj_mask`` the visible object;
+    ``openpose`` (25, 3) real-image keypoints (None: no keypoint term); ``mocap_pose`` (72,) or the
+    model's layout and ``mocap_betas`` (10,) FrankMocap's estimate; ``rotation_target`` the
+    checkpoint's (``pca`` or ``matrix``); ``pose_prior`` (mean (63,), factor (63, 63)) a user Gaussian.
+    """
+
+    fields: FieldQuery
+    camera: FitCamera
+    model: BodyModel
+    template: FitTemplate | None
+    person_mask: np.ndarray
+    obj_mask: np.ndarray
+    openpose: np.ndarray | None
+    mocap_pose: np.ndarray
+    mocap_betas: np.ndarray
+    config: FitConfig
+    rotation_target: str = "pca"
+    pose_prior: tuple[np.ndarray, np.ndarray] | None = None
+
+
+def fit_view(problem: ViewProblem, rng: np.random.Generator, fields: FieldQuery | None = None) -> ViewFit:
     """Fit one view (``docs/fitter.md#one-view-end-to-end``).
 
-    ``fields`` in the fit frame of ``camera``; ``model`` the body model (``--body-model``); ``template``
-    the category's template (None: human only); masks (H, W) in the pixels ``camera.K`` describes,
-    ``obj_mask`` the visible object; ``openpose`` (25, 3) real-image keypoints; ``mocap_pose`` (72,) or
-    the model's layout and ``mocap_betas`` (10,) FrankMocap's estimate; ``rotation_target`` the
-    checkpoint's (``pca`` or ``matrix``); ``rng`` the view's seeded generator (every random choice).
+    ``rng`` the view's seeded generator (every random choice); ``fields`` replaces ``problem.fields``
+    (e.g. to count queries).
     """
-    counted = CountingFields(fields)
+    p, config = problem, problem.config
+    counted = CountingFields(fields or p.fields)
     timings: dict[str, float] = {}
     queries: dict[str, dict[str, int]] = {}
 
@@ -84,26 +105,26 @@ def fit_view(fields: FieldQuery, camera: FitCamera, model, template: FitTemplate
         queries[name] = {k: after[k] - before.get(k, 0) for k in after}
 
     start, before = time.perf_counter(), counted.snapshot()
-    estimates = field_estimates(counted, camera, person_mask, obj_mask, rng, config)
-    center = body_center_target(estimates, camera)
-    start_pose = human_init(model, mocap_pose, mocap_betas, center, config.quirks.origin_at_center)
+    estimates = field_estimates(counted, p.camera, p.person_mask, p.obj_mask, rng, config)
+    center = body_center_target(estimates, p.camera)
+    start_pose = human_init(p.model, p.mocap_pose, p.mocap_betas, center, config.quirks.origin_at_center)
     stage("estimates", start, before)
 
     start, before = time.perf_counter(), counted.snapshot()
-    human = fit_human(counted, camera, model, start_pose, openpose, config, rng, z_target=float(center[2]),
-                      pose_prior=pose_prior)
+    human = fit_human(counted, p.camera, p.model, start_pose, p.openpose, config, rng,
+                      z_target=float(center[2]), pose_prior=p.pose_prior)
     stage("human", start, before)
 
     obj = obj_start = None
-    if template is not None:
+    if p.template is not None:
         start, before = time.perf_counter(), counted.snapshot()
-        obj_start = object_init(estimates, center, human.body_center, human.height_ratio, template, config,
-                                rng, rotation_target)
-        obj = fit_object_rescued(counted, camera, human, np.asarray(model.faces),
-                                 np.asarray(model.part_labels), template, obj_start, obj_mask, person_mask,
-                                 config, rng)
+        obj_start = object_init(estimates, center, human.body_center, human.height_ratio, p.template, config,
+                                rng, p.rotation_target)
+        obj = fit_object_rescued(counted, p.camera, human, np.asarray(p.model.faces),
+                                 np.asarray(p.model.part_labels), p.template, obj_start, p.obj_mask,
+                                 p.person_mask, config, rng)
         stage("object", start, before)
-    return ViewFit(human=human, obj=obj, camera=camera, t_fix=map_back(camera, human.body_center),
+    return ViewFit(human=human, obj=obj, camera=p.camera, t_fix=map_back(p.camera, human.body_center),
                    estimates=estimates, human_init=start_pose, object_init=obj_start, config=config,
                    timings=timings, queries=queries)
 

@@ -40,7 +40,7 @@ from chore_eval.common.atomic import save_npz_atomic, write_json_atomic
 from chore_eval.common.parallel import torch_threads
 from chore_eval.common.safe_pickle import load_pickle
 from chore_eval.fitting.camera import camera_from_view
-from chore_eval.fitting.chore import ViewFit, fit_record, fit_view, neural_points, to_prediction
+from chore_eval.fitting.chore import ViewFit, ViewProblem, fit_record, fit_view, neural_points, to_prediction
 from chore_eval.fitting.config import (
     INIT_MODES,
     PROFILES,
@@ -51,7 +51,7 @@ from chore_eval.fitting.config import (
     FitQuirks,
     fit_profile,
 )
-from chore_eval.fitting.fields import predictor_fields
+from chore_eval.fitting.fields import FieldQuery, predictor_fields
 from chore_eval.fitting.init import FitTemplate, fit_template
 from chore_eval.model import reference
 from chore_eval.model.checkpoint import checkpoint_file, model_from_checkpoint, read_checkpoint
@@ -275,34 +275,27 @@ def _resumed(context: RunContext, frame: FrameRef, kinect: int, options: ChoreOp
     return existing_prediction(context.output, frame, kinect)
 
 
-@dataclass
-class ViewProblem:
-    """Everything :func:`fit_view` needs for one view, read and prepared (see :func:`view_problem`)."""
+@dataclass(frozen=True)
+class PreparedView:
+    """One view read and prepared (see :func:`view_problem`): its fit ``problem``, the ``network`` that
+    encoded it and the torch ``threads`` of the optimisation."""
 
-    fields: Any
-    camera: Any
-    model: Any
-    template: FitTemplate
-    inputs: Any
-    config: FitConfig
+    problem: ViewProblem
     network: _Network
-    pose_prior: tuple[np.ndarray, np.ndarray] | None = None
     threads: int = FIT_THREADS
 
-    def fit(self, rng: np.random.Generator, fields: Any = None) -> ViewFit:
-        """Run :func:`fit_view` on ``threads`` torch threads (``fields`` replaces the network's, e.g. to
-        count queries)."""
-        i = self.inputs
+    def fit(self, rng: np.random.Generator, fields: FieldQuery | None = None) -> ViewFit:
+        """Run :func:`~chore_eval.fitting.chore.fit_view` on ``threads`` torch threads (``fields``
+        replaces the network's, e.g. to count queries)."""
         with torch_threads(self.threads):
-            return fit_view(fields or self.fields, self.camera, self.model, self.template, i.person_mask,
-                            i.obj_mask, i.openpose, i.pose, i.betas, self.config, rng,
-                            self.network.rotation_target, self.pose_prior)
+            return fit_view(self.problem, rng, fields)
 
 
 def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: int,
-                 calibration: ViewCalibration, options: ChoreOptions) -> ViewProblem:
+                 calibration: ViewCalibration, options: ChoreOptions) -> PreparedView:
     """Read one view's inputs, cut its test-time crop (the checkpoint variant's rule), build its fit
-    camera and encode it (``docs/fitter.md#one-view-end-to-end``, steps 1 and 2)."""
+    camera and encode it (``docs/fitter.md#one-view-end-to-end``, steps 1 and 2): its
+    :class:`~chore_eval.fitting.chore.ViewProblem` with the network and the run's threads."""
     if options.checkpoint is None:
         raise ValueError("no --chore-checkpoint given and this installation has no reference checkpoint "
                          f"({reference.reference_path(reference.FITTER_CHECKPOINT)})")
@@ -327,7 +320,11 @@ def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: in
     fields = predictor_fields(net.predictor, encoded, all_heads=config.quirks.all_heads)
     prior = _pose_prior(config.pose_prior_file) if config.pose_prior_file else None
     template = _template(root, frame.sequence.object)
-    return ViewProblem(fields, camera, model, template, inputs, config, net, prior, options.threads)
+    problem = ViewProblem(fields=fields, camera=camera, model=model, template=template,
+                          person_mask=inputs.person_mask, obj_mask=inputs.obj_mask, openpose=inputs.openpose,
+                          mocap_pose=inputs.pose, mocap_betas=inputs.betas, config=config,
+                          rotation_target=net.rotation_target, pose_prior=prior)
+    return PreparedView(problem, net, options.threads)
 
 
 def run_chore(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
@@ -337,11 +334,11 @@ def run_chore(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
     if done is not None:
         return done
     start = time.perf_counter()
-    problem = view_problem(context.root, frame, kinect, context.calibration, options)
-    fit = problem.fit(context.rng)
-    prediction = to_prediction(fit, problem.model.faces, problem.template)
+    view = view_problem(context.root, frame, kinect, context.calibration, options)
+    fit = view.fit(context.rng)
+    prediction = to_prediction(fit, view.problem.model.faces, view.problem.template)
     if context.output is not None:
-        net = problem.network
+        net = view.network
         record = fit_record(fit)
         record.update(view={"sequence": frame.sequence.name, "frame": frame.name, "kinect": kinect},
                       checkpoint={"path": net.path, "variant": net.variant,

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -26,8 +25,10 @@ from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.behave.predictions import PersonPrediction, Prediction
 from chore_eval.behave.views import read_view_inputs
 from chore_eval.body import body_center
+from chore_eval.body.model import BodyModel
 from chore_eval.fitting.camera import FitCamera, fit_camera, map_back, map_to_fit
-from chore_eval.fitting.chore import fit_view, object_prediction, to_prediction
+from chore_eval.fitting.chore import ViewFit, ViewProblem, fit_view, object_prediction, to_prediction
+from chore_eval.fitting.config import FitConfig
 from chore_eval.fitting.fields import OracleFields
 from chore_eval.fitting.init import FitTemplate, fit_template
 from chore_eval.geometry.camera import backproject, project
@@ -54,10 +55,17 @@ class OracleView:
     openpose: np.ndarray
     mocap_pose: np.ndarray
     mocap_betas: np.ndarray
-    model: Any
+    model: BodyModel
     template: FitTemplate
     gt: Reconstruction
     category: str
+
+
+    def problem(self, config: FitConfig) -> ViewProblem:
+        """The view's :class:`~chore_eval.fitting.chore.ViewProblem` fitted with ``config``."""
+        return ViewProblem(fields=self.fields, camera=self.camera, model=self.model, template=self.template,
+                           person_mask=self.person_mask, obj_mask=self.obj_mask, openpose=self.openpose,
+                           mocap_pose=self.mocap_pose, mocap_betas=self.mocap_betas, config=config)
 
 
 def fit_frame_points(camera: FitCamera, points: np.ndarray, shift: np.ndarray, mode: str = "pixel"
@@ -148,14 +156,14 @@ class OracleFit:
     ``scores`` scored), ``init_scores`` of the start (FrankMocap's body at the predicted centre, the
     object's initial pose), ``seconds`` wall time."""
 
-    fit: Any
+    fit: ViewFit
     prediction: Prediction
     scores: dict[str, float]
     init_scores: dict[str, float]
     seconds: float
 
 
-def start_prediction(fit, model, template: FitTemplate) -> Prediction:
+def start_prediction(fit: ViewFit, model: BodyModel, template: FitTemplate) -> Prediction:
     """The fit's starting point as a prediction (real camera frame): the initial body moved by the map
     back of its own centre, the object at its initial pose (first candidate) moved the same way."""
     h = fit.human_init
@@ -170,12 +178,11 @@ def start_prediction(fit, model, template: FitTemplate) -> Prediction:
     return Prediction(person=person, obj=obj)
 
 
-def oracle_fit(view: OracleView, config, rng: np.random.Generator, seed: int = 0) -> OracleFit:
+def oracle_fit(view: OracleView, config: FitConfig, rng: np.random.Generator, seed: int = 0) -> OracleFit:
     """Fit an :class:`OracleView` with ``config`` (a :class:`~chore_eval.fitting.config.FitConfig`)
     and score the fit and its start against the GT."""
     start = time.perf_counter()
-    fit = fit_view(view.fields, view.camera, view.model, view.template, view.person_mask, view.obj_mask,
-                   view.openpose, view.mocap_pose, view.mocap_betas, config, rng)
+    fit = fit_view(view.problem(config), rng)
     seconds = time.perf_counter() - start
     prediction = to_prediction(fit, view.model.faces, view.template)
     scores = score_against_gt(view, prediction, seed)
