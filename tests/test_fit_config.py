@@ -45,7 +45,9 @@ def test_profiles_keep_the_release_weights_but_fast_pinit_and_cut_steps() -> Non
         fast.replace(ablation={"rotation_init": "random"})
     with pytest.raises(dataclasses.FrozenInstanceError):
         fast.name = "x"  # type: ignore[misc]
-    assert FitConfig().name == "fast"
+    with pytest.raises(TypeError, match="name"):
+        FitConfig()  # type: ignore[call-arg]  # a configuration comes from a profile
+    assert fit_profile("fast").weights.pinit == FAST_PINIT and FitConfig(name="x").weights.pinit == 25.0
 
 
 def test_release_decay_factors() -> None:

@@ -329,9 +329,15 @@ class EstimateSchedule:
 
 @dataclass(frozen=True)
 class FitConfig:
-    """A complete fitter configuration (one per run; written to every ``k<view>.chore.json``)."""
+    """A complete fitter configuration (one per run; written to every ``k<view>.chore.json``).
 
-    name: str = "fast"
+    Start from a profile (:func:`fit_profile`) and change it with :meth:`replace`. ``name`` has no
+    default: the sections' own defaults are the release's weights and schedules (``pinit`` 25, every
+    step count) with the toolkit's quirks, which is none of the profiles, so a configuration is never
+    named ``fast`` without being it.
+    """
+
+    name: str
     weights: FitWeights = field(default_factory=FitWeights)
     human: HumanSchedule = field(default_factory=HumanSchedule)
     obj: ObjectSchedule = field(default_factory=ObjectSchedule)
