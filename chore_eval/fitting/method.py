@@ -276,7 +276,7 @@ def _resumed(context: RunContext, frame: FrameRef, kinect: int, options: ChoreOp
 
 
 @dataclass(frozen=True)
-class PreparedView:
+class PreparedFit:
     """One view read and prepared (see :func:`view_problem`): its fit ``problem``, the ``network`` that
     encoded it and the torch ``threads`` of the optimisation."""
 
@@ -292,7 +292,7 @@ class PreparedView:
 
 
 def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: int,
-                 calibration: ViewCalibration, options: ChoreOptions) -> PreparedView:
+                 calibration: ViewCalibration, options: ChoreOptions) -> PreparedFit:
     """Read one view's inputs, cut its test-time crop (the checkpoint variant's rule), build its fit
     camera and encode it (``docs/fitter.md#one-view-end-to-end``, steps 1 and 2): its
     :class:`~chore_eval.fitting.chore.ViewProblem` with the network and the run's threads."""
@@ -324,7 +324,7 @@ def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: in
                           person_mask=inputs.person_mask, obj_mask=inputs.obj_mask, openpose=inputs.openpose,
                           mocap_pose=inputs.pose, mocap_betas=inputs.betas, config=config,
                           rotation_target=net.rotation_target, pose_prior=prior)
-    return PreparedView(problem, net, options.threads)
+    return PreparedFit(problem, net, options.threads)
 
 
 def run_chore(frame: FrameRef, kinect: int, context: RunContext) -> Prediction:
