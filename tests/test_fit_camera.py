@@ -16,8 +16,8 @@ from chore_eval.fitting.camera import (
     map_to_fit,
     project_uv,
 )
-from chore_eval.fitting.chore import object_prediction
-from chore_eval.fitting.init import fit_template
+from chore_eval.fitting.start import fit_template
+from chore_eval.fitting.view import object_prediction
 from chore_eval.geometry.camera import backproject, kinect_color_intrinsics, project
 from chore_eval.geometry.procrustes import similarity_transform
 from chore_eval.geometry.rotations import axis_angle_to_matrix

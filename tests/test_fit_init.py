@@ -11,7 +11,8 @@ from chore_eval.behave import BehaveRoot
 from chore_eval.body import body_center, load_body_model, smpl_to_smplh_pose
 from chore_eval.fitting.config import fit_profile
 from chore_eval.fitting.human import stratified_vertices, vertex_areas
-from chore_eval.fitting.init import (
+from chore_eval.fitting.oracle import oracle_view
+from chore_eval.fitting.start import (
     FieldEstimates,
     FitTemplate,
     body_center_target,
@@ -21,7 +22,6 @@ from chore_eval.fitting.init import (
     rotation_candidates,
     rotation_init,
 )
-from chore_eval.fitting.oracle import oracle_view
 from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.rotations import random_rotations, rotation_angle_deg
 

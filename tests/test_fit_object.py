@@ -16,8 +16,8 @@ from chore_eval.fitting.camera import FitCamera
 from chore_eval.fitting.config import FitQuirks, fit_profile
 from chore_eval.fitting.fields import OracleFields
 from chore_eval.fitting.human import HumanFit
-from chore_eval.fitting.init import FitTemplate, ObjectInit
 from chore_eval.fitting.object import MIN_MASK_PIXELS, fit_object, mask_target
+from chore_eval.fitting.start import FitTemplate, ObjectInit
 from chore_eval.geometry.camera import kinect_color_intrinsics
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.pca import pca_axes
@@ -280,7 +280,7 @@ def test_mask_target_box_binarises_and_ignores_the_person() -> None:
 
 
 def test_best_of_four_candidates_keeps_the_right_turn(scene: Scene) -> None:
-    from chore_eval.fitting.init import rotation_candidates
+    from chore_eval.fitting.start import rotation_candidates
 
     turned = rotation_candidates(scene.R, scene.template.axes)[2]  # a 180° turn of the truth
     candidates = rotation_candidates(turned, scene.template.axes)

@@ -9,10 +9,10 @@ import pytest
 
 from baselines.methods import CategoryTemplate, PhosaOptions, joint_stage
 from baselines.phosa.optimise import JointConfig, optimise_scene
-from chore_eval.fitting.chore import fit_object_rescued
 from chore_eval.fitting.config import RESCUE_MASK_ANCHOR, fit_profile
 from chore_eval.fitting.method import ChoreOptions
 from chore_eval.fitting.rescue import KEPT_FIRST, KEPT_RESCUED, rescue_anchor, rescue_fit
+from chore_eval.fitting.view import fit_object_rescued
 from chore_eval.render.silhouette import LOW_OVERLAP_IOU, mask_overlap
 from tests.test_fit_mask_anchor import off_mask  # noqa: F401  (the CHORE fixture: a field 0.5 m off)
 from tests.test_fit_object import _config, _perturbed, make_scene

@@ -12,7 +12,7 @@ import torch
 
 from chore_eval.fitting.camera import fit_camera
 from chore_eval.fitting.config import fit_profile
-from chore_eval.fitting.init import field_estimates
+from chore_eval.fitting.start import field_estimates
 from chore_eval.geometry.camera import kinect_color_intrinsics
 from chore_eval.model.predictor import PointFields
 from chore_eval.model.reconstruction import release_surface_points

@@ -235,7 +235,7 @@ class FitQuirks:
       is in reports/chore_fitter/train_views.md.
     - ``object_pixel_map_back``: the object comes back to the real camera point by point (each posed
       vertex on its own pixel's ray, :func:`chore_eval.fitting.camera.map_points_back`) and its
-      similarity pose is refitted to those points (:func:`chore_eval.fitting.chore.object_prediction`);
+      similarity pose is refitted to those points (:func:`chore_eval.fitting.view.object_prediction`);
       off (the release): moved by the body's rigid ``t_fix``, exact only at the body centre's depth.
       The fit frame is the one a pixel-aligned network sees, in which an object 0.4–0.5 m in front of
       the body appears 6–8 % small and 3–5 cm off; the fit itself is unchanged. Measured on oracle

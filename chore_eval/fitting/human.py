@@ -26,7 +26,6 @@ from chore_eval.body.skeleton import body_center as joints_body_center
 from chore_eval.fitting.camera import FitCamera, project_uv
 from chore_eval.fitting.config import FitConfig
 from chore_eval.fitting.fields import ALL_HEADS, FieldQuery
-from chore_eval.fitting.init import HumanInit
 from chore_eval.fitting.losses import (
     clamped_udf,
     depth_term,
@@ -36,6 +35,7 @@ from chore_eval.fitting.losses import (
     pose_init_term,
 )
 from chore_eval.fitting.optim import EarlyStop, PhaseResult, early_stop_rule, release_decay, run_phase
+from chore_eval.fitting.start import HumanInit
 from chore_eval.geometry.sampling import face_areas
 
 

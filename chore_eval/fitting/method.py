@@ -3,7 +3,7 @@
 Per view: the masks, OpenPose and FrankMocap inputs (:func:`chore_eval.behave.views.read_view_inputs`)
 and the colour image make the test-time crop and its virtual camera
 (:func:`chore_eval.model.inputs.prepare_test_view`, the variant's crop rule); the network (the
-checkpoint's variant and rotation target) is encoded once; :func:`chore_eval.fitting.chore.fit_view`
+checkpoint's variant and rotation target) is encoded once; :func:`chore_eval.fitting.view.fit_view`
 fits the body and the object; the prediction goes out in the real camera frame, with
 ``k<view>.chore.json`` (the fit's record) and, with ``--chore-save-neural``, ``k<view>.neural.npz``.
 A view whose prediction files and record exist is read back, not fitted again (``--chore-overwrite``
@@ -40,7 +40,6 @@ from chore_eval.common.atomic import save_npz_atomic, write_json_atomic
 from chore_eval.common.parallel import torch_threads
 from chore_eval.common.safe_pickle import load_pickle
 from chore_eval.fitting.camera import camera_from_view
-from chore_eval.fitting.chore import ViewFit, ViewProblem, fit_record, fit_view, neural_points, to_prediction
 from chore_eval.fitting.config import (
     INIT_MODES,
     PROFILES,
@@ -52,7 +51,8 @@ from chore_eval.fitting.config import (
     fit_profile,
 )
 from chore_eval.fitting.fields import FieldQuery, predictor_fields
-from chore_eval.fitting.init import FitTemplate, fit_template
+from chore_eval.fitting.start import FitTemplate, fit_template
+from chore_eval.fitting.view import ViewFit, ViewProblem, fit_record, fit_view, neural_points, to_prediction
 from chore_eval.model import reference
 from chore_eval.model.checkpoint import checkpoint_file, model_from_checkpoint, read_checkpoint
 from chore_eval.model.inputs import prepare_test_view
@@ -285,7 +285,7 @@ class PreparedFit:
     threads: int = FIT_THREADS
 
     def fit(self, rng: np.random.Generator, fields: FieldQuery | None = None) -> ViewFit:
-        """Run :func:`~chore_eval.fitting.chore.fit_view` on ``threads`` torch threads (``fields``
+        """Run :func:`~chore_eval.fitting.view.fit_view` on ``threads`` torch threads (``fields``
         replaces the network's, e.g. to count queries)."""
         with torch_threads(self.threads):
             return fit_view(self.problem, rng, fields)
@@ -295,7 +295,7 @@ def view_problem(root: BehaveRoot | TemplateLibrary, frame: FrameRef, kinect: in
                  calibration: ViewCalibration, options: ChoreOptions) -> PreparedFit:
     """Read one view's inputs, cut its test-time crop (the checkpoint variant's rule), build its fit
     camera and encode it (``docs/fitter.md#one-view-end-to-end``, steps 1 and 2): its
-    :class:`~chore_eval.fitting.chore.ViewProblem` with the network and the run's threads."""
+    :class:`~chore_eval.fitting.view.ViewProblem` with the network and the run's threads."""
     if options.checkpoint is None:
         raise ValueError("no --chore-checkpoint given and this installation has no reference checkpoint "
                          f"({reference.reference_path(reference.FITTER_CHECKPOINT)})")

@@ -38,7 +38,6 @@ from chore_eval.fitting.camera import FitCamera
 from chore_eval.fitting.config import FitConfig, FitQuirks, ObjectSchedule
 from chore_eval.fitting.fields import FieldQuery, PointFields
 from chore_eval.fitting.human import HumanFit
-from chore_eval.fitting.init import FitTemplate, ObjectInit
 from chore_eval.fitting.losses import (
     clamped_udf,
     collision_loss,
@@ -49,6 +48,7 @@ from chore_eval.fitting.losses import (
 )
 from chore_eval.fitting.optim import EarlyStop, PhaseResult, early_stop_rule, release_decay, run_phase
 from chore_eval.fitting.rescue import OverlapRescue
+from chore_eval.fitting.start import FitTemplate, ObjectInit
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.masks import mask_bbox
 from chore_eval.render.silhouette import (
@@ -187,7 +187,7 @@ class ObjectFit:
     (a skipped phase has 0 steps); ``contacts`` counts for ``chore.json`` (the fixed body's contact
     vertices, the last O3 step's object contact points, part pairs, which fallback was used, steps with
     the term present); ``skipped`` why a phase did not run or ended early; ``rescue`` what the overlap
-    rescue did (:func:`chore_eval.fitting.chore.fit_object_rescued`; None from :func:`fit_object`).
+    rescue did (:func:`chore_eval.fitting.view.fit_object_rescued`; None from :func:`fit_object`).
     """
 
     R: np.ndarray

@@ -27,10 +27,10 @@ from chore_eval.behave.views import read_view_inputs
 from chore_eval.body import body_center
 from chore_eval.body.model import BodyModel
 from chore_eval.fitting.camera import FitCamera, fit_camera, map_back, map_to_fit
-from chore_eval.fitting.chore import ViewFit, ViewProblem, fit_view, object_prediction, to_prediction
 from chore_eval.fitting.config import FitConfig
 from chore_eval.fitting.fields import OracleFields
-from chore_eval.fitting.init import FitTemplate, fit_template
+from chore_eval.fitting.start import FitTemplate, fit_template
+from chore_eval.fitting.view import ViewFit, ViewProblem, fit_view, object_prediction, to_prediction
 from chore_eval.geometry.camera import backproject, project
 from chore_eval.geometry.pca import pca_axes
 from chore_eval.metrics.protocols import get_protocol
@@ -62,7 +62,7 @@ class OracleView:
 
 
     def problem(self, config: FitConfig) -> ViewProblem:
-        """The view's :class:`~chore_eval.fitting.chore.ViewProblem` fitted with ``config``."""
+        """The view's :class:`~chore_eval.fitting.view.ViewProblem` fitted with ``config``."""
         return ViewProblem(fields=self.fields, camera=self.camera, model=self.model, template=self.template,
                            person_mask=self.person_mask, obj_mask=self.obj_mask, openpose=self.openpose,
                            mocap_pose=self.mocap_pose, mocap_betas=self.mocap_betas, config=config)
@@ -152,7 +152,7 @@ def score_against_gt(view: OracleView, prediction: Prediction, seed: int = 0) ->
 @dataclass
 class OracleFit:
     """An oracle view's fit and its scores against the GT (``score_against_gt``): ``fit`` the
-    :class:`~chore_eval.fitting.chore.ViewFit`, ``prediction`` the fit in the real camera frame (what
+    :class:`~chore_eval.fitting.view.ViewFit`, ``prediction`` the fit in the real camera frame (what
     ``scores`` scored), ``init_scores`` of the start (FrankMocap's body at the predicted centre, the
     object's initial pose), ``seconds`` wall time."""
 

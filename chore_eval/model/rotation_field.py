@@ -1,7 +1,7 @@
 """The object rotation a mean of the network's rotation field gives (the field is row-major 3×3: the
 posed object's PCA axes as rows for the ``pca`` rotation target, the rotation itself for ``matrix``).
 
-The fitter starts its object from it (:func:`chore_eval.fitting.init.rotation_init`) and the held-out
+The fitter starts its object from it (:func:`chore_eval.fitting.start.rotation_init`) and the held-out
 evaluation measures its error (:mod:`chore_eval.model.heldout`). Column convention:
 v_view = R·v_template.
 """

@@ -60,9 +60,9 @@ def gt_body(root: str, sequence: str, frame: str):
 def human_only(view, config, openpose: np.ndarray, rng: np.random.Generator, start_pose=None):
     """The fitter's start and human stage on an oracle view, from ``start_pose`` ((pose, betas)) instead of
     FrankMocap's when given; ``pinit`` stays anchored at FrankMocap's pose either way."""
-    from chore_eval.fitting.chore import ViewFit
     from chore_eval.fitting.human import fit_human
-    from chore_eval.fitting.init import body_center_target, field_estimates, human_init
+    from chore_eval.fitting.start import body_center_target, field_estimates, human_init
+    from chore_eval.fitting.view import ViewFit
 
     estimates = field_estimates(view.fields, view.camera, view.person_mask, view.obj_mask, rng, config)
     center = body_center_target(estimates, view.camera)
@@ -82,9 +82,9 @@ def terms_at_gt(root: str, sequence: str, frame: str) -> str:
     from chore_eval.body.skeleton import SMPL_BODY_NAMES
     from chore_eval.fitting.camera import project_uv
     from chore_eval.fitting.human import stratified_vertices, vertex_areas
-    from chore_eval.fitting.init import human_init
     from chore_eval.fitting.losses import clamped_udf, keypoint_term, part_term, pose_init_term
     from chore_eval.fitting.oracle import fit_frame_points
+    from chore_eval.fitting.start import human_init
 
     view = oracle_view(root, sequence, frame, 1)
     config = fit_profile("fast")
@@ -117,7 +117,7 @@ def terms_at_gt(root: str, sequence: str, frame: str) -> str:
 
 
 def fit_variant(task: tuple[str, str, str, str]) -> tuple[str, dict]:
-    from chore_eval.fitting.chore import to_prediction
+    from chore_eval.fitting.view import to_prediction
 
     root, sequence, frame, name = task
     view = oracle_view(root, sequence, frame, 1)

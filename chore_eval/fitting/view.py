@@ -24,7 +24,9 @@ from chore_eval.fitting.camera import FitCamera, map_back, map_points_back
 from chore_eval.fitting.config import FitConfig
 from chore_eval.fitting.fields import CountingFields, FieldQuery
 from chore_eval.fitting.human import HumanFit, fit_human
-from chore_eval.fitting.init import (
+from chore_eval.fitting.object import ObjectFit, fit_object
+from chore_eval.fitting.rescue import rescue_anchor, rescue_fit
+from chore_eval.fitting.start import (
     FieldEstimates,
     FitTemplate,
     HumanInit,
@@ -34,8 +36,6 @@ from chore_eval.fitting.init import (
     human_init,
     object_init,
 )
-from chore_eval.fitting.object import ObjectFit, fit_object
-from chore_eval.fitting.rescue import rescue_anchor, rescue_fit
 from chore_eval.geometry.procrustes import similarity_transform
 from chore_eval.render.silhouette import mask_overlap
 
