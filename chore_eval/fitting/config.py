@@ -235,7 +235,7 @@ class FitQuirks:
       is in reports/chore_fitter/train_views.md.
     - ``object_pixel_map_back``: the object comes back to the real camera point by point (each posed
       vertex on its own pixel's ray, :func:`chore_eval.fitting.camera.map_points_back`) and its
-      similarity pose is refitted to those points (:func:`chore_eval.fitting.chore.object_prediction`);
+      similarity pose is refitted to those points (:func:`chore_eval.fitting.view.object_prediction`);
       off (the release): moved by the body's rigid ``t_fix``, exact only at the body centre's depth.
       The fit frame is the one a pixel-aligned network sees, in which an object 0.4–0.5 m in front of
       the body appears 6–8 % small and 3–5 cm off; the fit itself is unchanged. Measured on oracle
@@ -329,9 +329,15 @@ class EstimateSchedule:
 
 @dataclass(frozen=True)
 class FitConfig:
-    """A complete fitter configuration (one per run; written to every ``k<view>.chore.json``)."""
+    """A complete fitter configuration (one per run; written to every ``k<view>.chore.json``).
 
-    name: str = "fast"
+    Start from a profile (:func:`fit_profile`) and change it with :meth:`replace`. ``name`` has no
+    default: the sections' own defaults are the release's weights and schedules (``pinit`` 25, every
+    step count) with the toolkit's quirks, which is none of the profiles, so a configuration is never
+    named ``fast`` without being it.
+    """
+
+    name: str
     weights: FitWeights = field(default_factory=FitWeights)
     human: HumanSchedule = field(default_factory=HumanSchedule)
     obj: ObjectSchedule = field(default_factory=ObjectSchedule)
