@@ -1,7 +1,7 @@
 """``chore-eval run --method phosa|naive``: the PHOSA-style baseline and the naive floor, per view.
 
 Registered as :data:`PHOSA` and :data:`NAIVE` in the ``chore_eval.methods`` entry-point group
-(``pyproject.toml``; found by :func:`chore_eval.reports.methods.available_methods`). Each run reads the
+(``pyproject.toml``; found by :func:`chore_eval.methods.available_methods`). Each run reads the
 view's inputs (person and object masks, OpenPose keypoints, the FrankMocap pose and shape, the view's
 colour intrinsics and the category's template), calls the pure code in :mod:`baselines.phosa` and returns
 the prediction, which the runner writes in the layout ``chore-eval score`` reads. A view whose prediction
@@ -35,8 +35,8 @@ from chore_eval.behave.views import ViewInputs, read_view_inputs
 from chore_eval.common.argtypes import count, non_negative, positive
 from chore_eval.fitting.rescue import OverlapRescue, rescue_anchor, rescue_fit
 from chore_eval.geometry.masks import mask_bbox
+from chore_eval.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
 from chore_eval.render.silhouette import LOW_OVERLAP_IOU, RenderBox, mask_overlap
-from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 import torch
 
+from chore_eval import methods
 from chore_eval.ablation.rows import BaselineSpec, RowSpec
 from chore_eval.ablation.runner import AblationError, AblationOptions, AblationRun, run_console
 from chore_eval.behave import read_mesh, read_object_fit
@@ -23,7 +24,6 @@ from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Pr
 from chore_eval.cli.eval import main as eval_main
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.geometry.sampling import sample_surface
-from chore_eval.reports import methods
 
 FAIL_FRAME = "t0004.000"
 

@@ -16,8 +16,8 @@ from types import SimpleNamespace
 import pytest
 
 import chore_eval
+from chore_eval import methods as methods_module
 from chore_eval.common import plugins
-from chore_eval.reports import methods as methods_module
 
 LIBRARY = Path(chore_eval.__file__).parent
 REPO = LIBRARY.parent
@@ -78,7 +78,7 @@ def test_importing_every_library_module_loads_no_upper_package():
 #: module may import its own package and any lower floor, never a higher one. ``chore_eval`` is the root
 #: package itself (``__version__``), ``demo`` the module ``chore_eval/demo.py``.
 FLOORS = ("chore_eval", "common", "geometry", "metrics", "body", "behave", "synth", "render", "model",
-          "reports", "fitting", "ablation", "cli", "demo")
+          "methods", "reports", "fitting", "ablation", "cli", "demo")
 
 
 @dataclass(frozen=True)

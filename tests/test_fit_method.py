@@ -13,7 +13,7 @@ import torch
 from chore_eval.cli.eval import main as eval_main
 from chore_eval.fitting.config import FitQuirks, fit_profile
 from chore_eval.fitting.method import ChoreOptions, load_pose_prior
-from chore_eval.reports.methods import available_methods
+from chore_eval.methods import available_methods
 
 
 def test_chore_is_registered_and_its_options_override_the_profile(tmp_path) -> None:

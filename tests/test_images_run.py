@@ -15,8 +15,8 @@ from chore_eval.behave.templates import TemplateLibrary
 from chore_eval.cli.eval import main
 from chore_eval.fitting.method import ChoreOptions, run_chore
 from chore_eval.geometry.camera import chore_image_intrinsics, project
+from chore_eval.methods import RunContext
 from chore_eval.render.gltf import read_scene_glb
-from chore_eval.reports.methods import RunContext
 
 pytestmark = pytest.mark.slow
 

@@ -67,8 +67,8 @@ def test_a_fit_off_its_mask_is_flagged_in_the_run_and_the_score_report(synth_roo
     import dataclasses
 
     from baselines.methods import run_naive
+    from chore_eval import methods
     from chore_eval.fitting.rescue import OverlapRescue
-    from chore_eval.reports import methods
 
     # what a fitter's rescue reports when its second fit did no better
     tried = OverlapRescue(10.0, ran=True, iou_before=0.0, iou_after=0.0).to_json()

@@ -17,7 +17,7 @@ import json
 import os
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
@@ -26,12 +26,10 @@ from chore_eval.behave.demo_layout import DEMO_KINECT, PhotoSet, parse_intrinsic
 from chore_eval.common.parallel import add_execution_arguments, execution_from_args
 from chore_eval.common.plugins import EXIT_NOTHING_DONE
 from chore_eval.common.safe_pickle import PickleReadError, UnsafePickleError
+from chore_eval.methods import RunOptions, available_methods, run_method
+from chore_eval.methods.records import RUN_RECORD, read_run_record, recorded_low_overlap
 from chore_eval.metrics import PROTOCOLS, get_protocol
 from chore_eval.render.silhouette import LOW_OVERLAP_IOU
-from chore_eval.reports.methods import RunOptions, available_methods, run_method
-
-if TYPE_CHECKING:
-    from chore_eval.reports.scoring import FrameScore
 
 EXIT_BAD_INPUT = 2
 
@@ -62,28 +60,11 @@ def _load_symmetries(path: str | None) -> dict[str, Any]:
 def _method_name(args: argparse.Namespace) -> str:
     if args.method:
         return args.method
-    run_json = Path(args.pred_root) / "run.json"
-    if run_json.is_file():
-        try:
-            return str(json.loads(run_json.read_text(encoding="utf-8"))["method"])
-        except (ValueError, KeyError, OSError):
-            pass
+    record = read_run_record(args.pred_root)
+    if record is not None and "method" in record:
+        return str(record["method"])
     path = Path(args.pred_root)
     return path.parent.name if path.is_file() else path.name
-
-
-def _low_overlap(pred_root: Path, scores: list[FrameScore]) -> dict[str, Any] | None:
-    """The scored frames' fits that miss their object mask, from the run's ``run.json`` (None when the
-    run recorded no overlap: another toolkit, or predictions made elsewhere)."""
-    try:
-        record = json.loads((pred_root / "run.json").read_text(encoding="utf-8")).get("object_overlap")
-    except (OSError, ValueError, AttributeError):
-        return None
-    if not isinstance(record, dict):
-        return None
-    scored = {(s.sequence, s.frame) for s in scores if s.status in ("scored", "human_track")}
-    views = [v for v in record.get("low", []) if (v.get("sequence"), v.get("frame")) in scored]
-    return {"threshold": record.get("threshold"), "views": views}
 
 
 def cmd_score(args: argparse.Namespace) -> int:
@@ -123,7 +104,8 @@ def cmd_score(args: argparse.Namespace) -> int:
         raise UsageError(f"{root.path}: no frames selected (split {args.split}, Kinect {args.kinect}"
                          + (f", categories {args.categories}" if args.categories else "") + ")")
     unmatched = unmatched_predictions(root, pred_root, args.kinect) if rhobin is None else []
-    low_overlap = _low_overlap(pred_root, scores) if rhobin is None else None
+    scored = [(s.sequence, s.frame) for s in scores if s.status in ("scored", "human_track")]
+    low_overlap = recorded_low_overlap(pred_root, scored) if rhobin is None else None
     run = write_score_dir(args.output, scores, config, args.dataset_name or root.path.name,
                           unmatched=unmatched, low_overlap=low_overlap)
     c = run.meta["counts"]
@@ -261,7 +243,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         first = result.failures[0]
         where = "/".join(part for part in (first["sequence"], first["frame"]) if part)
         print(f"warning: first failure {where}: {first['reason']}", file=sys.stderr)
-        print(f"warning: {len(result.failures)} views failed (reasons in {run.output / 'run.json'}): "
+        print(f"warning: {len(result.failures)} views failed (reasons in {run.output / RUN_RECORD}): "
               f"{_failure_summary(result.failures)}", file=sys.stderr)
     if result.low_overlap:
         first = result.low_overlap[0]

@@ -53,13 +53,13 @@ from chore_eval.fitting.config import (
 )
 from chore_eval.fitting.fields import predictor_fields
 from chore_eval.fitting.init import FitTemplate, fit_template
+from chore_eval.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
 from chore_eval.model import reference
 from chore_eval.model.checkpoint import checkpoint_file, model_from_checkpoint, read_checkpoint
 from chore_eval.model.inputs import prepare_test_view
 from chore_eval.model.predictor import ChorePredictor
 from chore_eval.model.release_input import TEST_INPUT_CHOICES, resolve_test_input
 from chore_eval.render.silhouette import LOW_OVERLAP_IOU
-from chore_eval.reports.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction
 
 DEVICES = ("auto", "cpu", "cuda")
 #: torch threads of the optimisation (H1–O3) by default: its thousands of small kernels per view gain

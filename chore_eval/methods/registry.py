@@ -1,0 +1,47 @@
+"""The registry of methods: the built-in ones (:data:`METHODS`) and those of the entry-point group
+:data:`METHOD_GROUP`, by name (:func:`available_methods`)."""
+
+from __future__ import annotations
+
+import functools
+import sys
+
+from chore_eval.common.plugins import group_entry_points
+from chore_eval.methods.mocap import BodyModelOptions, add_body_model_arguments, run_mocap
+from chore_eval.methods.spec import MethodSpec
+
+__all__ = ["METHOD_GROUP", "METHODS", "available_methods"]
+
+#: The entry-point group methods are registered in.
+METHOD_GROUP = "chore_eval.methods"
+
+#: The built-in methods (``mocap``); the others come from the ``chore_eval.methods`` entry points.
+METHODS: dict[str, MethodSpec] = {
+    "mocap": MethodSpec(run=run_mocap, help="FrankMocap human only (the paper's Table 2 baseline)",
+                        add_arguments=add_body_model_arguments, make_options=BodyModelOptions.from_args),
+}
+
+
+@functools.cache
+def available_methods() -> dict[str, MethodSpec]:
+    """Name → spec of the built-in methods (:data:`METHODS`) and of every entry point in
+    :data:`METHOD_GROUP`, in that order (cached per process). An entry that fails to load, or names
+    neither a :class:`MethodSpec` nor a function, is left out with a warning on stderr."""
+    methods = dict(METHODS)
+    for ep in group_entry_points(METHOD_GROUP):
+        if ep.name in methods:
+            continue
+        try:
+            spec = ep.load()
+        except Exception as exc:  # a broken plugin must not take the other methods down
+            print(f"chore-eval: warning: method {ep.name!r} ({ep.value}) failed to load: "
+                  f"{type(exc).__name__}: {exc}", file=sys.stderr)
+            continue
+        if not isinstance(spec, MethodSpec):
+            if not callable(spec):
+                print(f"chore-eval: warning: method {ep.name!r} ({ep.value}) is neither a MethodSpec nor "
+                      "a function", file=sys.stderr)
+                continue
+            spec = MethodSpec(run=spec)
+        methods[ep.name] = spec
+    return methods
