@@ -80,9 +80,10 @@ nitpick_ignore = [
     ("py:class", "Tensor"),
     ("py:class", "EntryPoint"),
     ("py:class", "importlib.metadata.EntryPoint"),
-    # Type aliases, which autodoc renders by name.
+    # Type aliases and type variables, which autodoc renders by name.
     ("py:class", "chore_eval.geometry.camera.Array"),
     ("py:class", "Runner"),
+    ("py:class", "chore_eval.fitting.rescue.Fit"),
 ]
 nitpick_ignore_regex += [
     (r"py:class", r".*\._[A-Za-z].*"),  # private helper classes in annotations
