@@ -10,14 +10,17 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from chore_eval.behave import FrameRef
+from chore_eval.behave.predictions import prediction_paths
+from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.provenance import changed_settings, describe_changes, json_ready
 from chore_eval.methods.options import RunOptions
 from chore_eval.render.silhouette import LOW_OVERLAP_IOU
 
 __all__ = [
     "OVERLAP_RECORD", "RESCUE_SUMMARY", "RESUME_FLAGS", "RUN_RECORD", "RunMismatchError", "RunResult",
-    "check_resumable", "previous_rescue", "read_run_record", "recorded_low_overlap", "run_record",
-    "run_settings",
+    "check_resumable", "overlap_record_path", "previous_rescue", "read_run_record", "recorded_low_overlap",
+    "run_record", "run_settings", "write_overlap_record", "write_run_record",
 ]
 
 #: A run's record in its output folder: its settings (what a resumed run must match), and at the end the
@@ -131,6 +134,11 @@ def run_record(run: RunOptions, settings: dict[str, Any], result: RunResult | No
             "settings": settings}
 
 
+def write_run_record(run: RunOptions, settings: dict[str, Any], result: RunResult | None) -> None:
+    """Write :func:`run_record` to ``run.output/run.json`` (atomically)."""
+    write_json_atomic(Path(run.output) / RUN_RECORD, run_record(run, settings, result))
+
+
 def read_run_record(pred_root: str | Path) -> dict[str, Any] | None:
     """The ``run.json`` of the prediction folder ``pred_root``, None when it has none or it is
     unreadable."""
@@ -151,6 +159,18 @@ def recorded_low_overlap(pred_root: str | Path, views: Iterable[tuple[str, str]]
     wanted = set(views)
     low = [v for v in record.get("low", []) if (v.get("sequence"), v.get("frame")) in wanted]
     return {"threshold": record.get("threshold"), "views": low}
+
+
+def overlap_record_path(output: Path, frame: FrameRef, kinect: int) -> Path:
+    """``k<view>.overlap.json`` of a view, beside its prediction files under ``output``."""
+    folder = prediction_paths(output, frame.sequence, frame, kinect)["person_pkl"].parent
+    return folder / f"k{kinect}.{OVERLAP_RECORD}"
+
+
+def write_overlap_record(path: Path, method: str, overlap: dict[str, Any]) -> None:
+    """Write a view's overlap record (``method`` and the JSON-ready ``overlap``, with its rescue when the
+    method ran one) to ``path`` (:func:`overlap_record_path`), atomically."""
+    write_json_atomic(path, {"method": method, **overlap})
 
 
 def previous_rescue(record_path: Path, method: str) -> dict[str, Any] | None:

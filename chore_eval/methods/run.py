@@ -21,14 +21,14 @@ from chore_eval.common.provenance import json_ready, write_provenance
 from chore_eval.common.rng import keyed_rng
 from chore_eval.methods.options import RunOptions
 from chore_eval.methods.records import (
-    OVERLAP_RECORD,
     RESCUE_SUMMARY,
-    RUN_RECORD,
     RunResult,
     check_resumable,
+    overlap_record_path,
     previous_rescue,
-    run_record,
     run_settings,
+    write_overlap_record,
+    write_run_record,
 )
 from chore_eval.methods.registry import available_methods
 from chore_eval.methods.spec import RunContext
@@ -107,8 +107,7 @@ def _run_task(task: _ViewTask, shared: tuple[RunOptions, Any]) -> dict[str, Any]
     prediction = available_methods()[run.method].run(frame, run.kinect, context)
     write_prediction(run.output, frame.sequence, frame, run.kinect, person=prediction.person,
                      obj=prediction.obj)
-    folder = prediction_paths(run.output, frame.sequence, frame, run.kinect)["person_pkl"].parent
-    record_path = folder / f"k{run.kinect}.{OVERLAP_RECORD}"
+    record_path = overlap_record_path(run.output, frame, run.kinect)
     rescue = prediction.rescue if not prediction.source else previous_rescue(record_path, run.method)
     try:
         overlap = _overlap(frame, run.kinect, calibration, root, prediction)
@@ -119,7 +118,7 @@ def _run_task(task: _ViewTask, shared: tuple[RunOptions, Any]) -> dict[str, Any]
         return {"overlap": None, "rescue": None}
     if rescue is not None:
         overlap["rescue"] = rescue
-    write_json_atomic(record_path, {"method": run.method, **overlap})
+    write_overlap_record(record_path, run.method, overlap)
     return {"overlap": overlap, "rescue": rescue}
 
 
@@ -155,7 +154,7 @@ def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
     if methods[run.method].preflight is not None:
         methods[run.method].preflight(method_options)
     tasks, where = _tasks(run)
-    write_json_atomic(run.output / RUN_RECORD, run_record(run, settings, None))
+    write_run_record(run, settings, None)
     result = RunResult()
     # The method's options may be large (a fitter's): they go to each worker once, not with every view.
     for index, outcome in run.execution.map(_run_task, tasks, shared=(run, method_options),
@@ -181,7 +180,7 @@ def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
     result.failures.sort(key=lambda f: (f["sequence"], f["frame"]))
     result.low_overlap.sort(key=lambda f: (f["sequence"], f["frame"]))
     result.rescues.sort(key=lambda f: (f["sequence"], f["frame"]))
-    write_json_atomic(run.output / RUN_RECORD, run_record(run, settings, result))
+    write_run_record(run, settings, result)
     write_provenance(run.output, json_ready({"run": run, "method_options": method_options}),
                      {"method": run.seed})
     return result
