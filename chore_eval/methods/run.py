@@ -136,6 +136,28 @@ def _tasks(run: RunOptions) -> tuple[list[_ViewTask], Path]:
              and run.kinect in seq.kinects for frame in seq.frames()], root.path)
 
 
+def _add_outcome(result: RunResult, task: _ViewTask, outcome: dict[str, Any] | Exception, kinect: int,
+                 where: Path) -> None:
+    """Count one view's outcome (``_run_task``'s record, or the exception that ended it) in ``result``:
+    a failure with its reason (relative to ``where``), or a written view with its rescue and its
+    measured object overlap."""
+    if isinstance(outcome, Exception):
+        result.failures.append({"sequence": task.sequence, "frame": task.frame, "kinect": str(kinect),
+                                "reason": plain_reason(outcome, where)})
+        return
+    result.written += 1
+    overlap, rescue = outcome["overlap"], outcome["rescue"]
+    if rescue is not None and rescue.get("ran"):
+        result.rescues.append({"sequence": task.sequence, "frame": task.frame,
+                               **{k: rescue.get(k) for k in RESCUE_SUMMARY}})
+    if overlap is not None and overlap.get("object_mask_iou") is not None:
+        result.overlap_measured += 1
+        if overlap["low"]:
+            result.low_overlap.append({"sequence": task.sequence, "frame": task.frame,
+                                       "object_mask_iou": overlap["object_mask_iou"],
+                                       "centre_offset_px": overlap["centre_offset_px"]})
+
+
 def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
     """Run method ``run.method`` on every frame of ``run.split`` seen by ``run.kinect`` (or on every photo
     of ``run.photos``: their predictions go to ``run.output/<image>/``) and write the predictions under
@@ -159,24 +181,7 @@ def run_method(run: RunOptions, method_options: Any = None) -> RunResult:
     # The method's options may be large (a fitter's): they go to each worker once, not with every view.
     for index, outcome in run.execution.map(_run_task, tasks, shared=(run, method_options),
                                             desc=f"running {run.method}", unit="view"):
-        if isinstance(outcome, Exception):
-            task = tasks[index]
-            result.failures.append({"sequence": task.sequence, "frame": task.frame, "kinect": str(run.kinect),
-                                    "reason": plain_reason(outcome, where)})
-        else:
-            result.written += 1
-            overlap, rescue = outcome["overlap"], outcome["rescue"]
-            if rescue is not None and rescue.get("ran"):
-                task = tasks[index]
-                result.rescues.append({"sequence": task.sequence, "frame": task.frame,
-                                       **{k: rescue.get(k) for k in RESCUE_SUMMARY}})
-            if overlap is not None and overlap.get("object_mask_iou") is not None:
-                result.overlap_measured += 1
-                if overlap["low"]:
-                    task = tasks[index]
-                    result.low_overlap.append({"sequence": task.sequence, "frame": task.frame,
-                                               "object_mask_iou": overlap["object_mask_iou"],
-                                               "centre_offset_px": overlap["centre_offset_px"]})
+        _add_outcome(result, tasks[index], outcome, run.kinect, where)
     result.failures.sort(key=lambda f: (f["sequence"], f["frame"]))
     result.low_overlap.sort(key=lambda f: (f["sequence"], f["frame"]))
     result.rescues.sort(key=lambda f: (f["sequence"], f["frame"]))
