@@ -28,6 +28,7 @@ from chore_eval.common.plugins import EXIT_NOTHING_DONE
 from chore_eval.common.safe_pickle import PickleReadError, UnsafePickleError
 from chore_eval.methods import RunOptions, available_methods, run_method
 from chore_eval.methods.records import RUN_RECORD, read_run_record, recorded_low_overlap
+from chore_eval.methods.registry import add_method_arguments, method_options
 from chore_eval.metrics import PROTOCOLS, get_protocol
 from chore_eval.render.silhouette import LOW_OVERLAP_IOU
 
@@ -235,9 +236,7 @@ def _failure_summary(failures: list[dict[str, str]], shown: int = 3) -> str:
 
 def cmd_run(args: argparse.Namespace) -> int:
     run = run_options(args)
-    spec = available_methods()[run.method]
-    method_options = spec.make_options(args) if spec.make_options is not None else None
-    result = run_method(run, method_options)
+    result = run_method(run, method_options(run.method, args))
     print(f"{run.method}: {result.written} views predicted, {len(result.failures)} failed → {args.output}")
     if result.failures:
         first = result.failures[0]
@@ -508,13 +507,7 @@ def build_parser() -> argparse.ArgumentParser:
     photos.add_argument("--no-render", action="store_true",
                         help="do not draw the pictures after the run (chore-eval render PRED_ROOT draws "
                              "them)")
-    seen: set[Any] = set()
-    for spec in methods.values():
-        if spec.add_arguments is not None and spec.add_arguments not in seen:
-            owners = ", ".join(n for n, m in methods.items() if m.add_arguments is spec.add_arguments)
-            group = run.add_argument_group(f"options of {owners}")
-            spec.add_arguments(group)
-            seen.add(spec.add_arguments)
+    add_method_arguments(run, methods)
     run.set_defaults(func=cmd_run)
 
     ablation = sub.add_parser(

@@ -31,12 +31,18 @@ the run's records ``run.json`` and ``k<view>.overlap.json`` (:mod:`.records`) an
 from chore_eval.methods.mocap import BodyModelOptions, add_body_model_arguments, run_mocap
 from chore_eval.methods.options import SPLITS, RunOptions
 from chore_eval.methods.records import RunMismatchError, RunResult, run_settings
-from chore_eval.methods.registry import METHOD_GROUP, METHODS, available_methods
+from chore_eval.methods.registry import (
+    METHOD_GROUP,
+    METHODS,
+    add_method_arguments,
+    available_methods,
+    method_options,
+)
 from chore_eval.methods.run import run_method
 from chore_eval.methods.spec import MethodSpec, RunContext, existing_prediction
 
 __all__ = [
     "METHOD_GROUP", "METHODS", "SPLITS", "BodyModelOptions", "MethodSpec", "RunContext", "RunMismatchError",
-    "RunOptions", "RunResult", "add_body_model_arguments", "available_methods", "existing_prediction",
-    "run_method", "run_mocap", "run_settings",
+    "RunOptions", "RunResult", "add_body_model_arguments", "add_method_arguments", "available_methods",
+    "existing_prediction", "method_options", "run_method", "run_mocap", "run_settings",
 ]

@@ -3,14 +3,16 @@
 
 from __future__ import annotations
 
+import argparse
 import functools
 import sys
+from typing import Any
 
 from chore_eval.common.plugins import group_entry_points
 from chore_eval.methods.mocap import BodyModelOptions, add_body_model_arguments, run_mocap
 from chore_eval.methods.spec import MethodSpec
 
-__all__ = ["METHOD_GROUP", "METHODS", "available_methods"]
+__all__ = ["METHOD_GROUP", "METHODS", "add_method_arguments", "available_methods", "method_options"]
 
 #: The entry-point group methods are registered in.
 METHOD_GROUP = "chore_eval.methods"
@@ -45,3 +47,22 @@ def available_methods() -> dict[str, MethodSpec]:
             spec = MethodSpec(run=spec)
         methods[ep.name] = spec
     return methods
+
+
+def add_method_arguments(parser: argparse.ArgumentParser, methods: dict[str, MethodSpec]) -> None:
+    """The methods' own options on ``parser``: one group per ``add_arguments`` function ("options of
+    NAME, NAME" for the methods that share it), in the order of ``methods``."""
+    seen: set[Any] = set()
+    for spec in methods.values():
+        if spec.add_arguments is not None and spec.add_arguments not in seen:
+            owners = ", ".join(n for n, m in methods.items() if m.add_arguments is spec.add_arguments)
+            group = parser.add_argument_group(f"options of {owners}")
+            spec.add_arguments(group)
+            seen.add(spec.add_arguments)
+
+
+def method_options(name: str, args: argparse.Namespace) -> Any:
+    """The typed options record of method ``name`` from the parsed options of
+    :func:`add_method_arguments` (its ``make_options(args)``; None for a method without options)."""
+    spec = available_methods()[name]
+    return spec.make_options(args) if spec.make_options is not None else None
