@@ -80,10 +80,9 @@ nitpick_ignore = [
     ("py:class", "Tensor"),
     ("py:class", "EntryPoint"),
     ("py:class", "importlib.metadata.EntryPoint"),
-    # Type aliases, which autodoc renders by name.
+    # Type aliases and type variables, which autodoc renders by name.
     ("py:class", "chore_eval.geometry.camera.Array"),
     ("py:class", "Runner"),
-    # Type variables, which autodoc renders by name too.
     ("py:class", "chore_eval.fitting.rescue.Fit"),
 ]
 nitpick_ignore_regex += [
