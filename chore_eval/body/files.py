@@ -195,25 +195,29 @@ def read_model_file(path: str | Path) -> BodyModelData:
     return _read_model_file_cached(str(path.resolve()), mtime)
 
 
-def _parse_model(path: Path) -> BodyModelData:
-    source = str(path)
+_REQUIRED_FIELDS = ("v_template", "shapedirs", "J_regressor", "weights", "kintree_table", "f")
+
+
+def _read_raw(path: Path) -> dict[str, object]:
+    """The fields of a ``.pkl`` (allow-list unpickler) or ``.npz`` model file, as stored."""
     if path.suffix.lower() == ".pkl":
-        raw = load_pickle_dict(path, BodyModelError, "model arrays")
-    elif path.suffix.lower() == ".npz":
-        raw = _read_npz(path)
-    else:
-        raise BodyModelError(
-            f"{source}: unsupported body model file type {path.suffix!r} (need .pkl or .npz)"
-        )
-    missing = [
-        k for k in ("v_template", "shapedirs", "J_regressor", "weights", "kintree_table", "f") if k not in raw
-    ]
+        return load_pickle_dict(path, BodyModelError, "model arrays")
+    if path.suffix.lower() == ".npz":
+        return _read_npz(path)
+    raise BodyModelError(f"{path}: unsupported body model file type {path.suffix!r} (need .pkl or .npz)")
+
+
+def _required_fields(raw: dict[str, object], source: str) -> dict[str, np.ndarray]:
+    """The fields every SMPL-family file has, as dense arrays; BodyModelError names the missing ones."""
+    missing = [k for k in _REQUIRED_FIELDS if k not in raw]
     if missing:
         raise BodyModelError(f"{source}: not a SMPL-family model file: missing {', '.join(missing)}")
-    fields = {
-        k: _dense(raw[k], source, k)
-        for k in ("v_template", "shapedirs", "J_regressor", "weights", "kintree_table", "f")
-    }
+    return {k: _dense(raw[k], source, k) for k in _REQUIRED_FIELDS}
+
+
+def _check_skinning(fields: dict[str, np.ndarray], source: str) -> tuple[int, int]:
+    """(V, J) after checking v_template (V, 3), weights (V, J) with J 52 (SMPL-H) or 24 (SMPL),
+    shapedirs (V, 3, L) and J_regressor (J, V)."""
     template = fields["v_template"]
     if template.ndim != 2 or template.shape[1] != 3:
         raise BodyModelError(f"{source}: v_template has shape {template.shape}, expected (V, 3)")
@@ -233,26 +237,43 @@ def _parse_model(path: Path) -> BodyModelData:
         raise BodyModelError(
             f"{source}: J_regressor has shape {regressor.shape}, expected ({num_j}, {num_v})"
         )
-    kintree = np.asarray(fields["kintree_table"]).astype(np.int64)
+    return num_v, num_j
+
+
+def _parents(kintree_table: np.ndarray, num_j: int, source: str) -> np.ndarray:
+    """Parent joint index per joint (J,) int64 from kintree_table (2, J); -1 for the root."""
+    kintree = np.asarray(kintree_table).astype(np.int64)
     if kintree.ndim != 2 or kintree.shape[1] != num_j:
         raise BodyModelError(f"{source}: kintree_table has shape {kintree.shape}, expected (2, {num_j})")
     parents = kintree[0].copy()
     parents[(parents < 0) | (parents >= num_j)] = -1
-    faces = np.asarray(fields["f"]).astype(np.int64)
+    return parents
+
+
+def _faces(f: np.ndarray, num_v: int, source: str) -> np.ndarray:
+    """Triangles (F, 3) int64, each index a vertex in 0..V-1."""
+    faces = np.asarray(f).astype(np.int64)
     if faces.ndim != 2 or faces.shape[1] != 3 or faces.min() < 0 or faces.max() >= num_v:
         raise BodyModelError(
             f"{source}: faces 'f' have shape {faces.shape} or indices outside 0..{num_v - 1}"
         )
-    posedirs = None
-    if "posedirs" in raw:
-        pd = _dense(raw["posedirs"], source, "posedirs")
-        expected = 9 * (num_j - 1)
-        if pd.shape != (num_v, 3, expected):
-            raise BodyModelError(
-                f"{source}: posedirs have shape {pd.shape}, expected ({num_v}, 3, {expected})"
-            )
-        posedirs = pd.reshape(num_v * 3, expected).T if np.any(pd) else None
-    gender = str(np.asarray(raw["gender"])) if "gender" in raw else ""
+    return faces
+
+
+def _posedirs(raw: dict[str, object], num_v: int, num_j: int, source: str) -> np.ndarray | None:
+    """Pose correctives (9(J−1), 3V) from the file's posedirs (V, 3, 9(J−1)); None when absent or all zero."""
+    if "posedirs" not in raw:
+        return None
+    pd = _dense(raw["posedirs"], source, "posedirs")
+    expected = 9 * (num_j - 1)
+    if pd.shape != (num_v, 3, expected):
+        raise BodyModelError(f"{source}: posedirs have shape {pd.shape}, expected ({num_v}, 3, {expected})")
+    return pd.reshape(num_v * 3, expected).T if np.any(pd) else None
+
+
+def _landmarks(raw: dict[str, object], num_v: int) -> dict[str, int] | None:
+    """BODY_25 landmark vertex ids: the file's own, else SMPL's for a 6890-vertex mesh; None when any
+    of ``LANDMARK_NAMES`` is missing."""
     landmarks = None
     if "landmark_names" in raw and "landmark_ids" in raw:
         landmarks = {
@@ -262,9 +283,23 @@ def _parse_model(path: Path) -> BodyModelData:
     elif num_v == SMPL_NUM_VERTICES:
         landmarks = dict(SMPL_LANDMARKS)
     if landmarks is not None and any(n not in landmarks for n in LANDMARK_NAMES):
-        landmarks = None
+        return None
+    return landmarks
+
+
+def _parse_model(path: Path) -> BodyModelData:
+    source = str(path)
+    raw = _read_raw(path)
+    fields = _required_fields(raw, source)
+    num_v, num_j = _check_skinning(fields, source)
+    parents = _parents(fields["kintree_table"], num_j, source)
+    faces = _faces(fields["f"], num_v, source)
+    posedirs = _posedirs(raw, num_v, num_j, source)
+    gender = str(np.asarray(raw["gender"])) if "gender" in raw else ""
     is_free = "free_model_version" in raw
     name = "free" if is_free else ("smplh" if num_j == NUM_SMPLH_JOINTS else "smpl")
+    template, shapedirs = fields["v_template"], fields["shapedirs"]
+    regressor, weights = fields["J_regressor"], fields["weights"]
     for array in (template, shapedirs, posedirs, regressor, weights, parents, faces):
         if array is not None:
             array.flags.writeable = False  # shared through the cache; BodyModel takes copies
@@ -278,7 +313,7 @@ def _parse_model(path: Path) -> BodyModelData:
         weights=weights,
         parents=parents,
         faces=faces,
-        landmarks=landmarks,
+        landmarks=_landmarks(raw, num_v),
         source=source,
     )
 
