@@ -398,11 +398,8 @@ def cmd_export_demo_layout(args: argparse.Namespace) -> int:
 
 # ---- parser --------------------------------------------------------------------------------------------
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="chore-eval", description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = parser.add_subparsers(dest="command", required=True)
-
+def _add_score_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``chore-eval score`` (predictions against a ground truth) to ``sub``."""
     score = sub.add_parser("score", help="score predictions against a BEHAVE-format ground truth",
                            description="Score predictions frame by frame and write CSV, markdown and plots.")
     score.add_argument("pred_root", metavar="PRED_ROOT",
@@ -441,6 +438,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_execution_arguments(score, task="frame")
     score.set_defaults(func=cmd_score)
 
+
+def _add_report_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``chore-eval report`` (score folders into one comparison) to ``sub``."""
     report = sub.add_parser("report", help="combine several score folders into one comparison",
                             description="Combine score folders into one comparison report.")
     report.add_argument("score_dirs", nargs="+", metavar="SCORE_DIR",
@@ -463,25 +463,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_execution_arguments(report)
     report.set_defaults(func=cmd_report)
 
-    methods = available_methods()
-    run = sub.add_parser("run", help="run a method over a dataset and write its predictions",
-                         description="Run a registered method on every view of a split. Methods: "
-                                     + "; ".join(f"{n}: {m.help}" for n, m in sorted(methods.items())))
-    run.add_argument("gt_root", metavar="BEHAVE_ROOT", nargs="?", default=None,
-                     help="BEHAVE-format dataset root (or --images DIR)")
-    run.add_argument("--method", required=True, choices=sorted(methods), help="method to run")
-    run.add_argument("-o", "--output", required=True, metavar="PRED_ROOT", help="folder for the predictions")
-    run.add_argument("--split", choices=("test", "train", "all"), default="test",
-                     help="sequences to run on, from split.json (default test)")
-    run.add_argument("--kinect", type=int, default=1, help="view to predict (default 1)")
-    run.add_argument("--seed", type=int, default=0, help="seed handed to the method (default 0)")
-    run.add_argument("--overwrite", action="store_true",
-                     help="PRED_ROOT holds predictions of another run (other method, dataset, view, seed or "
-                          "method options, as its run.json says): compute every view again, removing each "
-                          "view's earlier files (default: refuse; the same settings resume, keeping "
-                          "finished views)")
-    add_execution_arguments(run, task="view")
-    photos = run.add_argument_group(
+
+def _add_photo_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options of ``chore-eval run`` for photos in CHORE's demo layout (``--images DIR`` and the rest)."""
+    photos = parser.add_argument_group(
         "photos outside a BEHAVE tree",
         "DIR holds one folder per photo in CHORE's demo layout (k1.color.jpg of any size, "
         "k1.person_mask.jpg, k1.obj_mask.jpg, k1.color.json with OpenPose BODY_25, k1.mocap.json with "
@@ -507,9 +492,35 @@ def build_parser() -> argparse.ArgumentParser:
     photos.add_argument("--no-render", action="store_true",
                         help="do not draw the pictures after the run (chore-eval render PRED_ROOT draws "
                              "them)")
+
+
+def _add_run_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``chore-eval run`` to ``sub``, with the options of every registered method and of photos."""
+    methods = available_methods()
+    run = sub.add_parser("run", help="run a method over a dataset and write its predictions",
+                         description="Run a registered method on every view of a split. Methods: "
+                                     + "; ".join(f"{n}: {m.help}" for n, m in sorted(methods.items())))
+    run.add_argument("gt_root", metavar="BEHAVE_ROOT", nargs="?", default=None,
+                     help="BEHAVE-format dataset root (or --images DIR)")
+    run.add_argument("--method", required=True, choices=sorted(methods), help="method to run")
+    run.add_argument("-o", "--output", required=True, metavar="PRED_ROOT", help="folder for the predictions")
+    run.add_argument("--split", choices=("test", "train", "all"), default="test",
+                     help="sequences to run on, from split.json (default test)")
+    run.add_argument("--kinect", type=int, default=1, help="view to predict (default 1)")
+    run.add_argument("--seed", type=int, default=0, help="seed handed to the method (default 0)")
+    run.add_argument("--overwrite", action="store_true",
+                     help="PRED_ROOT holds predictions of another run (other method, dataset, view, seed or "
+                          "method options, as its run.json says): compute every view again, removing each "
+                          "view's earlier files (default: refuse; the same settings resume, keeping "
+                          "finished views)")
+    add_execution_arguments(run, task="view")
+    _add_photo_arguments(run)
     add_method_arguments(run, methods)
     run.set_defaults(func=cmd_run)
 
+
+def _add_ablation_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``chore-eval ablation`` (also spelt ``chore-eval --ablation``) to ``sub``."""
     ablation = sub.add_parser(
         "ablation", help="the paper's ablation (rows a-g), Table 1 and Table 2 end to end "
                          "(also: chore-eval --ablation)",
@@ -523,6 +534,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_ablation_arguments(ablation)
     ablation.set_defaults(func=cmd_ablation)
 
+
+def _add_render_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``chore-eval render`` (pictures of the predictions) to ``sub``."""
     from chore_eval.render.views import DEFAULT_MAX_SIDE
 
     render = sub.add_parser(
@@ -544,6 +558,9 @@ def build_parser() -> argparse.ArgumentParser:
     add_execution_arguments(render, task="view")
     render.set_defaults(func=cmd_render)
 
+
+def _add_export_demo_layout_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    """Add ``chore-eval export-demo-layout`` (BEHAVE views as demo-layout photos) to ``sub``."""
     export = sub.add_parser(
         "export-demo-layout", help="write BEHAVE views as photos in CHORE's demo layout",
         description="Write each frame of a split, seen by one Kinect, as OUT/<sequence>_<frame>/k1.* in "
@@ -562,6 +579,16 @@ def build_parser() -> argparse.ArgumentParser:
                         help="crop each image to the box of the person and object masks grown by this "
                              "fraction of its size on each side (images of other sizes and shapes)")
     export.set_defaults(func=cmd_export_demo_layout)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``chore-eval`` and its subcommands (also read by the docs' command pages)."""
+    parser = argparse.ArgumentParser(prog="chore-eval", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    for add_subcommand in (_add_score_parser, _add_report_parser, _add_run_parser, _add_ablation_parser,
+                           _add_render_parser, _add_export_demo_layout_parser):
+        add_subcommand(sub)
     return parser
 
 
