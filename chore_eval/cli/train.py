@@ -23,13 +23,8 @@ from chore_eval.model.train import TrainingError, TrainOptions, train
 from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
 
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="chore-train",
-        description="Train the CHORE network (stacked hourglass + pixel-aligned field decoders) on the "
-        "items written by chore-prep. Validation uses the test split (or every 10th train "
-        "item when there is none). Works on one CPU, one GPU or several processes under torchrun.",
-    )
+def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
+    """The items to train on, the run folder and the configuration."""
     parser.add_argument(
         "prep_root",
         type=Path,
@@ -56,6 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="preprocessing variant to train on (weak-perspective uses the orthographic "
         "projection); default: depth-aware",
     )
+
+
+def _add_training_arguments(parser: argparse.ArgumentParser) -> None:
+    """How long to train, and the single-field overrides of the configuration (``_OVERRIDES``)."""
     length = parser.add_mutually_exclusive_group()
     length.add_argument("--steps", type=int, help="total optimisation steps (global batches)")
     length.add_argument(
@@ -87,6 +86,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--checkpoint-every", type=int, help="steps between checkpoints (default: config)")
     parser.add_argument("--val-every", type=int, help="steps between validations (default: config)")
     parser.add_argument("--val-items", type=int, help="held-out items per validation (default: config)")
+
+
+def _add_process_arguments(parser: argparse.ArgumentParser) -> None:
+    """Where and how the process runs: device, resumption, seed, cache, threads, progress bar."""
     parser.add_argument(
         "--device",
         default="auto",
@@ -115,6 +118,19 @@ def build_parser() -> argparse.ArgumentParser:
         "machine whose cores are busy with other work)",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``chore-train`` (also read by the docs' command page)."""
+    parser = argparse.ArgumentParser(
+        prog="chore-train",
+        description="Train the CHORE network (stacked hourglass + pixel-aligned field decoders) on the "
+        "items written by chore-prep. Validation uses the test split (or every 10th train "
+        "item when there is none). Works on one CPU, one GPU or several processes under torchrun.",
+    )
+    _add_data_arguments(parser)
+    _add_training_arguments(parser)
+    _add_process_arguments(parser)
     return parser
 
 
