@@ -292,8 +292,8 @@ class ObjectStage:
 
     def udf_terms(self, pose: ObjectPose, O: torch.Tensor, out: PointFields) -> dict[str, torch.Tensor]:
         """O1's weighted terms at the posed samples ``O`` with the fields' answer ``out``."""
-        w, sched = self.config.weights, self.config.obj
-        terms = {"object": w.object * clamped_udf(out.udf_object, sched.udf_clamp),
+        w, schedule = self.config.weights, self.config.obj
+        terms = {"object": w.object * clamped_udf(out.udf_object, schedule.udf_clamp),
                  "scale": w.scale * scale_prior(pose.s)}
         if self.config.ablation.ocent:
             centre = object_center_term(pose.s * pose.t, out.object_offset, self.body.center)
@@ -342,12 +342,12 @@ class ObjectStage:
                       ) -> dict[str, torch.Tensor]:
         """O3's weighted contact (when switched on and present; its counts go to ``contacts``) and
         collision terms at the posed samples ``O``."""
-        w, sched, terms = self.config.weights, self.config.obj, {}
+        w, schedule, terms = self.config.weights, self.config.obj, {}
         if self.config.ablation.contact:
-            hinge = sched.contact_threshold if self.config.quirks.contact_hinge else 0.0
+            hinge = schedule.contact_threshold if self.config.quirks.contact_hinge else 0.0
             value, info = contact_term(self.body.vertices, self.body.labels, self.body.contact, O,
                                        out.part_logits.detach().argmax(dim=1),
-                                       (out.udf_human < sched.contact_threshold).detach(), hinge)
+                                       (out.udf_human < schedule.contact_threshold).detach(), hinge)
             contacts.update(info.as_dict())
             if value is not None:
                 contacts["steps_with_term"] += 1
@@ -357,24 +357,24 @@ class ObjectStage:
 
     def run(self, init: ObjectInit, generator: torch.Generator) -> ObjectFit:
         """O1–O3 from ``init`` (``generator`` the SVD noise); see the module docstring."""
-        sched, quirks = self.config.obj, self.config.quirks
+        schedule, quirks = self.config.obj, self.config.quirks
         R_init = self.start_rotation(init)
         pose = ObjectPose(R_init, init.t, init.s, quirks.rotation_param, quirks.svd_noise, generator)
         terms = _PhaseTerms(self, pose, {} if self.skip_reason is None else {"O2": self.skip_reason})
         acc = quirks.accumulate_grad_object
-        phases = {"O1": run_phase("O1", torch.optim.Adam([pose.t, pose.rot, pose.s], lr=sched.lr),
-                                  sched.udf_steps, terms.o1, accumulate=acc, decay=_decay(quirks, "O1"))}
+        phases = {"O1": run_phase("O1", torch.optim.Adam([pose.t, pose.rot, pose.s], lr=schedule.lr),
+                                  schedule.udf_steps, terms.o1, accumulate=acc, decay=_decay(quirks, "O1"))}
         if self.anchor_mask is not None and self.target is not None:
             _recentre_off_mask(pose, self.template, self.camera, self.target, self.anchor_mask[0])
         if self.target is not None:
             terms.anchor = pose.t.detach().clone()
-            phases["O2"] = run_phase("O2", torch.optim.Adam([pose.rot, pose.s, pose.t], lr=sched.lr),
-                                     sched.sil_steps, terms.o2, accumulate=acc, decay=_decay(quirks, "O2"))
+            phases["O2"] = run_phase("O2", torch.optim.Adam([pose.rot, pose.s, pose.t], lr=schedule.lr),
+                                     schedule.sil_steps, terms.o2, accumulate=acc, decay=_decay(quirks, "O2"))
         else:
             phases["O2"] = PhaseResult("O2")
-        phases["O3"] = run_phase("O3", torch.optim.Adam([pose.t, pose.s], lr=sched.lr_contact),
-                                 sched.contact_steps, terms.o3, accumulate=acc, decay=_decay(quirks, "O3"),
-                                 early_stop=_early_stop(sched))
+        phases["O3"] = run_phase("O3", torch.optim.Adam([pose.t, pose.s], lr=schedule.lr_contact),
+                                 schedule.contact_steps, terms.o3, accumulate=acc, decay=_decay(quirks, "O3"),
+                                 early_stop=_early_stop(schedule))
         if not self.config.ablation.contact:
             terms.contacts["switched_off"] = True
         R, t, s = pose.result()
