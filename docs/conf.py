@@ -82,7 +82,7 @@ nitpick_ignore = [
     ("py:class", "importlib.metadata.EntryPoint"),
     # Type aliases and type variables, which autodoc renders by name.
     ("py:class", "chore_eval.geometry.camera.Array"),
-    ("py:class", "Runner"),
+    ("py:class", "CommandRunner"),
     ("py:class", "chore_eval.fitting.rescue.Fit"),
 ]
 nitpick_ignore_regex += [

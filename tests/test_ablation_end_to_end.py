@@ -14,7 +14,8 @@ import pandas as pd
 import pytest
 import torch
 
-from chore_eval.ablation.runner import AblationOptions, AblationRun, run_console
+from chore_eval.ablation.runner import AblationOptions, AblationRun
+from chore_eval.common.stages import run_console
 from chore_eval.model.checkpoint import save_checkpoint
 from chore_eval.model.config import with_variant
 from chore_eval.model.network import ChoreNet

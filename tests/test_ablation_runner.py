@@ -18,10 +18,11 @@ import torch
 
 from chore_eval import methods
 from chore_eval.ablation.rows import BaselineSpec, RowSpec
-from chore_eval.ablation.runner import AblationError, AblationOptions, AblationRun, run_console
+from chore_eval.ablation.runner import AblationError, AblationOptions, AblationRun
 from chore_eval.behave import read_mesh, read_object_fit
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
 from chore_eval.cli.eval import main as eval_main
+from chore_eval.common.stages import run_console
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.geometry.sampling import sample_surface
 

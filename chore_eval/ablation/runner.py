@@ -12,14 +12,15 @@ for row a, one library call:
 4. ``report``: ``ablation.md``/``.csv``, ``table1.md``, ``table2.md``, ``orderings.csv``, plots and the
    full comparison ``report.md`` (:mod:`chore_eval.reports.ablation`).
 
-**Resume.** ``OUT/state.json`` records for each stage a fingerprint of what it depends on (options,
-checkpoint digests, the fingerprints, outcomes and notes of earlier stages) and whether it finished. A
-finished stage with the same fingerprint whose output is still there is skipped (the report too, when
-nothing it is made from changed); an unfinished one runs again and the methods resume view by view (a
-view whose prediction files exist is read back); a prediction stage with failed views runs again to
-retry them. A prediction stage whose recorded fingerprint differs is refused (its folder holds outputs
-of another configuration) unless ``--overwrite`` is given, which removes that folder first; scores and
-reports are cheap and redone whenever their inputs changed.
+**Resume.** ``OUT/state.json`` (written by :class:`~chore_eval.common.stages.StageRunner`) records for
+each stage a fingerprint of what it depends on (options, checkpoint digests, the fingerprints, outcomes
+and notes of earlier stages) and whether it finished. A finished stage with the same fingerprint whose
+output is still there is skipped (the report too, when nothing it is made from changed); an unfinished
+one runs again and the methods resume view by view (a view whose prediction files exist is read back); a
+prediction stage with failed views runs again to retry them. A prediction stage whose recorded
+fingerprint differs is refused (its folder holds outputs of another configuration) unless
+``--overwrite`` is given, which removes that folder first; scores and reports are cheap and redone
+whenever their inputs changed.
 
 **Failures.** A view that fails is recorded by its method (``pred/<name>/run.json``), collected in
 ``OUT/failures.csv`` and scored as ``missing``; a stage that fails records its error and the run goes
@@ -28,16 +29,9 @@ on; a row whose checkpoint is missing is listed as not run, with the reason, in 
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
-import io
 import json
 import os
-import shutil
-import sys
-import time
-from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -46,10 +40,20 @@ import pandas as pd
 
 from chore_eval.ablation import checkpoints as ckpt
 from chore_eval.ablation.rows import BASELINES, CHORE_ROW_ARGS, ROWS, BaselineSpec, RowSpec
-from chore_eval.common.atomic import write_json_atomic, write_text_atomic
+from chore_eval.common.atomic import write_text_atomic
 from chore_eval.common.parallel import ExecutionOptions, default_workers
-from chore_eval.common.plugins import EXIT_NOTHING_DONE, console_main
-from chore_eval.common.provenance import changed_settings, file_sha256, write_provenance
+from chore_eval.common.plugins import EXIT_NOTHING_DONE
+from chore_eval.common.provenance import file_sha256, write_provenance
+from chore_eval.common.stages import (
+    CommandRunner,
+    Stage,
+    StageError,
+    StageFailed,
+    StageRunner,
+    StageSkipped,
+    run_command,
+    run_console,
+)
 from chore_eval.metrics import PROTOCOLS, get_protocol
 from chore_eval.model.variants import DEPTH_AWARE
 from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
@@ -73,7 +77,7 @@ PRIOR_SECONDS = {"synth": 2.5, "items": 1.0, "train": 0.45, "fit:chore:fast": 30
 PARALLEL_KINDS = ("synth", "items", "fit", "score")
 
 
-class AblationError(ValueError):
+class AblationError(StageError):
     """The run cannot go on (bad option, a folder made with another configuration); one line."""
 
 
@@ -118,109 +122,6 @@ def resolve_paths(options: AblationOptions) -> AblationOptions:
                    checkpoints=None if options.checkpoints is None else Path(options.checkpoints).resolve())
 
 
-# ---- commands ------------------------------------------------------------------------------------------
-
-class _Tail(io.TextIOBase):
-    """A stderr that passes everything through and keeps the last lines (for the error of a stage)."""
-
-    def __init__(self, stream: Any):
-        self.stream = stream
-        self.lines: deque[str] = deque(maxlen=40)
-        self._partial = ""
-
-    def write(self, text: str) -> int:
-        self.stream.write(text)
-        parts = (self._partial + text).replace("\r", "\n").split("\n")
-        self._partial = parts.pop()
-        self.lines.extend(p for p in parts if p.strip())
-        return len(text)
-
-    def flush(self) -> None:
-        self.stream.flush()
-
-    def isatty(self) -> bool:
-        return bool(getattr(self.stream, "isatty", lambda: False)())
-
-    def error(self) -> str:
-        for line in reversed(self.lines):
-            if "error:" in line:
-                return line.strip()
-        return self.lines[-1].strip() if self.lines else ""
-
-
-def run_console(program: str, argv: Sequence[str]) -> tuple[int, str]:
-    """Run a command: a toolkit console script (found by its entry point) in this process, anything else
-    (``python -m ...`` from a recipe) as a child process. Returns (exit status, its error line or '')."""
-    try:
-        main = console_main(program)
-    except LookupError:
-        return _run_process(program, argv)
-    tail = _Tail(sys.stderr)
-    with contextlib.redirect_stderr(tail):
-        try:
-            status = main(list(argv))
-        except SystemExit as exc:  # argparse errors
-            status = exc.code if isinstance(exc.code, int) else 2
-        except Exception as exc:  # a bug in a stage must not end the whole run
-            print(f"{program}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
-            status = 1
-    return int(status or 0), (tail.error() if status else "")
-
-
-def _run_process(program: str, argv: Sequence[str]) -> tuple[int, str]:
-    import subprocess
-
-    try:  # output passes through (progress bars stay live); the error is named by its status
-        done = subprocess.run([program, *argv], check=False)
-    except OSError as exc:
-        return 127, f"{program}: {exc}"
-    return done.returncode, (f"{Path(program).name} {' '.join(argv[:2])} exited with status "
-                             f"{done.returncode}" if done.returncode else "")
-
-
-Runner = Callable[[str, Sequence[str]], tuple[int, str]]
-
-
-# ---- stages --------------------------------------------------------------------------------------------
-
-@dataclass
-class Stage:
-    """One step of the run. ``inputs`` is evaluated when the stage is reached (so it may use digests of
-    checkpoints trained by earlier stages); ``execute`` returns a note (or raises StageFailed)."""
-
-    name: str
-    kind: str
-    units: int
-    inputs: Callable[[], dict[str, Any]]
-    execute: Callable[[], str]
-    output: Path | None = None
-    depends: tuple[str, ...] = ()
-    guarded: bool = False  # True: outputs are resumed view by view, so a changed fingerprint is refused
-
-
-class StageFailed(RuntimeError):
-    """A stage could not do its work; the message says why (the run goes on)."""
-
-
-class StageSkipped(RuntimeError):
-    """A stage cannot run (a checkpoint is missing, an earlier stage failed); the message says why."""
-
-
-def _fingerprint(inputs: dict[str, Any]) -> str:
-    return hashlib.sha256(json.dumps(inputs, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-def _duration(seconds: float) -> str:
-    seconds = int(round(seconds))
-    if seconds < 60:
-        return f"{seconds}s"
-    minutes, seconds = divmod(seconds, 60)
-    if minutes < 60:
-        return f"{minutes}m{seconds:02d}s"
-    hours, minutes = divmod(minutes, 60)
-    return f"{hours}h{minutes:02d}m"
-
-
 @dataclass
 class RunSummary:
     """What the run did: each stage's status and note, the failed views, where the report is."""
@@ -244,21 +145,21 @@ class AblationRun:
     """Plans and runs the stages of one ablation (see the module docstring)."""
 
     def __init__(self, options: AblationOptions, rows: Sequence[RowSpec] = ROWS,
-                 baselines: Sequence[BaselineSpec] = BASELINES, runner: Runner = run_console):
+                 baselines: Sequence[BaselineSpec] = BASELINES, runner: CommandRunner = run_console):
         self.default_dataset = options.behave_root is None
         self.options = resolve_paths(options)
         self.rows = [row for row in rows if row.key in self.options.rows]
         self.baselines = [b for b in baselines if b.name in self.options.baselines]
-        self.runner = runner
+        self.command_runner = runner
         self.out: Path = self.options.out  # type: ignore[assignment]
         self.root: Path = self.options.behave_root  # type: ignore[assignment]
-        self.state_path = self.out / "state.json"
-        self.state: dict[str, Any] = {"stages": {}}
-        self.status: dict[str, str] = {}  # stage name → done | skipped | failed | not run
-        self.notes: dict[str, str] = {}
         self.failures: list[dict[str, str]] = []
-        self.measured: dict[str, float] = {}
-        self.failed_views: dict[str, int] = {}  # prediction stage → views that failed in its last run
+        self.stage_runner = StageRunner(self.out / "state.json", "ablation",
+                                        overwrite=self.options.overwrite, prior_seconds=PRIOR_SECONDS,
+                                        parallel_kinds=PARALLEL_KINDS, workers=self.workers,
+                                        error=AblationError, on_save=self._save_failures)
+        self.status = self.stage_runner.status  # stage name → done | skipped | failed | not run
+        self.notes = self.stage_runner.notes
         self.resolved: dict[str, ckpt.Resolved] = {}
 
     # -- planning --------------------------------------------------------------------------------------
@@ -326,10 +227,11 @@ class AblationRun:
         def execute() -> str:
             if (self.root / "split.json").is_file():
                 return f"reusing the synthetic dataset in {self.root}"
-            self._command("chore-synth", argv)
+            run_command(self.command_runner, "chore-synth", argv)
             return f"synthetic dataset written to {self.root}"
 
-        return Stage("dataset", "synth", DEMO_SEQUENCES * DEMO_FRAMES, lambda: {"argv": argv[1:]}, execute)
+        return Stage("dataset", "synth", DEMO_SEQUENCES * DEMO_FRAMES, lambda: {"argv": argv[1:]}, execute,
+                     then=lambda: self.plan()[1:])  # the view counts are known now
 
     def _training_stages(self) -> list[Stage]:
         """The recipe next to the checkpoints (``recipe.json``), run into ``OUT/training``: its data
@@ -346,7 +248,7 @@ class AblationRun:
 
         def run(commands: list[list[str]]) -> str:
             for command in commands:
-                self._command(command[0], command[1:])
+                run_command(self.command_runner, command[0], command[1:])
             return ""
 
         stages = [Stage("retrain/data", "items", self.views() * 4, lambda: {"commands": data},
@@ -355,7 +257,7 @@ class AblationRun:
             commands = train_commands(work, variant, recipe)
 
             def inputs(commands: list[list[str]] = commands) -> dict[str, Any]:
-                return {"commands": commands, "data": self._fp("retrain/data")}
+                return {"commands": commands, "data": self.stage_runner.recorded_fingerprint("retrain/data")}
 
             # Not guarded: the recipe's commands resume (and chore-train refuses a run of another kind).
             stages.append(Stage(f"retrain/{variant}", "train", _steps(commands), inputs,
@@ -407,11 +309,12 @@ class AblationRun:
         argv = ["score", str(pred), *self._score_args(), "--method", name, "-o", str(out)]
 
         def execute() -> str:
-            status = self._command("chore-eval", argv, allow=(EXIT_NOTHING_DONE,))
+            status = run_command(self.command_runner, "chore-eval", argv, allow=(EXIT_NOTHING_DONE,))
             return "no frame scored" if status == EXIT_NOTHING_DONE else ""
 
         return Stage(f"scores/{name}", "score", views,
-                     lambda: {"options": _portable(argv, self.root, out), "pred": self._fp(pred_stage),
+                     lambda: {"options": _portable(argv, self.root, out),
+                              "pred": self.stage_runner.recorded_fingerprint(pred_stage),
                               "predicted": _digest(pred / "run.json")},
                      execute, out, depends=(pred_stage,))
 
@@ -441,28 +344,23 @@ class AblationRun:
 
         return Stage(f"scores/{row.folder}", "score:neural", views,
                      lambda: {"protocol": o.protocol, "seed": o.seed, "split": o.split, "kinect": o.kinect,
-                              "min_visibility": o.min_visibility, "pred": self._fp(f"pred/{g_pred.name}"),
+                              "min_visibility": o.min_visibility,
+                              "pred": self.stage_runner.recorded_fingerprint(f"pred/{g_pred.name}"),
                               "predicted": _digest(g_pred / "run.json")},
                      execute, out, depends=(f"pred/{g_pred.name}",))
 
     # -- execution -------------------------------------------------------------------------------------
 
-    def _command(self, program: str, argv: Sequence[str], allow: tuple[int, ...] = ()) -> int:
-        print(f"$ {program} {' '.join(_quote(a) for a in argv)}", flush=True)
-        status, error = self.runner(program, argv)
-        if status and status not in allow:
-            raise StageFailed(error or f"{program} exited with status {status}")
-        return status
-
     def _predict(self, argv: list[str], pred: Path) -> str:
-        status = self._command("chore-eval", argv, allow=(EXIT_NOTHING_DONE,))  # its failures are recorded
+        # its failures are recorded
+        status = run_command(self.command_runner, "chore-eval", argv, allow=(EXIT_NOTHING_DONE,))
         record_path = pred / "run.json"
         record = json.loads(record_path.read_text(encoding="utf-8")) if record_path.is_file() else {}
         failures = record.get("failures", [])
         stage = f"pred/{pred.name}"
         self.failures = [f for f in self.failures if f["stage"] != stage]
         self.failures += [{"stage": stage, **{k: str(v) for k, v in f.items()}} for f in failures]
-        self.failed_views[stage] = len(failures)
+        self.stage_runner.failed_views[stage] = len(failures)
         written = record.get("written", 0)
         first = failures[0].get("reason", "") if failures else ""
         if status == EXIT_NOTHING_DONE:
@@ -471,87 +369,21 @@ class AblationRun:
             return f"{written} views predicted, {len(failures)} failed (first: {first})"
         return f"{written} views predicted"
 
-    def _fp(self, stage: str) -> str | None:
-        entry = self.state["stages"].get(stage)
-        return entry.get("fingerprint") if entry else None
-
-    def _load_state(self) -> None:
-        if self.state_path.is_file():
-            try:
-                self.state = json.loads(self.state_path.read_text(encoding="utf-8"))
-            except ValueError as exc:
-                raise AblationError(f"{self.state_path}: unreadable ({exc}); remove it to start "
-                                    "over") from None
-        self.state.setdefault("stages", {})
+    def _load_failures(self) -> None:
         failures = self.out / "failures.csv"
         if failures.is_file() and failures.stat().st_size > 1:
             self.failures = pd.read_csv(failures, dtype=str).fillna("").to_dict("records")
 
-    def _save_state(self) -> None:
-        write_json_atomic(self.state_path, self.state)
+    def _save_failures(self) -> None:
         table = pd.DataFrame(self.failures, columns=["stage", "sequence", "frame", "kinect", "reason"])
         write_text_atomic(self.out / "failures.csv", table.to_csv(index=False, lineterminator="\n"))
-
-    def _remaining(self, stages: list[Stage], start: int) -> float:
-        total = 0.0
-        for stage in stages[start:]:
-            entry = self.state["stages"].get(stage.name, {})
-            if entry.get("status") == "done":
-                continue
-            per_unit = self.measured.get(stage.kind, PRIOR_SECONDS.get(stage.kind, 1.0))
-            total += per_unit * max(1, stage.units) / self._parallel(stage)
-        return total
-
-    def _parallel(self, stage: Stage) -> int:
-        """How many units of ``stage`` run at once (its processes)."""
-        if stage.kind.split(":")[0] not in PARALLEL_KINDS:
-            return 1
-        return min(self.workers, max(1, stage.units))
-
-    def _run_stage(self, stage: Stage) -> None:
-        for dependency in stage.depends:
-            if self.status.get(dependency, "done") not in ("done", "skipped"):
-                raise StageSkipped(f"{dependency} {self.status[dependency]}")
-        inputs = stage.inputs()
-        fingerprint = _fingerprint(inputs)
-        entry = self.state["stages"].get(stage.name)
-        if entry and entry.get("fingerprint") != fingerprint and stage.guarded and stage.output is not None \
-                and stage.output.exists():
-            if not self.options.overwrite:
-                changed = changed_settings(entry.get("inputs", {}), inputs)
-                raise AblationError(f"{stage.output} was made with another configuration (changed: "
-                                    f"{', '.join(changed) or 'unknown'}): pass --overwrite to redo it, or "
-                                    "use another -o")
-            shutil.rmtree(stage.output)
-        if entry and entry.get("fingerprint") == fingerprint and entry.get("status") == "done" \
-                and not entry.get("failed_views") \
-                and (stage.output is None or stage.output.exists()):  # failed views: try again
-            self.status[stage.name] = "skipped"
-            self.notes[stage.name] = entry.get("note", "")
-            return
-        self.state["stages"][stage.name] = {"fingerprint": fingerprint, "inputs": inputs, "status": "started"}
-        self._save_state()
-        started = time.monotonic()
-        try:
-            note = stage.execute()
-        except StageFailed as exc:
-            self.state["stages"][stage.name].update(status="failed", note=str(exc))
-            self.status[stage.name], self.notes[stage.name] = "failed", str(exc)
-            self._save_state()
-            return
-        seconds = time.monotonic() - started
-        self.measured[stage.kind] = seconds * self._parallel(stage) / max(1, stage.units)
-        self.state["stages"][stage.name].update(status="done", note=note, seconds=round(seconds, 2),
-                                                units=stage.units,
-                                                failed_views=self.failed_views.get(stage.name, 0))
-        self.status[stage.name], self.notes[stage.name] = "done", note
-        self._save_state()
 
     def run(self) -> RunSummary:
         """Run (or resume) every stage; returns the summary. AblationError for what stops the run."""
         o = self.options
         self.out.mkdir(parents=True, exist_ok=True)
-        self._load_state()
+        self.stage_runner.load()
+        self._load_failures()
         default = " (the demo-scale synthetic default; reused when there)" if self.default_dataset else ""
         retrained = " (retrained here)" if o.retrain else ""
         print(f"ablation: dataset {self.root}{default}\nablation: output {self.out}; report {o.report_dir}"
@@ -559,22 +391,7 @@ class AblationRun:
         stages = self.plan()
         planned = {stage.name for stage in stages}
         self.failures = [f for f in self.failures if f.get("stage") in planned]  # this run's stages only
-        began = time.monotonic()
-        for index, stage in enumerate(stages):
-            print(f"\n== [{index + 1}/{len(stages)}] {stage.name}", flush=True)
-            try:
-                self._run_stage(stage)
-            except StageSkipped as exc:
-                self.status[stage.name], self.notes[stage.name] = "not run", str(exc)
-            status, note = self.status[stage.name], self.notes.get(stage.name, "")
-            if note:
-                print(f"ablation: {stage.name} {status}: {note}", flush=True,
-                      file=sys.stderr if status in ("failed", "not run") else sys.stdout)
-            if stage.name == "dataset" and self.status[stage.name] == "done":
-                stages = stages[:index + 1] + self.plan()[1:]  # the view counts are known now
-            remaining = self._remaining(stages, index + 1)
-            print(f"ablation: {index + 1}/{len(stages)} stages, {_duration(time.monotonic() - began)} elapsed"
-                  + (f", about {_duration(remaining)} left" if index + 1 < len(stages) else ""), flush=True)
+        self.stage_runner.run(stages)
         write_provenance(self.out, self.record(self.out), {"ablation": o.seed})
         return RunSummary(self.out, o.report_dir, {name: {"status": self.status[name],
                                                           "note": self.notes.get(name, "")}
@@ -625,7 +442,8 @@ class AblationRun:
         def outcome(name: str) -> str:
             return "done" if self.status.get(name) in ("done", "skipped") else str(self.status.get(name))
 
-        stages = {name: [self._fp(name), outcome(name), self.notes.get(name, "")] for name in self.status
+        recorded = self.stage_runner.recorded_fingerprint
+        stages = {name: [recorded(name), outcome(name), self.notes.get(name, "")] for name in self.status
                   if name.startswith(("pred/", "scores/"))}
         o = self.options
         return {"stages": stages, "seed": o.seed, "resamples": o.resamples, "profile": o.profile,
@@ -726,12 +544,6 @@ def _portable(argv: Sequence[str], root: Path, out: Path) -> list[str]:
             continue
         keep.append(token)
     return keep
-
-
-def _quote(text: str) -> str:
-    import shlex
-
-    return shlex.quote(text)
 
 
 def run_ablation(options: AblationOptions, **kwargs: Any) -> RunSummary:
