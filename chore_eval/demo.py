@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shlex
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
@@ -36,6 +35,7 @@ from pathlib import Path
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.machine import cpu_flags, machine_record
 from chore_eval.common.plugins import console_main
+from chore_eval.common.stages import command_line
 from chore_eval.model.precision import choose_precision
 from chore_eval.reports.reference_check import (
     BEYOND,
@@ -82,7 +82,7 @@ def command(program: str) -> Callable[[Sequence[str]], int]:
 
 
 def _stage(title: str, program: str, argv: list[str], allow: tuple[int, ...] = ()) -> int:
-    print(f"\n== {title}\n$ {program} {shlex.join(argv)}", flush=True)
+    print(f"\n== {title}\n{command_line(program, argv)}", flush=True)
     status = command(program)(argv)
     if status and status not in allow:
         raise SystemExit(f"demo: stage '{title}' failed with exit status {status}")
