@@ -103,7 +103,6 @@ class AblationOptions:
     resamples: int = DEFAULT_RESAMPLES
     dataset_folder: Path = DEFAULT_DATASET  # where the demo-scale dataset is made without BEHAVE_ROOT
     fit_args: tuple[str, ...] = ()  # more `chore-eval run` options for every fitted row (e.g. step counts)
-    progress: bool = True
 
 
 def resolve_paths(options: AblationOptions) -> AblationOptions:
@@ -370,11 +369,13 @@ class AblationRun:
         return f"{written} views predicted"
 
     def _load_failures(self) -> None:
+        """Read ``OUT/failures.csv`` of an earlier run (the failed views of stages skipped now)."""
         failures = self.out / "failures.csv"
         if failures.is_file() and failures.stat().st_size > 1:
             self.failures = pd.read_csv(failures, dtype=str).fillna("").to_dict("records")
 
     def _save_failures(self) -> None:
+        """Write ``OUT/failures.csv`` (after every write of the state file)."""
         table = pd.DataFrame(self.failures, columns=["stage", "sequence", "frame", "kinect", "reason"])
         write_text_atomic(self.out / "failures.csv", table.to_csv(index=False, lineterminator="\n"))
 
