@@ -5,7 +5,6 @@ mask overlap (``k<view>.overlap.json``), and keeps the run's record (``run.json`
 
 from __future__ import annotations
 
-import functools
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,7 +32,7 @@ from chore_eval.methods.records import (
 from chore_eval.methods.registry import available_methods
 from chore_eval.methods.spec import RunContext
 from chore_eval.render.silhouette import LOW_OVERLAP_IOU
-from chore_eval.synth.templates import PROCEDURAL_TEMPLATES
+from chore_eval.synth.templates import photo_templates
 
 __all__ = ["plain_reason", "run_method"]
 
@@ -45,11 +44,6 @@ def plain_reason(exc: BaseException, where: Path | None = None) -> str:
     else "Type: message", without terminal colour codes and on one line."""
     reason = exc.reason(where) if isinstance(exc, BehaveFormatError) else f"{type(exc).__name__}: {exc}"
     return " ".join(_ANSI.sub("", reason).split())
-
-
-@functools.lru_cache(maxsize=4)
-def _templates(folder: Path | None) -> TemplateLibrary:
-    return TemplateLibrary(folder, builtin=PROCEDURAL_TEMPLATES)
 
 
 @dataclass(frozen=True)
@@ -71,7 +65,7 @@ def _open_view(task: _ViewTask, run: RunOptions
         frame, camera = run.photos.open(DemoImage(task.frame, Path(task.path)))
         folder = prediction_paths(run.output, frame.sequence, frame, DEMO_KINECT)["person_pkl"].parent
         write_json_atomic(folder / f"k{DEMO_KINECT}.camera.json", camera.to_json())
-        return frame, ViewCalibration.color_only(camera.K, camera.size), _templates(run.photos.templates)
+        return frame, ViewCalibration.color_only(camera.K, camera.size), photo_templates(run.photos.templates)
     root = shared_root(str(run.gt_root))
     seq = root.sequence(task.sequence)
     return seq.frame(task.frame), root.calibration(seq, run.kinect), root
@@ -126,7 +120,7 @@ def _tasks(run: RunOptions) -> tuple[list[_ViewTask], Path]:
     """The views of a run and the folder failure reasons are shown relative to."""
     if run.photos is not None:
         images = run.photos.image_folders()
-        _templates(run.photos.templates).template(run.photos.category)  # an unknown category stops here
+        photo_templates(run.photos.templates).template(run.photos.category)  # an unknown category stops here
         return [_ViewTask("", image.name, str(image.path)) for image in images], Path(run.photos.images)
     root = BehaveRoot(run.gt_root)
     if run.split != "all" and not root.split():

@@ -18,7 +18,6 @@ overlay, and says so in ``render.json``.
 
 from __future__ import annotations
 
-import functools
 import json
 import re
 from dataclasses import dataclass, field
@@ -32,7 +31,7 @@ from chore_eval.behave.demo_layout import DemoImage, NotDemoLayoutError, find_de
 from chore_eval.behave.groundtruth import load_ground_truth
 from chore_eval.behave.layout import shared_root
 from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction
-from chore_eval.behave.templates import ObjectTemplate, TemplateLibrary
+from chore_eval.behave.templates import ObjectTemplate
 from chore_eval.behave.writer import encode_image
 from chore_eval.common.atomic import write_bytes_atomic, write_json_atomic
 from chore_eval.common.parallel import ExecutionOptions
@@ -50,7 +49,7 @@ from chore_eval.render.pictures import (
     side_camera,
     side_picture,
 )
-from chore_eval.synth.templates import PROCEDURAL_TEMPLATES
+from chore_eval.synth.templates import photo_templates
 
 #: Longer side of the pictures (pixels); larger inputs are shrunk, smaller ones kept.
 DEFAULT_MAX_SIDE = 1024
@@ -232,15 +231,10 @@ def _image_view(task: RenderTask) -> ViewSource:
     template = None
     if task.category:
         try:
-            template = _templates(task.templates).template(task.category)
+            template = photo_templates(task.templates).template(task.category)
         except (ValueError, OSError):
             template = None
     return image, K, template, None
-
-
-@functools.lru_cache(maxsize=4)
-def _templates(folder: str | None) -> TemplateLibrary:
-    return TemplateLibrary(folder, builtin=PROCEDURAL_TEMPLATES)
 
 
 def load_view(task: RenderTask) -> tuple[ViewPictures, np.random.Generator]:

@@ -12,13 +12,15 @@ the number in its name) and the full mesh (the ``.obj``), the same shape tessell
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import trimesh
 
-from chore_eval.behave.templates import BuiltinTemplates
+from chore_eval.behave.templates import BuiltinTemplates, TemplateLibrary
 
 #: The 20 BEHAVE categories, sorted.
 CATEGORIES: tuple[str, ...] = (
@@ -328,3 +330,10 @@ def simplified_mesh(name: str) -> tuple[np.ndarray, np.ndarray]:
 
 #: The procedural templates as the built-in source of a template library (photos without ``--templates``).
 PROCEDURAL_TEMPLATES = BuiltinTemplates(names=CATEGORIES, build=simplified_mesh)
+
+
+@functools.lru_cache(maxsize=4)
+def photo_templates(folder: str | Path | None) -> TemplateLibrary:
+    """The templates of a photo run: ``folder`` (BEHAVE's ``objects/`` layout) if given, else the
+    procedural ones; cached per process (one library per folder)."""
+    return TemplateLibrary(folder, builtin=PROCEDURAL_TEMPLATES)
