@@ -20,14 +20,10 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from chore_eval.behave.templates import BuiltinTemplates, TemplateLibrary
+from chore_eval.behave.templates import BEHAVE_OBJECTS, BuiltinTemplates, TemplateLibrary
 
-#: The 20 BEHAVE categories, sorted.
-CATEGORIES: tuple[str, ...] = (
-    "backpack", "basketball", "boxlarge", "boxlong", "boxmedium", "boxsmall", "boxtiny", "chairblack",
-    "chairwood", "keyboard", "monitor", "plasticcontainer", "stool", "suitcase", "tablesmall",
-    "tablesquare", "toolbox", "trashbin", "yogaball", "yogamat",
-)
+#: The 20 BEHAVE categories, sorted: the procedural templates there are.
+CATEGORIES: tuple[str, ...] = BEHAVE_OBJECTS
 
 #: Face counts of BEHAVE's simplified templates (the number in the file name).
 SIMPLIFIED_FACES: dict[str, int] = {"chairblack": 2500, "chairwood": 2500, "tablesquare": 2000}
