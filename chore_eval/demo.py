@@ -19,23 +19,42 @@ Everything goes under ``--out`` (default ``work-data/demo/``, git-ignored), neve
 with the machine they ran on. Each stage is a console script's ``main`` (found by its command name in
 the toolkit's entry points, so the library does not import the ``preprocessing`` package it runs)
 called with its argument list: the demo runs exactly the commands the documentation lists (printed
-before each stage). Finished stages are skipped on a re-run. Run as a script it first pins the kernel
-choices of :data:`PINNED_KERNELS` (``docs/demo.md``).
+before each stage). Run as a script it first pins the kernel choices of :data:`PINNED_KERNELS`
+(``docs/demo.md``).
+
+**Resume.** The stages run on :class:`~chore_eval.common.stages.StageRunner`, its state in
+``OUT/state.json``: each stage's fingerprint is its command's options (``--workers`` aside) and the
+recorded fingerprints of the stages it reads (the dataset; a score, the run that predicted it, and the
+digest of its ``run.json``; the report, the scores it combines). A re-run skips a stage that finished
+with the same fingerprint and whose output is there, and runs the others, each command resuming what it
+finds; the ablation runs again after one of its stages failed. A dataset made with other options is
+refused, not written over. ``rm OUT/state.json`` makes every stage run again.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.machine import cpu_flags, machine_record
-from chore_eval.common.plugins import console_main
-from chore_eval.common.stages import command_line
+from chore_eval.common.plugins import EXIT_NOTHING_DONE
+from chore_eval.common.provenance import file_sha256
+from chore_eval.common.stages import (
+    CommandRunner,
+    Stage,
+    StageError,
+    StageRunner,
+    StageSkipped,
+    run_command,
+    run_console,
+)
 from chore_eval.model.precision import choose_precision
 from chore_eval.reports.reference_check import (
     BEYOND,
@@ -63,6 +82,12 @@ TOLERANCE_FILE = "demo/tolerance.csv"
 MACHINE_FILE = "machine.json"
 #: The run the reference is: its dataset's size and seed.
 DEFAULTS = {"sequences": 8, "frames": 3, "seed": 0}
+#: The demo's state file in its ``--out`` folder (:class:`~chore_eval.common.stages.StageRunner`).
+STATE_FILE = "state.json"
+#: Rough seconds of each kind of stage on a shared 2-core machine (``reports/setup/README.md``: about
+#: 12 minutes in all, the ablation 11), for the progress lines' estimate only.
+PRIOR_SECONDS = {"dataset": 30.0, "prep/validate": 5.0, "prep": 40.0, "ablation": 650.0, "pred/chore": 40.0,
+                 "score": 5.0, "report": 20.0}
 #: Exit status when a table differs from the reference beyond its tolerance.
 EXIT_BEYOND = 3
 #: Kernel choices the demo pins, each where the CPU has the instructions it needs (``/proc/cpuinfo``
@@ -73,58 +98,150 @@ PINNED_KERNELS: dict[str, tuple[frozenset[str], str]] = {
 }
 
 
-def command(program: str) -> Callable[[Sequence[str]], int]:
-    """The ``main`` of the toolkit's console script ``program`` (e.g. ``chore-prep``)."""
-    try:
-        return console_main(program)
-    except LookupError as exc:
-        raise SystemExit(f"demo: {exc}") from None
+class DemoRun:
+    """The demo's stages (the module docstring) into ``work`` on a
+    :class:`~chore_eval.common.stages.StageRunner` whose state is ``work/state.json``: the ablation report
+    goes to ``ablation_reports``, the comparison to ``reports``; ``runner`` runs each command."""
+
+    def __init__(self, work: Path, reports: Path, ablation_reports: Path, sequences: int, frames: int,
+                 seed: int, workers: int | None, runner: CommandRunner):
+        self.work, self.reports, self.ablation_reports = work, reports, ablation_reports
+        self.data, self.scores = work / "behave", work / "scores"
+        self.sequences, self.frames, self.seed, self.runner = sequences, frames, seed, runner
+        self.jobs = [] if workers is None else ["--workers", str(workers)]
+        self.stages = StageRunner(work / STATE_FILE, "demo", prior_seconds=PRIOR_SECONDS,
+                                  redo=f"remove it to make it again, or use another --out than {work}",
+                                  stop_on_failure=True)
+        self.ablation_status = 0  # the ablation command's exit status (1: one of its stages failed)
+
+    def plan(self) -> list[Stage]:
+        data, prep, seed = str(self.data), str(self.work / "prep"), str(self.seed)
+        stages = [
+            self._dataset_stage(),
+            self._command("prep/validate", "chore-prep", [data, "--dry-run"]),
+            self._command("prep", "chore-prep", [data, "-o", prep, "--seed", seed, *self.jobs],
+                          self.work / "prep"),
+            self._ablation_stage(),
+            self._command("pred/chore", "chore-eval",
+                          ["run", "--method", "chore", data, "-o", str(self.work / "chore"), "--seed", seed,
+                           *self.jobs], self.work / "chore" / "run.json"),
+        ]
+        return stages + [self._score_stage(method) for method in DEMO_METHODS] + [self._report_stage()]
+
+    def _command(self, name: str, program: str, argv: list[str], output: Path | None = None) -> Stage:
+        """A stage that runs one command on the dataset (a fingerprint of its options and the dataset's)."""
+        def execute() -> str:
+            run_command(self.runner, program, argv)
+            return ""
+
+        return Stage(name, name, 1, lambda: {"argv": _settings(argv), "dataset": self._recorded("dataset")},
+                     execute, output, depends=("dataset",))
+
+    def _recorded(self, stage: str) -> str | None:
+        return self.stages.recorded_fingerprint(stage)
+
+    def _dataset_stage(self) -> Stage:
+        argv = [str(self.data), "--sequences", str(self.sequences), "--frames", str(self.frames),
+                "--seed", str(self.seed), *self.jobs]
+
+        def execute() -> str:
+            if (self.data / "split.json").is_file():  # made before this state file recorded it
+                return f"reusing the synthetic dataset in {self.data}"
+            run_command(self.runner, "chore-synth", argv)
+            return f"synthetic dataset written to {self.data}"
+
+        # Guarded: a dataset made with other options is refused, not mixed with or written over.
+        return Stage("dataset", "dataset", 1, lambda: {"argv": _settings(argv)}, execute, self.data,
+                     guarded=True)
+
+    def _ablation_stage(self) -> Stage:
+        argv = ["--ablation", str(self.data), "-o", str(self.work / "ablation"), "--report-dir",
+                str(self.ablation_reports), "--seed", str(self.seed), *self.jobs]
+
+        def execute() -> str:
+            self.ablation_status = run_command(self.runner, "chore-eval", argv, allow=(EXIT_NOTHING_DONE,))
+            # A failed ablation stage: the demo goes on, exits 1, and runs the ablation again next time.
+            self.stages.failed_views["ablation"] = int(self.ablation_status == EXIT_NOTHING_DONE)
+            if self.ablation_status:
+                return f"one of its stages failed ({self.ablation_reports / 'ablation.md'} says which)"
+            return ""
+
+        return Stage("ablation", "ablation", 1,
+                     lambda: {"argv": _settings(argv), "dataset": self._recorded("dataset")}, execute,
+                     self.ablation_reports / "ablation.md", depends=("dataset",))
+
+    def _score_stage(self, method: str) -> Stage:
+        """Score ``method``'s predictions: the baselines' from the ablation run, CHORE's from its own."""
+        made_by = "pred/chore" if method == "chore" else "ablation"
+        pred = self.work / "chore" if method == "chore" else self.work / "ablation" / "pred" / method
+        protocol = "body-only" if method in HUMAN_ONLY_METHODS else "chore-paper"
+        argv = ["score", str(pred), "--gt", str(self.data), "--protocol", protocol, "--method", method,
+                "-o", str(self.scores / method), *self.jobs]
+
+        def inputs() -> dict[str, Any]:
+            if not (pred / "run.json").is_file():
+                raise StageSkipped(f"no {method} predictions ({pred}): left out of the comparison")
+            return {"argv": _settings(argv), "pred": self._recorded(made_by),
+                    "predicted": file_sha256(pred / "run.json")}
+
+        def execute() -> str:
+            run_command(self.runner, "chore-eval", argv)
+            return ""
+
+        return Stage(f"scores/{method}", "score", 1, inputs, execute, self.scores / method,
+                     depends=(made_by,))
+
+    def _scored(self) -> list[str]:
+        """The methods scored in this run, in :data:`DEMO_METHODS` order."""
+        return [m for m in DEMO_METHODS if self.stages.status.get(f"scores/{m}") in ("done", "skipped")]
+
+    def _report_stage(self) -> Stage:
+        def argv() -> list[str]:
+            return ["report", *(str(self.scores / m) for m in self._scored()), "-o", str(self.reports)]
+
+        def execute() -> str:
+            run_command(self.runner, "chore-eval", argv())
+            return ""
+
+        def inputs() -> dict[str, Any]:
+            return {"argv": argv(), "scores": {m: self._recorded(f"scores/{m}") for m in self._scored()}}
+
+        return Stage("report", "report", 1, inputs, execute, self.reports / "report.md")
+
+    def run(self) -> int:
+        """Run (or resume) every stage, then record the machine beside both reports; the ablation's exit
+        status (1 when one of its stages failed). SystemExit naming the stage when another one fails."""
+        self.work.mkdir(parents=True, exist_ok=True)
+        try:
+            self.stages.load()
+            self.stages.run(self.plan())
+        except StageError as exc:
+            raise SystemExit(f"demo: {exc}") from None
+        record = machine_record()
+        record["network_precision"] = choose_precision("auto").describe()
+        for folder in (self.reports, self.ablation_reports):
+            write_json_atomic(folder / MACHINE_FILE, record)
+        print(f"\ndemo: reports written to {self.reports / 'report.md'} and "
+              f"{self.ablation_reports / 'ablation.md'}")
+        return self.ablation_status
 
 
-def _stage(title: str, program: str, argv: list[str], allow: tuple[int, ...] = ()) -> int:
-    print(f"\n== {title}\n{command_line(program, argv)}", flush=True)
-    status = command(program)(argv)
-    if status and status not in allow:
-        raise SystemExit(f"demo: stage '{title}' failed with exit status {status}")
-    return status
+def _settings(argv: Sequence[str]) -> list[str]:
+    """``argv`` without ``--workers N``, which does not change results (a stage's fingerprinted options)."""
+    kept: list[str] = []
+    for index, token in enumerate(argv):
+        if token != "--workers" and (index == 0 or argv[index - 1] != "--workers"):
+            kept.append(token)
+    return kept
 
 
 def run_demo(work: Path, reports: Path, ablation_reports: Path, sequences: int, frames: int, seed: int,
-             workers: int | None) -> int:
-    """Run every stage into ``work``, write the ablation report to ``ablation_reports`` and the
-    comparison to ``reports``; 1 when an ablation stage failed (its report says which), else 0."""
-    data, prep, ablation, scores = work / "behave", work / "prep", work / "ablation", work / "scores"
-    jobs = [] if workers is None else ["--workers", str(workers)]
-    if not (data / "split.json").is_file():
-        _stage("synthesise a BEHAVE-format dataset", "chore-synth",
-               [str(data), "--sequences", str(sequences), "--frames", str(frames), "--seed", str(seed),
-                *jobs])
-    _stage("validate it", "chore-prep", [str(data), "--dry-run"])
-    _stage("preprocess the training items (depth-aware)", "chore-prep",
-           [str(data), "-o", str(prep), "--seed", str(seed), *jobs])
-    status = _stage("run the ablation rows and the baselines, score them, write the tables", "chore-eval",
-                    ["--ablation", str(data), "-o", str(ablation), "--report-dir", str(ablation_reports),
-                     "--seed", str(seed), *jobs], allow=(1,))
-    _stage("fit CHORE with every default (its default network)", "chore-eval",
-           ["run", "--method", "chore", str(data), "-o", str(work / "chore"), "--seed", str(seed), *jobs])
-    score_dirs = []
-    for method in DEMO_METHODS:
-        pred = work / "chore" if method == "chore" else ablation / "pred" / method
-        if not (pred / "run.json").is_file():
-            print(f"\ndemo: no {method} predictions ({pred}): left out of the comparison", flush=True)
-            continue
-        protocol = "body-only" if method in HUMAN_ONLY_METHODS else "chore-paper"
-        _stage(f"score {method}", "chore-eval",
-               ["score", str(pred), "--gt", str(data), "--protocol", protocol, "--method", method,
-                "-o", str(scores / method), *jobs])
-        score_dirs.append(str(scores / method))
-    _stage("combine the reports", "chore-eval", ["report", *score_dirs, "-o", str(reports)])
-    record = machine_record()
-    record["network_precision"] = choose_precision("auto").describe()
-    for folder in (reports, ablation_reports):
-        write_json_atomic(folder / MACHINE_FILE, record)
-    print(f"\ndemo: reports written to {reports / 'report.md'} and {ablation_reports / 'ablation.md'}")
-    return status
+             workers: int | None, runner: CommandRunner | None = None) -> int:
+    """Run (or resume) every stage into ``work``, write the ablation report to ``ablation_reports`` and
+    the comparison to ``reports``; 1 when an ablation stage failed (its report says which), else 0.
+    ``runner`` runs each command (default: the toolkit's console script in this process)."""
+    runner = runner or functools.partial(run_console, catch=False)
+    return DemoRun(work, reports, ablation_reports, sequences, frames, seed, workers, runner).run()
 
 
 def _machine(folder: Path) -> str:

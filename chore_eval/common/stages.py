@@ -13,7 +13,8 @@ is **skipped** when it finished with the same fingerprint, no failed views and i
 there; an unfinished or changed one runs again. A *guarded* stage (its output is resumed piece by piece,
 so it must not mix configurations) whose recorded fingerprint differs and whose output exists is
 refused unless the runner overwrites, which removes that output first. A stage whose dependency did not
-finish is *not run* (:class:`StageSkipped`); a stage that fails records its error and the run goes on.
+finish is *not run* (:class:`StageSkipped`); a stage that fails records its error and the run goes on,
+or, for a runner that stops on failure, the run ends there with the runner's :class:`StageError`.
 
 Before each stage the runner prints ``== [i/n] NAME``, after it the note (failures on stderr) and
 ``NAME: i/n stages, ELAPSED elapsed, about ETA left``; the ETA uses each kind's measured seconds per unit
@@ -102,13 +103,17 @@ class StageRunner:
     ``name`` prefixes its progress lines; ``prior_seconds`` are seconds per unit of work on one core per
     kind, before one has been measured; a stage whose kind (before any ``:``) is in ``parallel_kinds``
     runs ``workers`` units at once; ``error`` is the :class:`StageError` type it raises; ``on_save`` runs
-    after every write of the state file (to write a run's other records beside it)."""
+    after every write of the state file (to write a run's other records beside it); ``redo`` ends the
+    message that refuses a guarded output (how to make it again); ``stop_on_failure``: a failed stage
+    ends the run (``error`` naming it and its note) instead of letting the others go on."""
 
     def __init__(self, state_path: Path, name: str, *, overwrite: bool = False,
                  prior_seconds: Mapping[str, float] | None = None, parallel_kinds: tuple[str, ...] = (),
                  workers: int = 1, error: type[StageError] = StageError,
-                 on_save: Callable[[], None] | None = None):
+                 on_save: Callable[[], None] | None = None,
+                 redo: str = "pass --overwrite to redo it, or use another -o", stop_on_failure: bool = False):
         self.state_path, self.name, self.overwrite = state_path, name, overwrite
+        self.redo, self.stop_on_failure = redo, stop_on_failure
         self.prior_seconds = dict(prior_seconds or {})
         self.parallel_kinds, self.workers, self.error, self.on_save = parallel_kinds, workers, error, on_save
         self.state: dict[str, Any] = {"stages": {}}
@@ -166,8 +171,7 @@ class StageRunner:
             if not self.overwrite:
                 changed = changed_settings(entry.get("inputs", {}), inputs)
                 raise self.error(f"{stage.output} was made with another configuration (changed: "
-                                 f"{', '.join(changed) or 'unknown'}): pass --overwrite to redo it, or "
-                                 "use another -o")
+                                 f"{', '.join(changed) or 'unknown'}): {self.redo}")
             shutil.rmtree(stage.output)
         if entry and entry.get("fingerprint") == current and entry.get("status") == "done" \
                 and not entry.get("failed_views") \
@@ -208,6 +212,8 @@ class StageRunner:
             if note:
                 print(f"{self.name}: {stage.name} {status}: {note}", flush=True,
                       file=sys.stderr if status in ("failed", "not run") else sys.stdout)
+            if status == "failed" and self.stop_on_failure:
+                raise self.error(f"stage {stage.name} failed: {note}")
             if stage.then is not None and status == "done":
                 stages = stages[:index + 1] + stage.then()
             index += 1
@@ -246,9 +252,11 @@ class _Tail(io.TextIOBase):
         return self.lines[-1].strip() if self.lines else ""
 
 
-def run_console(program: str, argv: Sequence[str]) -> tuple[int, str]:
+def run_console(program: str, argv: Sequence[str], catch: bool = True) -> tuple[int, str]:
     """Run a command: a toolkit console script (found by its entry point) in this process, anything else
-    (``python -m ...`` from a recipe) as a child process. Returns (exit status, its error line or '')."""
+    (``python -m ...`` from a recipe) as a child process. Returns (exit status, its error line or '').
+    An exception in a console script is exit status 1 with its error line, or, with ``catch`` False,
+    goes on up (a bug then stops the caller with its traceback)."""
     try:
         main = console_main(program)
     except LookupError:
@@ -260,6 +268,8 @@ def run_console(program: str, argv: Sequence[str]) -> tuple[int, str]:
         except SystemExit as exc:  # argparse errors
             status = exc.code if isinstance(exc.code, int) else 2
         except Exception as exc:  # a bug in a stage must not end the whole run
+            if not catch:
+                raise
             print(f"{program}: error: {type(exc).__name__}: {exc}", file=sys.stderr)
             status = 1
     return int(status or 0), (tail.error() if status else "")
