@@ -98,3 +98,41 @@ def test_commands_print_their_line_and_fail_with_their_error(capsys):
 
 def test_durations_read_as_progress_lines():
     assert [duration(s) for s in (42.4, 187, 7500)] == ["42s", "3m07s", "2h05m"]
+
+
+def test_a_runner_that_stops_on_failure_ends_the_run_at_the_failed_stage(tmp_path, capsys):
+    def fail():
+        raise StageFailed("no luck")
+
+    calls: list[str] = []
+    runner = StageRunner(tmp_path / "state.json", "demo", stop_on_failure=True)
+    with pytest.raises(StageError, match="^stage a failed: no luck$"):
+        runner.run([_stage("first", calls), Stage("a", "work", 1, dict, fail), _stage("c", calls)])
+    assert calls == ["first"]
+    assert json.loads((tmp_path / "state.json").read_text())["stages"]["a"]["status"] == "failed"
+    assert "demo: a failed: no luck" in capsys.readouterr().err
+
+
+def test_finished_says_what_a_run_skips_and_the_refusal_names_the_redo(tmp_path):
+    state, output, calls = tmp_path / "state.json", tmp_path / "data", []
+    output.mkdir()
+    runner = StageRunner(state, "demo", redo="remove it")
+    first = _stage("p", calls, {"x": 1}, output=output, guarded=True)
+    assert not runner.finished(first)
+    runner.run([first])
+    assert runner.finished(first) and not runner.finished(_stage("p", calls, {"x": 2}, output=output))
+    with pytest.raises(StageError, match=r"\(changed: x\): remove it$"):
+        runner.run([_stage("p", calls, {"x": 2}, output=output, guarded=True)])
+    output.rmdir()
+    assert not runner.finished(first) and calls == ["p"]
+
+
+def test_run_console_passes_a_bug_on_when_asked(monkeypatch):
+    def broken(argv):
+        raise KeyError("bug")
+
+    monkeypatch.setattr("chore_eval.common.stages.console_main", lambda program: broken)
+    status, error = run_console("chore-eval", ["x"])
+    assert status == 1 and error == "chore-eval: error: KeyError: 'bug'"
+    with pytest.raises(KeyError):
+        run_console("chore-eval", ["x"], catch=False)

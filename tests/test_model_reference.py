@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import json
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from chore_eval.common.stages import command_line
 from chore_eval.model import reference
 from chore_eval.model.checkpoint import save_checkpoint
 from chore_eval.model.config import tiny_config
@@ -141,3 +144,96 @@ def test_the_committed_recipe_exports_the_step_its_training_reaches() -> None:
         assert export[4].endswith(f"step_{max(steps):07d}.pt"), name
         assert export[5] == f"/w/checkpoints/{name}.pt", name
         assert recipe["checkpoints"][name]["measured"]["train_items"] > 0
+
+
+def _retrain_recipe():
+    train = "python -m chore_eval.cli.train {work}/prep -o {work}/runs/depth-aware"
+    return {"data": ["python -m chore_eval.cli.synth {work}/behave --seed 20",
+                     "python -m preprocessing.cli {work}/behave -o {work}/prep --seed 0"],
+            "checkpoints": {"depth-aware": {"train": [
+                f"{train} --config tiny --steps 9",
+                "python -m chore_eval.model.reference export "
+                "{work}/runs/depth-aware/checkpoints/step_0000009.pt {work}/checkpoints/depth-aware.pt"]}}}
+
+
+class _Recipe:
+    """Stub commands of a recipe: record each and make what the real one would; ``fail_at`` makes the
+    training stop with status 1 after writing that step's checkpoint."""
+
+    def __init__(self, fail_at=None):
+        self.calls, self.fail_at = [], fail_at
+
+    def __call__(self, program, argv):
+        self.calls.append([program, *argv])
+        module, args = argv[1], argv[2:]
+        if module == "chore_eval.cli.synth":
+            Path(args[0]).mkdir(parents=True)
+            (Path(args[0]) / "split.json").write_text("{}")
+        elif module == "preprocessing.cli":
+            Path(args[args.index("-o") + 1]).mkdir(parents=True, exist_ok=True)
+        elif module == "chore_eval.cli.train":
+            folder = Path(args[args.index("-o") + 1]) / "checkpoints"
+            folder.mkdir(parents=True, exist_ok=True)
+            step = self.fail_at or int(args[args.index("--steps") + 1])
+            (folder / f"step_{step:07d}.pt").write_bytes(b"")
+            if self.fail_at:
+                self.fail_at = None
+                return 1, "chore-train: error: killed"
+        else:
+            Path(args[-1]).parent.mkdir(parents=True, exist_ok=True)
+            Path(args[-1]).write_bytes(b"")
+        return 0, ""
+
+
+def test_retrain_runs_its_stages_once_and_the_dry_run_prints_the_same_commands(tmp_path, capsys) -> None:
+    plan = reference.retrain_plan(tmp_path, ("depth-aware",), _retrain_recipe())
+    assert list(plan) == ["data/behave", "data/prep", "train/depth-aware"]
+    assert plan["train/depth-aware"].reads == ("data/behave", "data/prep")
+    reference.retrain(tmp_path / "w", ("depth-aware",), dry_run=True, recipe=_retrain_recipe())
+    printed = capsys.readouterr().out.splitlines()
+    assert not (tmp_path / "w").exists() and len(printed) == 4
+    commands = _Recipe()
+    reference.retrain(tmp_path / "w", ("depth-aware",), runner=commands, recipe=_retrain_recipe())
+    assert [command_line(c[0], c[1:]) for c in commands.calls] == printed
+    out = capsys.readouterr().out
+    assert all(f"\n{line}\n" in out for line in printed)
+    state = json.loads((tmp_path / "w" / reference.STATE_FILE).read_text())["stages"]
+    assert [(name, entry["status"]) for name, entry in state.items()] == [
+        ("data/behave", "done"), ("data/prep", "done"), ("train/depth-aware", "done")]
+    commands.calls = []
+    reference.retrain(tmp_path / "w", ("depth-aware",), runner=commands, recipe=_retrain_recipe())
+    assert commands.calls == []  # everything finished: skipped
+    capsys.readouterr()
+    reference.retrain(tmp_path / "w", ("depth-aware",), dry_run=True, recipe=_retrain_recipe())
+    assert capsys.readouterr().out.splitlines() == ["# data/behave: finished", "# data/prep: finished",
+                                                    "# train/depth-aware: finished"]
+    (tmp_path / "w" / "checkpoints" / "depth-aware.pt").unlink()  # the export gone: only it runs again
+    reference.retrain(tmp_path / "w", ("depth-aware",), dry_run=True, recipe=_retrain_recipe())
+    assert capsys.readouterr().out.splitlines()[2:] == printed[-1:]
+    reference.retrain(tmp_path / "w", ("depth-aware",), runner=commands, recipe=_retrain_recipe())
+    assert [command_line(c[0], c[1:]) for c in commands.calls] == printed[-1:]
+
+
+def test_retrain_resumes_after_a_failure(tmp_path) -> None:
+    commands = _Recipe(fail_at=4)
+    with pytest.raises(ValueError, match="stage train/depth-aware failed: chore-train: error: killed"):
+        reference.retrain(tmp_path, ("depth-aware",), runner=commands, recipe=_retrain_recipe())
+    assert [c[2] for c in commands.calls] == ["chore_eval.cli.synth", "preprocessing.cli",
+                                              "chore_eval.cli.train"]
+    commands.calls = []
+    reference.retrain(tmp_path, ("depth-aware",), runner=commands, recipe=_retrain_recipe())
+    run = str(tmp_path / "runs" / "depth-aware")
+    assert [c[2:] for c in commands.calls] == [
+        ["chore_eval.cli.train", str(tmp_path / "prep"), "-o", run, "--resume", "--steps", "9"],
+        ["chore_eval.model.reference", "export", f"{run}/checkpoints/step_0000009.pt",
+         str(tmp_path / "checkpoints" / "depth-aware.pt")]]
+    assert (tmp_path / "checkpoints" / "depth-aware.pt").is_file()
+
+
+def test_retrain_main_names_a_failed_stage(tmp_path, monkeypatch, capsys) -> None:
+    recipe = {"data": [], "checkpoints": {"depth-aware": {"train": [
+        "python -m chore_eval.model.reference export {work}/missing.pt {work}/checkpoints/depth-aware.pt"]}}}
+    monkeypatch.setattr(reference, "read_recipe", lambda: recipe)
+    assert reference.main(["retrain", str(tmp_path), "--checkpoints", "depth-aware"]) == 2
+    assert ("error: stage train/depth-aware failed: python -m chore_eval.model.reference exited with status 2"
+            in capsys.readouterr().err)

@@ -158,6 +158,14 @@ class StageRunner:
             total += per_unit * max(1, stage.units) / self.parallel(stage)
         return total
 
+    def finished(self, stage: Stage, inputs: dict[str, Any] | None = None) -> bool:
+        """Whether a run skips ``stage``: it finished with the fingerprint of ``inputs`` (default: its own,
+        evaluated now), no failed views (those are tried again) and its output is still there."""
+        entry = self.state["stages"].get(stage.name)
+        current = fingerprint(stage.inputs() if inputs is None else inputs)
+        return bool(entry) and entry.get("fingerprint") == current and entry.get("status") == "done" \
+            and not entry.get("failed_views") and (stage.output is None or stage.output.exists())
+
     def run_stage(self, stage: Stage) -> None:
         """Run ``stage`` unless it is finished (see the module docstring); records its status and note."""
         for dependency in stage.depends:
@@ -173,9 +181,7 @@ class StageRunner:
                 raise self.error(f"{stage.output} was made with another configuration (changed: "
                                  f"{', '.join(changed) or 'unknown'}): {self.redo}")
             shutil.rmtree(stage.output)
-        if entry and entry.get("fingerprint") == current and entry.get("status") == "done" \
-                and not entry.get("failed_views") \
-                and (stage.output is None or stage.output.exists()):  # failed views: try again
+        if self.finished(stage, inputs):
             self.status[stage.name] = "skipped"
             self.notes[stage.name] = entry.get("note", "")
             return

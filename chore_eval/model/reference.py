@@ -26,14 +26,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
-import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import torch
 
+from chore_eval.common.stages import CommandRunner, Stage, StageRunner, command_line, run_command, run_console
 from chore_eval.model.checkpoint import list_checkpoints, read_checkpoint, write_torch_atomic
 from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
@@ -45,6 +47,11 @@ FITTER_CHECKPOINT = "depth-aware-1008"
 #: The reference checkpoints, one file per name: the variants are the ablation's.
 REFERENCE_NAMES = (*VARIANTS, FITTER_CHECKPOINT)
 STORAGE_DTYPE = torch.float16  # 10 mantissa bits: weight rounding far below the fields' errors
+#: ``retrain``'s state file in its work folder (:class:`~chore_eval.common.stages.StageRunner`).
+STATE_FILE = "state.json"
+#: Rough seconds for the progress lines' estimate only: a data command, and a training step
+#: (``recipe.json``: 7 202 s for the depth-aware network's 10 000 steps on 2 shared cores).
+PRIOR_SECONDS = {"data": 900.0, "train": 0.72}
 
 
 class ReferenceError(FileNotFoundError):
@@ -196,16 +203,104 @@ def _resumable(command: list[str]) -> list[str] | None:
     return command
 
 
-def retrain(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES, dry_run: bool = False) -> None:
-    """Run the recipe's commands for ``names`` into ``work``; a re-run continues where the last one
-    stopped."""
-    for command in recipe_commands(work, names):
-        command = _resumable(command)
-        if command is None:
+@dataclass(frozen=True)
+class RetrainStage:
+    """One stage of ``retrain``: its commands, the data stages it reads and what it makes."""
+
+    commands: list[list[str]]
+    reads: tuple[str, ...]
+    output: Path
+
+
+def retrain_plan(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES,
+                 recipe: dict[str, Any] | None = None) -> dict[str, RetrainStage]:
+    """The stages of ``retrain`` by name, in running order: one ``data/<folder>`` per :func:`data_commands`
+    line (the folder it writes, relative to ``work``), then one ``train/<name>`` per checkpoint (its
+    :func:`train_commands`, reading its data stages, making ``work/checkpoints/<name>.pt``)."""
+    recipe = read_recipe() if recipe is None else recipe
+    plan: dict[str, RetrainStage] = {}
+    data_stage: dict[str, str] = {}  # command line → its stage
+    for command in data_commands(work, names, recipe):
+        target = _data_target(command)
+        name = "data/" + Path(os.path.relpath(target, work)).as_posix()
+        name = name if name not in plan else f"{name}#{len(plan) + 1}"
+        plan[name] = RetrainStage([command], (), target)
+        data_stage[shlex.join(command)] = name
+    for checkpoint in names:
+        reads = tuple(data_stage[shlex.join(c)] for c in data_commands(work, (checkpoint,), recipe))
+        plan[f"train/{checkpoint}"] = RetrainStage(train_commands(work, checkpoint, recipe), reads,
+                                                   Path(work) / "checkpoints" / f"{checkpoint}.pt")
+    return plan
+
+
+def _data_target(command: list[str]) -> Path:
+    """The folder a data command writes: the one after ``-o``, else its first argument."""
+    if "-o" in command[:-1]:
+        return Path(command[command.index("-o") + 1])
+    first = 3 if len(command) > 3 and command[1] == "-m" else 1
+    return Path(command[min(first, len(command) - 1)])
+
+
+def _run_resumable(runner: CommandRunner, commands: list[list[str]]) -> str:
+    """Run each of ``commands`` made safe to run again (:func:`_resumable`); a note of what was skipped."""
+    skipped = 0
+    for command in commands:
+        resumable = _resumable(command)
+        if resumable is None:
+            skipped += 1
             continue
-        print("+ " + shlex.join(command), flush=True)
-        if not dry_run:
-            subprocess.run(command, check=True)
+        run_command(runner, resumable[0], resumable[1:])
+    return f"{skipped} of {len(commands)} commands had finished" if skipped else ""
+
+
+def retrain(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES, dry_run: bool = False,
+            runner: CommandRunner = run_console, recipe: dict[str, Any] | None = None) -> None:
+    """Run the recipe's commands for ``names`` into ``work``, one stage of :func:`retrain_plan` at a time on
+    a :class:`~chore_eval.common.stages.StageRunner` (state in ``work/state.json``): a re-run skips a
+    stage that finished with the same commands (and, for training, the same data stages' fingerprints) and
+    continues the others where they stopped (:func:`_resumable`). ``dry_run``: print the commands it would
+    run and write nothing. StageError (a ValueError) names a stage that failed."""
+    work = Path(work)
+    plan = retrain_plan(work, names, recipe)
+    stage_runner = StageRunner(work / STATE_FILE, "retrain", prior_seconds=PRIOR_SECONDS,
+                               stop_on_failure=True)
+    stage_runner.load()
+    stages = [_retrain_stage(name, step, stage_runner, runner) for name, step in plan.items()]
+    if dry_run:
+        _print_plan(plan, stages, stage_runner)
+        return
+    work.mkdir(parents=True, exist_ok=True)
+    stage_runner.run(stages)
+
+
+def _retrain_stage(name: str, step: RetrainStage, stage_runner: StageRunner, runner: CommandRunner) -> Stage:
+    """The stage ``name`` of :func:`retrain_plan` (its fingerprint: its commands and its data stages')."""
+    def inputs() -> dict[str, Any]:
+        data = {n: stage_runner.recorded_fingerprint(n) for n in step.reads}
+        return {"commands": step.commands, "data": data}
+
+    training = name.startswith("train/")
+    return Stage(name, "train" if training else "data", _steps(step.commands) if training else 1, inputs,
+                 lambda: _run_resumable(runner, step.commands), step.output, depends=step.reads)
+
+
+def _print_plan(plan: dict[str, RetrainStage], stages: list[Stage], stage_runner: StageRunner) -> None:
+    """Print the commands a run would run: ``# NAME: finished`` for a stage it would skip (one whose data
+    stages would run again does not count), else each command left to run (:func:`_resumable`)."""
+    pending: set[str] = set()
+    for stage, step in zip(stages, plan.values(), strict=True):
+        if not pending.intersection(step.reads) and stage_runner.finished(stage):
+            print(f"# {stage.name}: finished", flush=True)
+            continue
+        pending.add(stage.name)
+        for command in filter(None, map(_resumable, step.commands)):
+            print(command_line(command[0], command[1:]), flush=True)
+
+
+def _steps(commands: list[list[str]]) -> int:
+    """The most training steps any of ``commands`` names with ``--steps`` (1 when none does)."""
+    return max((int(c[c.index("--steps") + 1]) for c in commands if "--steps" in c[:-1]
+                and c[c.index("--steps") + 1].isdigit()), default=1)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -229,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
             print(export_checkpoint(args.source, dest))
         else:
             retrain(args.work, tuple(n for n in args.checkpoints.split(",") if n), args.dry_run)
-    except (ReferenceError, ValueError, subprocess.CalledProcessError) as exc:
+    except (ReferenceError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0
