@@ -140,7 +140,8 @@ def test_the_demo_runs_the_documented_commands_and_a_rerun_skips_them(tmp_path, 
     commands.calls = []
     assert _run(tmp_path, commands, workers=2) == 0  # the worker count does not change results
     assert commands.calls == []
-    assert "demo: 10/10 stages" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "\ndemo: prep/validate skipped\n" in out and "demo: 10/10 stages" in out
 
 
 def test_a_changed_input_reruns_the_stages_that_read_it(tmp_path, quick_machine):

@@ -16,7 +16,8 @@ refused unless the runner overwrites, which removes that output first. A stage w
 finish is *not run* (:class:`StageSkipped`); a stage that fails records its error and the run goes on,
 or, for a runner that stops on failure, the run ends there with the runner's :class:`StageError`.
 
-Before each stage the runner prints ``== [i/n] NAME``, after it the note (failures on stderr) and
+Before each stage the runner prints ``== [i/n] NAME``, after it the note (failures on stderr; a skipped
+stage says so, with the note of the run that made it) and
 ``NAME: i/n stages, ELAPSED elapsed, about ETA left``; the ETA uses each kind's measured seconds per unit
 of work once a stage of the kind has run, the given priors before.
 
@@ -215,8 +216,8 @@ class StageRunner:
             except StageSkipped as exc:
                 self.status[stage.name], self.notes[stage.name] = "not run", str(exc)
             status, note = self.status[stage.name], self.notes.get(stage.name, "")
-            if note:
-                print(f"{self.name}: {stage.name} {status}: {note}", flush=True,
+            if note or status == "skipped":
+                print(f"{self.name}: {stage.name} {status}" + (f": {note}" if note else ""), flush=True,
                       file=sys.stderr if status in ("failed", "not run") else sys.stdout)
             if status == "failed" and self.stop_on_failure:
                 raise self.error(f"stage {stage.name} failed: {note}")
