@@ -109,12 +109,14 @@ class DemoRun:
         self.data, self.scores = work / "behave", work / "scores"
         self.sequences, self.frames, self.seed, self.runner = sequences, frames, seed, runner
         self.jobs = [] if workers is None else ["--workers", str(workers)]
-        self.stages = StageRunner(work / STATE_FILE, "demo", prior_seconds=PRIOR_SECONDS,
+        self.stage_runner = StageRunner(work / STATE_FILE, "demo", prior_seconds=PRIOR_SECONDS,
                                   redo=f"remove it to make it again, or use another --out than {work}",
                                   stop_on_failure=True)
         self.ablation_status = 0  # the ablation command's exit status (1: one of its stages failed)
 
     def plan(self) -> list[Stage]:
+        """The stages in running order: the dataset, its validation and items, the ablation, CHORE's run,
+        a score per method of :data:`DEMO_METHODS` and the report."""
         data, prep, seed = str(self.data), str(self.work / "prep"), str(self.seed)
         stages = [
             self._dataset_stage(),
@@ -138,14 +140,15 @@ class DemoRun:
                      execute, output, depends=("dataset",))
 
     def _recorded(self, stage: str) -> str | None:
-        return self.stages.recorded_fingerprint(stage)
+        """The fingerprint the state file records for ``stage`` (a part of those of the stages reading it)."""
+        return self.stage_runner.recorded_fingerprint(stage)
 
     def _dataset_stage(self) -> Stage:
         argv = [str(self.data), "--sequences", str(self.sequences), "--frames", str(self.frames),
                 "--seed", str(self.seed), *self.jobs]
 
         def execute() -> str:
-            if (self.data / "split.json").is_file():  # made before this state file recorded it
+            if (self.data / "split.json").is_file():  # there, and not recorded as made otherwise
                 return f"reusing the synthetic dataset in {self.data}"
             run_command(self.runner, "chore-synth", argv)
             return f"synthetic dataset written to {self.data}"
@@ -161,7 +164,7 @@ class DemoRun:
         def execute() -> str:
             self.ablation_status = run_command(self.runner, "chore-eval", argv, allow=(EXIT_NOTHING_DONE,))
             # A failed ablation stage: the demo goes on, exits 1, and runs the ablation again next time.
-            self.stages.failed_views["ablation"] = int(self.ablation_status == EXIT_NOTHING_DONE)
+            self.stage_runner.failed_views["ablation"] = int(self.ablation_status == EXIT_NOTHING_DONE)
             if self.ablation_status:
                 return f"one of its stages failed ({self.ablation_reports / 'ablation.md'} says which)"
             return ""
@@ -193,7 +196,7 @@ class DemoRun:
 
     def _scored(self) -> list[str]:
         """The methods scored in this run, in :data:`DEMO_METHODS` order."""
-        return [m for m in DEMO_METHODS if self.stages.status.get(f"scores/{m}") in ("done", "skipped")]
+        return [m for m in DEMO_METHODS if self.stage_runner.status.get(f"scores/{m}") in ("done", "skipped")]
 
     def _report_stage(self) -> Stage:
         def argv() -> list[str]:
@@ -213,8 +216,8 @@ class DemoRun:
         status (1 when one of its stages failed). SystemExit naming the stage when another one fails."""
         self.work.mkdir(parents=True, exist_ok=True)
         try:
-            self.stages.load()
-            self.stages.run(self.plan())
+            self.stage_runner.load()
+            self.stage_runner.run(self.plan())
         except StageError as exc:
             raise SystemExit(f"demo: {exc}") from None
         record = machine_record()

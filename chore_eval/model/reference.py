@@ -13,7 +13,7 @@ causes is stated in ``recipe.json``), its configuration, variant, seed and step.
 they are for inference (``ChorePredictor.from_checkpoint``), not for resuming. ``recipe.json`` holds
 the commands that made each checkpoint's data and trained it, the measured training time and the
 held-out numbers; ``python -m chore_eval.model.reference retrain`` runs those commands again into a work
-folder.
+folder, as resumable stages (:func:`retrain`; its state in ``WORK/state.json``).
 
 Usage::
 
