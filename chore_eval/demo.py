@@ -25,10 +25,11 @@ before each stage). Run as a script it first pins the kernel choices of :data:`P
 **Resume.** The stages run on :class:`~chore_eval.common.stages.StageRunner`, its state in
 ``OUT/state.json``: each stage's fingerprint is its command's options (``--workers`` aside) and the
 recorded fingerprints of the stages it reads (the dataset; a score, the run that predicted it, and the
-digest of its ``run.json``; the report, the scores it combines). A re-run skips a stage that finished
-with the same fingerprint and whose output is there, and runs the others, each command resuming what it
-finds; the ablation runs again after one of its stages failed. A dataset made with other options is
-refused, not written over. ``rm OUT/state.json`` makes every stage run again.
+digest of its ``run.json``; the report, the scores it combines) and, for every stage but the dataset's,
+the digest of the toolkit's sources (:func:`~chore_eval.common.provenance.source_digest`). A re-run
+skips a stage that finished with the same fingerprint and whose output is there, and runs the others,
+each command resuming what it finds; the ablation runs again after one of its stages failed. A dataset
+made with other options is refused, not written over. ``rm OUT/state.json`` makes every stage run again.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ from typing import Any
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.machine import cpu_flags, machine_record
 from chore_eval.common.plugins import EXIT_NOTHING_DONE
-from chore_eval.common.provenance import file_sha256
+from chore_eval.common.provenance import file_sha256, source_digest
 from chore_eval.common.stages import (
     CommandRunner,
     Stage,
@@ -112,6 +113,7 @@ class DemoRun:
         self.stage_runner = StageRunner(work / STATE_FILE, "demo", prior_seconds=PRIOR_SECONDS,
                                   redo=f"remove it to make it again, or use another --out than {work}",
                                   stop_on_failure=True)
+        self.code = source_digest()  # a changed toolkit runs every stage but the dataset's again
         self.ablation_status = 0  # the ablation command's exit status (1: one of its stages failed)
 
     def plan(self) -> list[Stage]:
@@ -136,8 +138,8 @@ class DemoRun:
             run_command(self.runner, program, argv)
             return ""
 
-        return Stage(name, name, 1, lambda: {"argv": _settings(argv), "dataset": self._recorded("dataset")},
-                     execute, output, depends=("dataset",))
+        return Stage(name, name, 1, lambda: {"argv": _settings(argv), "dataset": self._recorded("dataset"),
+                             "code": self.code}, execute, output, depends=("dataset",))
 
     def _recorded(self, stage: str) -> str | None:
         """The fingerprint the state file records for ``stage`` (a part of those of the stages reading it)."""
@@ -170,7 +172,8 @@ class DemoRun:
             return ""
 
         return Stage("ablation", "ablation", 1,
-                     lambda: {"argv": _settings(argv), "dataset": self._recorded("dataset")}, execute,
+                     lambda: {"argv": _settings(argv), "dataset": self._recorded("dataset"),
+                             "code": self.code}, execute,
                      self.ablation_reports / "ablation.md", depends=("dataset",))
 
     def _score_stage(self, method: str) -> Stage:
@@ -185,7 +188,7 @@ class DemoRun:
             if not (pred / "run.json").is_file():
                 raise StageSkipped(f"no {method} predictions ({pred}): left out of the comparison")
             return {"argv": _settings(argv), "pred": self._recorded(made_by),
-                    "predicted": file_sha256(pred / "run.json")}
+                    "predicted": file_sha256(pred / "run.json"), "code": self.code}
 
         def execute() -> str:
             run_command(self.runner, "chore-eval", argv)
@@ -207,7 +210,8 @@ class DemoRun:
             return ""
 
         def inputs() -> dict[str, Any]:
-            return {"argv": argv(), "scores": {m: self._recorded(f"scores/{m}") for m in self._scored()}}
+            return {"argv": argv(), "scores": {m: self._recorded(f"scores/{m}") for m in self._scored()},
+                    "code": self.code}
 
         return Stage("report", "report", 1, inputs, execute, self.reports / "report.md")
 

@@ -11,6 +11,7 @@ import pandas as pd
 import pytest
 
 from chore_eval import demo
+from chore_eval.common.provenance import source_digest
 from chore_eval.common.stages import command_line
 from chore_eval.reports.reference_check import TABLES
 
@@ -164,6 +165,27 @@ def test_a_changed_input_reruns_the_stages_that_read_it(tmp_path, quick_machine)
     _run(tmp_path, commands, reports="elsewhere", frames=2)
     assert commands.names() == ["chore-synth", "chore-prep", "chore-prep", "ablation", "run", "score mocap",
                                 "score phosa", "score chore", "report"]
+
+
+def test_a_changed_toolkit_reruns_every_stage_but_the_dataset(tmp_path, quick_machine, monkeypatch):
+    commands = _Commands(tmp_path)
+    _run(tmp_path, commands)
+    commands.names()
+    monkeypatch.setattr(demo, "source_digest", lambda: "another toolkit")
+    _run(tmp_path, commands)
+    assert commands.names() == ["chore-prep", "chore-prep", "ablation", "run", "score mocap", "score phosa",
+                                "score chore", "report"]
+
+
+def test_the_source_digest_follows_the_code(tmp_path):
+    (tmp_path / "pkg" / "sub").mkdir(parents=True)
+    (tmp_path / "pkg" / "a.py").write_text("x = 1\n")
+    (tmp_path / "pkg" / "sub" / "b.py").write_text("y = 2\n")
+    first = source_digest(("pkg",), tmp_path)
+    assert source_digest(("pkg",), tmp_path) == first
+    (tmp_path / "pkg" / "sub" / "b.py").write_text("y = 3\n")
+    assert source_digest(("pkg",), tmp_path) != first
+    assert len(source_digest()) == 64
 
 
 def test_a_failed_ablation_stage_exits_1_and_runs_again_and_other_failures_stop_the_demo(tmp_path,

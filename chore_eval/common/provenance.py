@@ -6,7 +6,7 @@ import dataclasses
 import hashlib
 import platform
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,6 +39,23 @@ def file_sha256(path: str | Path) -> str:
     with Path(path).open("rb") as handle:
         for block in iter(lambda: handle.read(1 << 20), b""):
             digest.update(block)
+    return digest.hexdigest()
+
+
+#: The packages whose code makes the toolkit's outputs (beside ``chore_eval`` in a checkout or install).
+SOURCE_PACKAGES = ("chore_eval", "preprocessing", "baselines")
+
+
+def source_digest(packages: Sequence[str] = SOURCE_PACKAGES, base: Path | None = None) -> str:
+    """The SHA-256 (hex) of the toolkit's Python sources: every ``*.py`` of ``packages`` (folders of
+    ``base``, by default the one holding this package), by relative path and bytes. A resumable run keeps
+    it among a stage's inputs, so that a changed toolkit runs the stage again instead of reusing what the
+    old code made."""
+    base = base or Path(__file__).resolve().parents[2]
+    digest = hashlib.sha256()
+    for package in packages:
+        for path in sorted((base / package).rglob("*.py")):
+            digest.update(path.relative_to(base).as_posix().encode() + b"\0" + path.read_bytes() + b"\0")
     return digest.hexdigest()
 
 
