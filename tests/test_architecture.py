@@ -239,6 +239,37 @@ def test_the_floor_checker_sees_lazy_and_relative_imports(tmp_path):
 
 # ---- method discovery ---------------------------------------------------------------------------------
 
+# ---- the size of functions ------------------------------------------------------------------------------
+
+#: The longest function (its ``def`` to its last line, docstring included) the library and the upper
+#: packages may hold (issue 32); tests and benchmarks are not held to it.
+MAX_FUNCTION_LINES = 80
+
+
+def long_functions(root: Path, base: Path, limit: int = MAX_FUNCTION_LINES) -> list[str]:
+    """``path:line name (n lines)`` for every function (methods and nested ones included) of the
+    ``*.py`` files under ``root`` longer than ``limit`` lines."""
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"), filename=str(path))):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                lines = node.end_lineno - node.lineno + 1
+                if lines > limit:
+                    found.append(f"{path.relative_to(base)}:{node.lineno} {node.name} ({lines} lines)")
+    return found
+
+
+def test_no_function_of_the_toolkit_is_longer_than_80_lines():
+    roots = [LIBRARY, *(REPO / name for name in UPPER_PACKAGES)]
+    assert [f for root in roots for f in long_functions(root, REPO)] == []
+
+
+def test_the_length_checker_counts_nested_functions(tmp_path):
+    body = "".join(f"        x{i} = {i}\n" for i in range(80))
+    (tmp_path / "m.py").write_text(f"def outer():\n    def inner():\n{body}    return inner\n")
+    assert long_functions(tmp_path, tmp_path) == ["m.py:1 outer (83 lines)", "m.py:2 inner (81 lines)"]
+
+
 def test_methods_come_from_the_entry_point_group_in_declaration_order():
     methods_module.available_methods.cache_clear()
     names = list(methods_module.available_methods())
