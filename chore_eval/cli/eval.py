@@ -13,13 +13,9 @@ Bad input ends with a one-line error and exit status 2.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 from pathlib import Path
-from typing import Any
-
-import numpy as np
 
 from chore_eval.behave import BehaveFormatError, BehaveRoot, NotBehaveRootError
 from chore_eval.behave.demo_layout import DEMO_KINECT, PhotoSet, parse_intrinsics
@@ -27,10 +23,8 @@ from chore_eval.common.parallel import add_execution_arguments, execution_from_a
 from chore_eval.common.plugins import EXIT_NOTHING_DONE
 from chore_eval.common.safe_pickle import PickleReadError, UnsafePickleError
 from chore_eval.methods import RunOptions, available_methods, run_method
-from chore_eval.methods.records import RUN_RECORD, read_run_record, recorded_low_overlap
 from chore_eval.methods.registry import add_method_arguments, method_options
 from chore_eval.metrics import PROTOCOLS, get_protocol
-from chore_eval.render.silhouette import LOW_OVERLAP_IOU
 
 EXIT_BAD_INPUT = 2
 
@@ -41,99 +35,39 @@ class UsageError(ValueError):
 
 # ---- score ---------------------------------------------------------------------------------------------
 
-def _load_symmetries(path: str | None) -> dict[str, Any]:
-    """{category: [{"R": 9 numbers, "t": 3 numbers}, ...]} from a JSON file, as nested lists of floats."""
-    if path is None:
-        return {}
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-        out = {}
-        for category, syms in data.items():
-            out[str(category)] = [{"R": np.asarray(s["R"], dtype=float).reshape(3, 3).tolist(),
-                                   "t": np.asarray(s.get("t", [0, 0, 0]), dtype=float).reshape(3).tolist()}
-                                  for s in syms]
-        return out
-    except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-        raise UsageError(f"{path}: cannot read symmetries ({exc}); expected "
-                         '{"category": [{"R": [9 numbers], "t": [3 numbers]}]}') from None
-
-
-def _method_name(args: argparse.Namespace) -> str:
-    if args.method:
-        return args.method
-    record = read_run_record(args.pred_root)
-    if record is not None and "method" in record:
-        return str(record["method"])
-    path = Path(args.pred_root)
-    return path.parent.name if path.is_file() else path.name
-
-
 def cmd_score(args: argparse.Namespace) -> int:
-    from chore_eval.behave.predictions import read_rhobin_results
-    from chore_eval.reports.report import write_score_dir
-    from chore_eval.reports.scoring import ScoreConfig, score_dataset, unmatched_predictions
+    from chore_eval.reports.score_folder import (
+        load_symmetries,
+        read_prediction_input,
+        recorded_method,
+        score_predictions,
+    )
+    from chore_eval.reports.scoring import ScoreConfig
 
     execution = execution_from_args(args)  # first: a missing Ray is one line, before anything is read
-    pred_root = Path(args.pred_root)
     root = BehaveRoot(args.gt)
-    rhobin = None
-    if args.format == "rhobin":
-        results = pred_root / "results.pkl" if pred_root.is_dir() else pred_root
-        if not results.is_file():
-            raise UsageError(f"{results}: no such results.pkl")
-        rhobin = read_rhobin_results(results, kinect=args.kinect)
-    elif not pred_root.is_dir():
-        raise UsageError(f"{pred_root}: not a folder of predictions (use --format rhobin for a results.pkl)")
+    rhobin = read_prediction_input(args.pred_root, args.format, args.kinect)
     config = ScoreConfig(
-        gt_root=str(root.path), pred_root=str(pred_root.resolve()), method=_method_name(args),
+        gt_root=str(root.path), pred_root=str(Path(args.pred_root).resolve()),
+        method=args.method or recorded_method(args.pred_root),
         protocol=get_protocol(args.protocol, args.seed), prediction_format=args.format, split=args.split,
         kinect=args.kinect,
         min_visibility=args.min_visibility, keep_unknown_visibility=args.keep_unknown_visibility,
         categories=[c for c in args.categories.split(",") if c] if args.categories else None,
         joints=not args.no_joints, contacts=not args.no_contacts, body_model_dir=args.model_dir,
-        symmetries=_load_symmetries(args.symmetries),
+        symmetries=load_symmetries(args.symmetries),
     )
-    scores = score_dataset(config, execution=execution, rhobin=rhobin)
-    if rhobin is not None:
-        selected = {(s.sequence, s.frame, s.kinect) for s in scores}
-        unused = sorted(set(rhobin) - selected)
-        if unused:
-            seq, frame, kinect = unused[0]
-            print(f"note: {len(unused)} results.pkl entries match no selected frame, first "
-                  f"{seq}/{frame}/k{kinect}", file=sys.stderr)
-    if not scores:
-        raise UsageError(f"{root.path}: no frames selected (split {args.split}, Kinect {args.kinect}"
-                         + (f", categories {args.categories}" if args.categories else "") + ")")
-    unmatched = unmatched_predictions(root, pred_root, args.kinect) if rhobin is None else []
-    scored = [(s.sequence, s.frame) for s in scores if s.status in ("scored", "human_track")]
-    low_overlap = recorded_low_overlap(pred_root, scored) if rhobin is None else None
-    run = write_score_dir(args.output, scores, config, args.dataset_name or root.path.name,
-                          unmatched=unmatched, low_overlap=low_overlap)
-    c = run.meta["counts"]
-    human_track = f", {c['human_track']} for the human track only" if c["human_track"] else ""
-    print(f"{config.method}: {c['scored']}/{c['selected']} frames scored{human_track} ({c['low_visibility']} "
-          f"below visibility, {c['no_full_mask']} without obj_rend_full, {c['missing']} missing, "
-          f"{c['unreadable']} unreadable, {c['failed']} failed, "
-          f"{c['gt_error']} GT errors) → {Path(args.output) / 'report.md'}")
-    notes = run.frames.loc[run.frames["status"] == "scored", "message"].fillna("").astype(str)
-    if (notes != "").any():
-        print(f"note: {notes[notes != ''].iloc[0]}", file=sys.stderr)
-    failed = run.frames[run.frames["status"].isin(["failed", "gt_error", "unreadable"])]
-    if len(failed):
-        print(f"warning: {len(failed)} frames not scored, first: {failed.iloc[0]['message']}",
-              file=sys.stderr)
-    if low_overlap and low_overlap["views"]:
-        first = low_overlap["views"][0]
-        print(f"warning: {len(low_overlap['views'])} scored fits miss their object mask (silhouette IoU < "
-              f"{low_overlap['threshold']}), first {first['sequence']}/{first['frame']}: IoU "
-              f"{first['object_mask_iou']:.2f} (listed in the report)", file=sys.stderr)
-    if unmatched:
-        print(f"warning: {len(unmatched)} predictions have no ground truth in {root.path} (not scored), "
-              f"first: {unmatched[0]}", file=sys.stderr)
-    if not c["scored"] + c["human_track"]:
-        first = next((m for m in run.frames["message"].astype(str) if m), "")
-        print(f"chore-eval: error: no frame was scored ({c['selected']} selected)"
-              + (f", first: {first}" if first else ""), file=sys.stderr)
+    scored = score_predictions(config, args.output, args.dataset_name or root.path.name, execution, rhobin)
+    note = scored.selection_note()
+    if note:
+        print(note, file=sys.stderr)
+    if scored.run is None:
+        raise UsageError(scored.nothing_selected())
+    print(scored.summary_line())
+    for line in scored.warning_lines():
+        print(line, file=sys.stderr)
+    if not scored.scored:
+        print(f"chore-eval: error: {scored.nothing_scored()}", file=sys.stderr)
         return EXIT_NOTHING_DONE
     return 0
 
@@ -225,37 +159,12 @@ def run_options(args: argparse.Namespace) -> RunOptions:
                       execution=execution_from_args(args), photos=photos, overwrite=args.overwrite)
 
 
-def _failure_summary(failures: list[dict[str, str]], shown: int = 3) -> str:
-    """"N× reason; M× reason" of the most frequent failure reasons."""
-    from collections import Counter
-
-    counts = Counter(f["reason"] for f in failures)
-    text = "; ".join(f"{n}× {reason}" for reason, n in counts.most_common(shown))
-    return text + (f"; {len(counts) - shown} other reasons" if len(counts) > shown else "")
-
-
 def cmd_run(args: argparse.Namespace) -> int:
     run = run_options(args)
     result = run_method(run, method_options(run.method, args))
-    print(f"{run.method}: {result.written} views predicted, {len(result.failures)} failed → {args.output}")
-    if result.failures:
-        first = result.failures[0]
-        where = "/".join(part for part in (first["sequence"], first["frame"]) if part)
-        print(f"warning: first failure {where}: {first['reason']}", file=sys.stderr)
-        print(f"warning: {len(result.failures)} views failed (reasons in {run.output / RUN_RECORD}): "
-              f"{_failure_summary(result.failures)}", file=sys.stderr)
-    if result.low_overlap:
-        first = result.low_overlap[0]
-        where = "/".join(part for part in (first["sequence"], first["frame"]) if part)
-        offset = ("" if first["centre_offset_px"] is None
-                  else f", {first['centre_offset_px']:.0f} px off its centre")
-        print(f"warning: {len(result.low_overlap)} of {result.overlap_measured} fitted objects miss their "
-              f"mask (silhouette IoU < {LOW_OVERLAP_IOU}; run.json object_overlap), first {where}: IoU "
-              f"{first['object_mask_iou']:.2f}{offset}", file=sys.stderr)
-    if result.rescues:
-        print(f"note: the overlap rescue ran on {len(result.rescues)} of {result.written} views (the object "
-              f"missed its mask and was fitted again with the mask anchor); {result.rescued} kept the "
-              "rescued fit (run.json object_overlap.rescues)", file=sys.stderr)
+    print(result.summary_line(run.method, args.output))
+    for line in result.warning_lines(run.output):
+        print(line, file=sys.stderr)
     if not result.written:
         print(f"chore-eval: error: no view was predicted ({len(result.failures)} failed)", file=sys.stderr)
         return EXIT_NOTHING_DONE

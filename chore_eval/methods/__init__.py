@@ -37,6 +37,7 @@ from chore_eval.methods.registry import (
     add_method_arguments,
     available_methods,
     method_options,
+    parse_method_options,
 )
 from chore_eval.methods.run import run_method
 from chore_eval.methods.spec import MethodSpec, RunContext, existing_prediction
@@ -44,5 +45,6 @@ from chore_eval.methods.spec import MethodSpec, RunContext, existing_prediction
 __all__ = [
     "METHOD_GROUP", "METHODS", "SPLITS", "BodyModelOptions", "MethodSpec", "RunContext", "RunMismatchError",
     "RunOptions", "RunResult", "add_body_model_arguments", "add_method_arguments", "available_methods",
-    "existing_prediction", "method_options", "run_method", "run_mocap", "run_settings",
+    "existing_prediction", "method_options", "parse_method_options", "run_method", "run_mocap",
+    "run_settings",
 ]

@@ -5,6 +5,7 @@ must match, and at the end the counts, failures and object overlaps, :class:`Run
 from __future__ import annotations
 
 import json
+from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -19,8 +20,8 @@ from chore_eval.render.silhouette import LOW_OVERLAP_IOU
 
 __all__ = [
     "OVERLAP_RECORD", "RESCUE_SUMMARY", "RESUME_FLAGS", "RUN_RECORD", "RunMismatchError", "RunResult",
-    "check_resumable", "overlap_record_path", "previous_rescue", "read_run_record", "recorded_low_overlap",
-    "run_record", "run_settings", "write_overlap_record", "write_run_record",
+    "check_resumable", "overlap_record_path", "previous_rescue", "read_run_record",
+    "recorded_low_overlap", "run_record", "run_settings", "write_overlap_record", "write_run_record",
 ]
 
 #: A run's record in its output folder: its settings (what a resumed run must match), and at the end the
@@ -51,6 +52,43 @@ class RunResult:
     def rescued(self) -> int:
         """Views whose rescued fit was kept."""
         return sum(1 for r in self.rescues if r["rescued"])
+
+    def summary_line(self, method: str, output: str | Path) -> str:
+        """The run in one line (``chore-eval run`` prints it): views predicted and failed, and where."""
+        return f"{method}: {self.written} views predicted, {len(self.failures)} failed → {output}"
+
+    def warning_lines(self, output: str | Path) -> list[str]:
+        """The run's warnings and notes (``chore-eval run`` prints them on stderr), each one line: the
+        first failure and the most frequent reasons (recorded in ``output``'s run.json), the fitted
+        objects that miss their mask, the overlap rescues."""
+        lines = []
+        if self.failures:
+            first = self.failures[0]
+            where = "/".join(part for part in (first["sequence"], first["frame"]) if part)
+            lines.append(f"warning: first failure {where}: {first['reason']}")
+            lines.append(f"warning: {len(self.failures)} views failed (reasons in "
+                         f"{Path(output) / RUN_RECORD}): {_failure_summary(self.failures)}")
+        if self.low_overlap:
+            first = self.low_overlap[0]
+            where = "/".join(part for part in (first["sequence"], first["frame"]) if part)
+            offset = ("" if first["centre_offset_px"] is None
+                      else f", {first['centre_offset_px']:.0f} px off its centre")
+            lines.append(f"warning: {len(self.low_overlap)} of {self.overlap_measured} fitted objects miss "
+                         f"their mask (silhouette IoU < {LOW_OVERLAP_IOU}; run.json object_overlap), first "
+                         f"{where}: IoU {first['object_mask_iou']:.2f}{offset}")
+        if self.rescues:
+            lines.append(f"note: the overlap rescue ran on {len(self.rescues)} of {self.written} views (the "
+                         "object missed its mask and was fitted again with the mask anchor); "
+                         f"{self.rescued} kept the rescued fit (run.json object_overlap.rescues)")
+        return lines
+
+
+def _failure_summary(failures: list[dict[str, str]], shown: int = 3) -> str:
+    """"N× reason; M× reason" of the ``shown`` most frequent failure reasons (``failures`` as
+    :attr:`RunResult.failures`), and how many other reasons there are."""
+    counts = Counter(f["reason"] for f in failures)
+    text = "; ".join(f"{n}× {reason}" for reason, n in counts.most_common(shown))
+    return text + (f"; {len(counts) - shown} other reasons" if len(counts) > shown else "")
 
 
 class RunMismatchError(ValueError):

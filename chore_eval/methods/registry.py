@@ -6,13 +6,15 @@ from __future__ import annotations
 import argparse
 import functools
 import sys
-from typing import Any
+from collections.abc import Sequence
+from typing import Any, NoReturn
 
 from chore_eval.common.plugins import group_entry_points
 from chore_eval.methods.mocap import BodyModelOptions, add_body_model_arguments, run_mocap
 from chore_eval.methods.spec import MethodSpec
 
-__all__ = ["METHOD_GROUP", "METHODS", "add_method_arguments", "available_methods", "method_options"]
+__all__ = ["METHOD_GROUP", "METHODS", "add_method_arguments", "available_methods", "method_options",
+           "parse_method_options"]
 
 #: The entry-point group methods are registered in.
 METHOD_GROUP = "chore_eval.methods"
@@ -66,3 +68,24 @@ def method_options(name: str, args: argparse.Namespace) -> Any:
     :func:`add_method_arguments` (its ``make_options(args)``; None for a method without options)."""
     spec = available_methods()[name]
     return spec.make_options(args) if spec.make_options is not None else None
+
+
+class _OptionsParser(argparse.ArgumentParser):
+    """A parser of options a program wrote (not a user): its errors are ValueErrors, not an exit."""
+
+    def error(self, message: str) -> NoReturn:
+        raise ValueError(f"{self.prog}: {message}")
+
+
+def parse_method_options(name: str, argv: Sequence[str]) -> Any:
+    """The typed options record of method ``name`` from method options written as ``chore-eval run``
+    takes them (``argv``, e.g. ``["--chore-profile", "fast", "--chore-no-contact"]``; every method's
+    options are known, another method's are ignored as there): the record ``chore-eval run`` builds
+    from the same options (None for a method without options). ValueError for an unknown method, an
+    option no method has or a bad value."""
+    methods = available_methods()
+    if name not in methods:
+        raise ValueError(f"unknown method {name!r}; available: {', '.join(sorted(methods))}")
+    parser = _OptionsParser(prog=f"chore-eval run --method {name}", add_help=False)
+    add_method_arguments(parser, methods)
+    return method_options(name, parser.parse_args(list(argv)))
