@@ -14,8 +14,7 @@ import pandas as pd
 import pytest
 import torch
 
-from chore_eval.ablation.runner import AblationOptions, AblationRun
-from chore_eval.common.stages import run_console
+from chore_eval.ablation.runner import AblationOptions, AblationRun, StageCalls
 from chore_eval.model.checkpoint import save_checkpoint
 from chore_eval.model.config import with_variant
 from chore_eval.model.network import ChoreNet
@@ -34,12 +33,13 @@ def _micro_checkpoints(folder, variants):
 
 
 class Recorder:
+    """Stage calls that record what the runner asked for and do nothing."""
+
     def __init__(self):
         self.calls = []
-
-    def __call__(self, program, argv):
-        self.calls.append((program, list(argv)))
-        return run_console(program, argv)
+        self.stage_calls = StageCalls(predict=lambda *args: self.calls.append(("predict", args)),
+                                      score=lambda *args: self.calls.append(("score", args)),
+                                      command=lambda *args: self.calls.append(("command", args)))
 
 
 @pytest.mark.slow
@@ -71,6 +71,6 @@ def test_every_row_scored_and_a_rerun_does_nothing(synth_root, tmp_path):
         assert (out / "report" / name).is_file(), name
 
     recorder = Recorder()
-    again = AblationRun(options, runner=recorder).run()
+    again = AblationRun(options, calls=recorder.stage_calls).run()
     assert recorder.calls == []
     assert again.stages["report"]["status"] == "skipped"

@@ -18,7 +18,13 @@ import torch
 
 from chore_eval import methods
 from chore_eval.ablation.rows import BaselineSpec, RowSpec
-from chore_eval.ablation.runner import AblationError, AblationOptions, AblationRun
+from chore_eval.ablation.runner import (
+    AblationError,
+    AblationOptions,
+    AblationRun,
+    StageCalls,
+    score_predictions,
+)
 from chore_eval.behave import read_mesh, read_object_fit
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
 from chore_eval.cli.eval import main as eval_main
@@ -89,17 +95,26 @@ def _checkpoints(folder: Path, variants=("depth-aware",), step: int = 10) -> Pat
 
 
 class Recorder:
-    """The runner's command runner, recording each command."""
+    """The runner's stage calls (:class:`StageCalls`), recording each one: the options of every method
+    run and scoring, and every console command."""
 
     def __init__(self):
-        self.calls: list[tuple[str, list[str]]] = []
+        self.runs: list[tuple[methods.RunOptions, object]] = []
+        self.scores: list[tuple[object, Path]] = []
+        self.commands: list[tuple[str, list[str]]] = []
+        self.calls = StageCalls(predict=self.predict, score=self.score, command=self.command)
 
-    def __call__(self, program, argv):
-        self.calls.append((program, list(argv)))
+    def predict(self, run, options):
+        self.runs.append((run, options))
+        return methods.run_method(run, options)
+
+    def score(self, config, output, dataset, execution):
+        self.scores.append((config, output))
+        return score_predictions(config, output, dataset, execution)
+
+    def command(self, program, argv):
+        self.commands.append((program, list(argv)))
         return run_console(program, argv)
-
-    def commands(self, word):
-        return [argv for _, argv in self.calls if argv and argv[0] == word]
 
 
 @pytest.fixture
@@ -118,8 +133,17 @@ def test_every_row_gets_a_score_folder_and_resume_skips_finished_work(tree, tmp_
     out = tmp_path / "run"
     recorder = Recorder()
     run = AblationRun(_options(tree, out, checkpoints, rows=tuple("abcdfg")), rows=STUB_ROWS,
-                      baselines=STUB_BASELINES, runner=recorder)
+                      baselines=STUB_BASELINES, calls=recorder.calls)
     summary = run.run()
+    # each stage ran its method (or scored its folder) with the run's settings
+    fitted = (("oracle", "g_full"), ("naive", "d_no_rotation_init"), ("flaky", "f_no_contact"),
+              ("naive", "naive"), ("mocap", "mocap"))
+    assert [(r.method, r.output.name, r.split, r.kinect, r.seed, r.execution.workers)
+            for r, _ in recorder.runs] == [(m, f, "test", 1, 0, 1) for m, f in fitted]
+    assert [(c.method, c.protocol.name, c.min_visibility, o.parent.name) for c, o in recorder.scores] == \
+        [(name, "chore-paper", 0.3, "scores") for name in ("g_full", "d_no_rotation_init", "f_no_contact",
+                                                           "naive", "mocap")]
+    assert not recorder.commands
     # every row that can run has a score folder; b and c say why they did not run
     for folder in ("a_neural_recon", "d_no_rotation_init", "f_no_contact", "g_full", "naive", "mocap"):
         assert (out / "scores" / folder / "frames.csv").is_file(), folder
@@ -152,25 +176,25 @@ def test_every_row_gets_a_score_folder_and_resume_skips_finished_work(tree, tmp_
     # its scores and the report stay, since the predictions did not change)
     again = Recorder()
     summary = AblationRun(_options(tree, out, checkpoints, rows=tuple("abcdfg")), rows=STUB_ROWS,
-                          baselines=STUB_BASELINES, runner=again).run()
-    assert [argv[2] for argv in again.commands("run")] == ["flaky"] and not again.commands("score")
+                          baselines=STUB_BASELINES, calls=again.calls).run()
+    assert [run.method for run, _ in again.runs] == ["flaky"] and not again.scores
     assert {s["status"] for name, s in summary.stages.items() if name.startswith(("pred/", "scores/"))
             and name != "pred/f_no_contact"} <= {"skipped", "not run"}
     assert summary.stages["report"]["status"] == "skipped"
     # a report removed by hand is made again, from the same scores
     (out / "report" / "ablation.md").unlink()
     summary = AblationRun(_options(tree, out, checkpoints, rows=tuple("abcdfg")), rows=STUB_ROWS,
-                          baselines=STUB_BASELINES, runner=Recorder()).run()
+                          baselines=STUB_BASELINES, calls=Recorder().calls).run()
     assert summary.stages["report"]["status"] == "done" and (out / "report" / "ablation.md").is_file()
 
     # another configuration is refused for predictions, then redone with --overwrite
     with pytest.raises(AblationError, match="another configuration.*--overwrite"):
         AblationRun(_options(tree, out, checkpoints, rows=tuple("abcdfg"), seed=1), rows=STUB_ROWS,
-                    baselines=STUB_BASELINES, runner=Recorder()).run()
+                    baselines=STUB_BASELINES, calls=Recorder().calls).run()
     third = Recorder()
     AblationRun(_options(tree, out, checkpoints, rows=tuple("dg"), seed=1, overwrite=True), rows=STUB_ROWS,
-                baselines=STUB_BASELINES, runner=third).run()
-    assert len(third.commands("run")) == 4  # g, d and the two baselines
+                baselines=STUB_BASELINES, calls=third.calls).run()
+    assert [run.seed for run, _ in third.runs] == [1] * 4  # g, d and the two baselines
 
 
 def test_added_checkpoint_runs_only_its_row(tree, tmp_path, oracle_method):
@@ -178,13 +202,12 @@ def test_added_checkpoint_runs_only_its_row(tree, tmp_path, oracle_method):
     out = tmp_path / "run"
     rows = tuple("bg")
     AblationRun(_options(tree, out, checkpoints, rows=rows, baselines=()), rows=STUB_ROWS, baselines=(),
-                runner=Recorder()).run()
+                calls=Recorder().calls).run()
     _checkpoints(checkpoints, ("weak-perspective",), step=4)
     recorder = Recorder()
     summary = AblationRun(_options(tree, out, checkpoints, rows=rows, baselines=()), rows=STUB_ROWS,
-                          baselines=(), runner=recorder).run()
-    assert [argv[argv.index("-o") + 1] for argv in recorder.commands("run")] == \
-        [str(out.resolve() / "pred" / "b_weak_perspective")]
+                          baselines=(), calls=recorder.calls).run()
+    assert [run.output for run, _ in recorder.runs] == [out.resolve() / "pred" / "b_weak_perspective"]
     assert summary.stages["pred/b_weak_perspective"]["status"] == "done"
     # its checkpoint trained fewer steps than g's: the table says so
     table = pd.read_csv(out / "report" / "ablation.csv").set_index("name")
@@ -196,7 +219,7 @@ def test_a_checkpoint_of_the_wrong_variant_is_refused(tree, tmp_path, oracle_met
     torch.save({"model": {}, "config": {}, "variant": "depth-aware"}, checkpoints / "weak-perspective.pt")
     with pytest.raises(ValueError, match="a depth-aware checkpoint where the weak-perspective one"):
         AblationRun(_options(tree, tmp_path / "out", checkpoints, rows=("b", "g")), rows=STUB_ROWS,
-                    baselines=(), runner=Recorder()).run()
+                    baselines=(), calls=Recorder().calls).run()
 
 
 def test_cli_flag_and_subcommand_are_the_same_command(tree, tmp_path, capsys):
@@ -224,8 +247,9 @@ def test_retrain_runs_the_recipe_and_uses_what_it_exports(tree, tmp_path, oracle
     out = tmp_path / "out"
     recorder = Recorder()
     summary = AblationRun(_options(tree, out, source, rows=("b", "g"), retrain=True, baselines=()),
-                          rows=STUB_ROWS, baselines=(), runner=recorder).run()
+                          rows=STUB_ROWS, baselines=(), calls=recorder.calls).run()
     assert (out / "training" / "data.pt").is_file()
+    assert [argv[:2] for _, argv in recorder.commands] == [["-m", "chore_eval.model.reference"]] * 2
     assert [name for name in summary.stages if name.startswith("retrain/")] == ["retrain/data",
                                                                               "retrain/depth-aware"]
     assert summary.stages["pred/g_full"]["status"] == "done"
@@ -277,7 +301,7 @@ def test_without_a_dataset_the_demo_default_is_made_once_and_named(tree, tmp_pat
 
     options = AblationOptions(checkpoints=_checkpoints(tmp_path / "ckpt"), rows=("g",), baselines=(),
                               workers=1, resamples=200)
-    summary = AblationRun(options, rows=STUB_ROWS, baselines=(), runner=runner).run()
+    summary = AblationRun(options, rows=STUB_ROWS, baselines=(), calls=StageCalls(command=runner)).run()
     dataset = tmp_path / "work-data" / "demo" / "behave"
     assert made == [[str(dataset), "--sequences", "8", "--frames", "3", "--seed", "0", "--workers", "1"]]
     printed = capsys.readouterr().out
@@ -286,7 +310,7 @@ def test_without_a_dataset_the_demo_default_is_made_once_and_named(tree, tmp_pat
     assert summary.report_dir == tmp_path / "work-data" / "ablation" / "report"
     frames = pd.read_csv(summary.out / "scores" / "g_full" / "frames.csv")
     assert (frames["status"] == "scored").sum() == 2  # the views of the dataset it made
-    again = AblationRun(options, rows=STUB_ROWS, baselines=(), runner=runner).run()
+    again = AblationRun(options, rows=STUB_ROWS, baselines=(), calls=StageCalls(command=runner)).run()
     assert len(made) == 1 and again.stages["dataset"]["status"] == "skipped"
 
 
@@ -294,7 +318,7 @@ def test_an_ablation_whose_main_row_could_not_run_exits_1(tree, tmp_path, monkey
     # No depth-aware checkpoint: row g (and d) cannot run; the other rows and the report still do.
     checkpoints = _checkpoints(tmp_path / "ckpt", ("weak-perspective",))
     summary = AblationRun(_options(tree, tmp_path / "out", checkpoints, rows=("b", "g"), baselines=()),
-                          rows=STUB_ROWS, baselines=(), runner=Recorder()).run()
+                          rows=STUB_ROWS, baselines=(), calls=Recorder().calls).run()
     assert summary.stages["pred/g_full"]["status"] == "not run"
     assert "pred/g_full not run" in summary.main_row_problem()
     import chore_eval.ablation.runner as runner_module

@@ -1,14 +1,17 @@
 """``chore-eval --ablation``: every ablation row and baseline on one dataset, scored with one protocol.
 
-The run is a list of stages, each one documented command of the toolkit (printed before it runs) or,
-for row a, one library call:
+The run is a list of stages, each one library call: the work of a documented command of the toolkit,
+whose command line is printed before it runs (``$ chore-eval run ...``: the same work, by hand), or for
+row a the scoring of saved points. The dataset and the retraining stages run their commands
+(``chore-synth``, the recipe's):
 
 1. ``dataset``: without a dataset, ``chore-synth`` makes the demo-scale synthetic one (reused when there);
 2. with ``--retrain``: ``retrain/data`` and ``retrain/<variant>``, the commands of the checkpoints'
    ``recipe.json`` (:mod:`chore_eval.model.reference`) run into ``OUT/training``;
-3. per row b–g and per baseline: ``pred/<name>`` (``chore-eval run``) then ``scores/<name>``
-   (``chore-eval score``); row a: ``scores/a_neural_recon`` from row g's saved neural points (Table 2
-   reads the body-aligned metrics every score folder has);
+3. per row b–g and per baseline: ``pred/<name>`` (``chore-eval run``:
+   :func:`~chore_eval.methods.run_method`) then ``scores/<name>`` (``chore-eval score``:
+   :func:`~chore_eval.reports.score_folder.score_predictions`); row a: ``scores/a_neural_recon`` from
+   row g's saved neural points (Table 2 reads the body-aligned metrics every score folder has);
 4. ``report``: ``ablation.md``/``.csv``, ``table1.md``, ``table2.md``, ``orderings.csv``, plots and the
    full comparison ``report.md`` (:mod:`chore_eval.reports.ablation`).
 
@@ -29,12 +32,12 @@ on; a row whose checkpoint is missing is listed as not run, with the reason, in 
 
 from __future__ import annotations
 
-import json
 import os
-from collections.abc import Sequence
+import sys
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import pandas as pd
 
@@ -42,7 +45,6 @@ from chore_eval.ablation import checkpoints as ckpt
 from chore_eval.ablation.rows import BASELINES, CHORE_ROW_ARGS, ROWS, BaselineSpec, RowSpec
 from chore_eval.common.atomic import write_text_atomic
 from chore_eval.common.parallel import ExecutionOptions, default_workers
-from chore_eval.common.plugins import EXIT_NOTHING_DONE
 from chore_eval.common.provenance import file_sha256, write_provenance
 from chore_eval.common.stages import (
     CommandRunner,
@@ -51,13 +53,21 @@ from chore_eval.common.stages import (
     StageFailed,
     StageRunner,
     StageSkipped,
+    command_line,
     run_command,
     run_console,
 )
+from chore_eval.methods import RunOptions, RunResult, parse_method_options, run_method
 from chore_eval.metrics import PROTOCOLS, get_protocol
 from chore_eval.model.variants import DEPTH_AWARE
 from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
 from chore_eval.reports.paper import ABLATION_BY_KEY
+from chore_eval.reports.scoring import ScoreConfig
+
+if TYPE_CHECKING:
+    from chore_eval.reports.score_folder import ScoredFolder
+
+_T = TypeVar("_T")
 
 #: The demo-scale synthetic dataset made when no dataset is given (the same as ``make demo``'s).
 DEMO_SEQUENCES, DEMO_FRAMES = 8, 3
@@ -81,6 +91,35 @@ class AblationError(StageError):
     """The run cannot go on (bad option, a folder made with another configuration); one line."""
 
 
+def score_predictions(config: ScoreConfig, output: Path, dataset: str,
+                      execution: ExecutionOptions) -> ScoredFolder:
+    """:func:`chore_eval.reports.score_folder.score_predictions` (imported when first called: it brings
+    the plotting libraries, which ``chore-eval``'s parser, reading this module's defaults, does not
+    need)."""
+    from chore_eval.reports import score_folder
+
+    return score_folder.score_predictions(config, output, dataset, execution)
+
+
+#: Predicts the views of a run: (its options, the method's options record) → its result.
+Predict = Callable[[RunOptions, Any], RunResult]
+#: Scores a prediction folder: (configuration, score folder, dataset name, execution) → what it did.
+Score = Callable[[ScoreConfig, Path, str, ExecutionOptions], "ScoredFolder"]
+
+
+@dataclass(frozen=True)
+class StageCalls:
+    """What the stages call (a test records or replaces them): ``predict``, a method over the views
+    (:func:`~chore_eval.methods.run_method`, the work of ``chore-eval run``); ``score``, a prediction
+    folder into a score folder (:func:`score_predictions`, the work of ``chore-eval score``);
+    ``command``, a console command (``chore-synth`` for the default dataset, a recipe's commands;
+    :func:`~chore_eval.common.stages.run_console`)."""
+
+    predict: Predict = run_method
+    score: Score = score_predictions
+    command: CommandRunner = run_console
+
+
 @dataclass(frozen=True)
 class AblationOptions:
     """Everything ``chore-eval --ablation`` was asked for (paths resolved by :func:`resolve_paths`)."""
@@ -102,7 +141,7 @@ class AblationOptions:
     report_dir: Path | None = None
     resamples: int = DEFAULT_RESAMPLES
     dataset_folder: Path = DEFAULT_DATASET  # where the demo-scale dataset is made without BEHAVE_ROOT
-    fit_args: tuple[str, ...] = ()  # more `chore-eval run` options for every fitted row (e.g. step counts)
+    fit_args: tuple[str, ...] = ()  # more options of the fitter for every fitted row (`--chore-...`: steps)
 
 
 def resolve_paths(options: AblationOptions) -> AblationOptions:
@@ -144,12 +183,12 @@ class AblationRun:
     """Plans and runs the stages of one ablation (see the module docstring)."""
 
     def __init__(self, options: AblationOptions, rows: Sequence[RowSpec] = ROWS,
-                 baselines: Sequence[BaselineSpec] = BASELINES, runner: CommandRunner = run_console):
+                 baselines: Sequence[BaselineSpec] = BASELINES, calls: StageCalls | None = None):
         self.default_dataset = options.behave_root is None
         self.options = resolve_paths(options)
         self.rows = [row for row in rows if row.key in self.options.rows]
         self.baselines = [b for b in baselines if b.name in self.options.baselines]
-        self.command_runner = runner
+        self.calls = calls or StageCalls()
         self.out: Path = self.options.out  # type: ignore[assignment]
         self.root: Path = self.options.behave_root  # type: ignore[assignment]
         self.failures: list[dict[str, str]] = []
@@ -183,16 +222,34 @@ class AblationRun:
                    if (self.options.split == "all" or seq.split == self.options.split)
                    and self.options.kinect in seq.kinects)
 
-    def _common_run_args(self) -> list[str]:
+    def _run_argv(self, method: str, pred: Path, method_args: Sequence[str]) -> list[str]:
+        """The ``chore-eval run`` command line (after the program) that does a prediction stage's work:
+        ``method`` over the run's views into ``pred``, with the method's options ``method_args``."""
         o = self.options
-        args = ["--split", o.split, "--kinect", str(o.kinect), "--seed", str(o.seed)]
-        return args + (["--workers", str(o.workers)] if o.workers else [])
+        args = ["run", "--method", method, str(self.root), "-o", str(pred), "--split", o.split, "--kinect",
+                str(o.kinect), "--seed", str(o.seed)]
+        return args + (["--workers", str(o.workers)] if o.workers else []) + list(method_args)
+
+    def _run_options(self, method: str, pred: Path) -> RunOptions:
+        """The options of :func:`_run_argv`'s command, but the method's own: ``method`` over the split's
+        views of the dataset into ``pred``."""
+        o = self.options
+        return RunOptions(method=method, gt_root=self.root, output=pred, split=o.split, kinect=o.kinect,
+                          seed=o.seed, execution=ExecutionOptions(workers=o.workers))
 
     def _score_args(self) -> list[str]:
         o = self.options
         args = ["--gt", str(self.root), "--protocol", o.protocol, "--split", o.split, "--kinect",
                 str(o.kinect), "--min-visibility", str(o.min_visibility), "--seed", str(o.seed)]
         return args + (["--workers", str(o.workers)] if o.workers else [])
+
+    def _score_config(self, method: str, pred: Path) -> ScoreConfig:
+        """What :meth:`_score_args` ask for: the predictions in ``pred``, named ``method``, against the
+        dataset, with the run's protocol, split, view and visibility rule (joints and contacts too)."""
+        o = self.options
+        return ScoreConfig(gt_root=str(self.root), pred_root=str(pred.resolve()), method=method,
+                           protocol=get_protocol(o.protocol, o.seed), split=o.split, kinect=o.kinect,
+                           min_visibility=o.min_visibility)
 
     def plan(self) -> list[Stage]:
         stages: list[Stage] = []
@@ -226,7 +283,7 @@ class AblationRun:
         def execute() -> str:
             if (self.root / "split.json").is_file():
                 return f"reusing the synthetic dataset in {self.root}"
-            run_command(self.command_runner, "chore-synth", argv)
+            run_command(self.calls.command, "chore-synth", argv)
             return f"synthetic dataset written to {self.root}"
 
         return Stage("dataset", "synth", DEMO_SEQUENCES * DEMO_FRAMES, lambda: {"argv": argv[1:]}, execute,
@@ -247,7 +304,7 @@ class AblationRun:
 
         def run(commands: list[list[str]]) -> str:
             for command in commands:
-                run_command(self.command_runner, command[0], command[1:])
+                run_command(self.calls.command, command[0], command[1:])
             return ""
 
         stages = [Stage("retrain/data", "items", self.views() * 4, lambda: {"commands": data},
@@ -272,8 +329,8 @@ class AblationRun:
         pred = self.out / "pred" / row.folder
         depends = (f"retrain/{row.checkpoint}",) if self.options.retrain and row.checkpoint else ()
 
-        def argv() -> list[str]:
-            args = ["run", "--method", row.method, str(self.root), "-o", str(pred), *self._common_run_args()]
+        def method_args() -> list[str]:
+            args = []
             if row.method == "chore":
                 args += ["--chore-profile", self.options.profile, *CHORE_ROW_ARGS, *self.options.fit_args]
             if row.checkpoint_option and row.checkpoint:
@@ -284,11 +341,12 @@ class AblationRun:
             found = self._checkpoint(row.checkpoint) if row.checkpoint else None
             if found is not None and found.path is None:
                 raise StageSkipped(f"{found.reason}; pass --checkpoints DIR or --retrain")
-            return {"method": row.method, "options": _portable(argv(), self.root, pred),
+            argv = self._run_argv(row.method, pred, method_args())
+            return {"method": row.method, "options": _portable(argv, self.root, pred),
                     "checkpoint": found.digest if found else None, "dataset": str(self.root)}
 
         def execute() -> str:
-            return self._predict(argv(), pred)
+            return self._predict(row.method, pred, method_args())
 
         return Stage(f"pred/{row.folder}", f"fit:{row.method}:{self.options.profile}"
                      if row.method == "chore" else f"fit:{row.method}", views, inputs, execute, pred,
@@ -296,11 +354,10 @@ class AblationRun:
 
     def _baseline_stage(self, baseline: BaselineSpec, views: int) -> Stage:
         pred = self.out / "pred" / baseline.name
-        argv = ["run", "--method", baseline.name, str(self.root), "-o", str(pred), *self._common_run_args(),
-                *baseline.args]
+        argv = self._run_argv(baseline.name, pred, baseline.args)
         return Stage(f"pred/{baseline.name}", f"fit:{baseline.name}", views,
                      lambda: {"options": _portable(argv, self.root, pred), "dataset": str(self.root)},
-                     lambda: self._predict(argv, pred), pred, guarded=True)
+                     lambda: self._predict(baseline.name, pred, baseline.args), pred, guarded=True)
 
     def _score_stage(self, name: str, views: int, pred_stage: str) -> Stage:
         out = self.out / "scores" / name
@@ -308,8 +365,15 @@ class AblationRun:
         argv = ["score", str(pred), *self._score_args(), "--method", name, "-o", str(out)]
 
         def execute() -> str:
-            status = run_command(self.command_runner, "chore-eval", argv, allow=(EXIT_NOTHING_DONE,))
-            return "no frame scored" if status == EXIT_NOTHING_DONE else ""
+            print(command_line("chore-eval", argv), flush=True)
+            config, execution = self._score_config(name, pred), ExecutionOptions(workers=self.options.workers)
+            scored = _call(lambda: self.calls.score(config, out, self.root.name, execution))
+            if scored.run is None:
+                raise StageFailed(f"chore-eval: error: {scored.nothing_selected()}")
+            print(scored.summary_line(), flush=True)
+            for line in scored.warning_lines():
+                print(line, file=sys.stderr, flush=True)
+            return "" if scored.scored else "no frame scored"
 
         return Stage(f"scores/{name}", "score", views,
                      lambda: {"options": _portable(argv, self.root, out),
@@ -325,11 +389,8 @@ class AblationRun:
         def execute() -> str:
             from chore_eval.ablation.neural import score_neural_reconstruction
             from chore_eval.reports.report import write_score_dir
-            from chore_eval.reports.scoring import ScoreConfig
 
-            config = ScoreConfig(gt_root=str(self.root), pred_root=str(g_pred), method=row.folder,
-                                 protocol=get_protocol(o.protocol, o.seed), split=o.split, kinect=o.kinect,
-                                 min_visibility=o.min_visibility, joints=False, contacts=False)
+            config = replace(self._score_config(row.folder, g_pred), joints=False, contacts=False)
             scores = score_neural_reconstruction(config, execution=ExecutionOptions(workers=o.workers))
             if not scores:
                 raise StageFailed("no frames selected")
@@ -350,23 +411,28 @@ class AblationRun:
 
     # -- execution -------------------------------------------------------------------------------------
 
-    def _predict(self, argv: list[str], pred: Path) -> str:
-        # its failures are recorded
-        status = run_command(self.command_runner, "chore-eval", argv, allow=(EXIT_NOTHING_DONE,))
-        record_path = pred / "run.json"
-        record = json.loads(record_path.read_text(encoding="utf-8")) if record_path.is_file() else {}
-        failures = record.get("failures", [])
+    def _predict(self, method: str, pred: Path, method_args: Sequence[str]) -> str:
+        """Run ``method`` with its options ``method_args`` over the views into ``pred`` (printing the
+        equivalent ``chore-eval run`` command first, and after it what the command prints); its failed
+        views are recorded (``failures.csv``; the stage runs again to retry them). Returns the note;
+        StageFailed when no view was predicted or the run could not start."""
+        print(command_line("chore-eval", self._run_argv(method, pred, method_args)), flush=True)
+        run = self._run_options(method, pred)
+        result = _call(lambda: self.calls.predict(run, parse_method_options(method, method_args)))
+        print(result.summary_line(method, pred), flush=True)
+        for line in result.warning_lines(pred):
+            print(line, file=sys.stderr, flush=True)
+        failures = result.failures
         stage = f"pred/{pred.name}"
         self.failures = [f for f in self.failures if f["stage"] != stage]
         self.failures += [{"stage": stage, **{k: str(v) for k, v in f.items()}} for f in failures]
         self.stage_runner.failed_views[stage] = len(failures)
-        written = record.get("written", 0)
-        first = failures[0].get("reason", "") if failures else ""
-        if status == EXIT_NOTHING_DONE:
+        first = failures[0]["reason"] if failures else ""
+        if not result.written:
             raise StageFailed(f"no view predicted, {len(failures)} failed (first: {first})")
         if failures:
-            return f"{written} views predicted, {len(failures)} failed (first: {first})"
-        return f"{written} views predicted"
+            return f"{result.written} views predicted, {len(failures)} failed (first: {first})"
+        return f"{result.written} views predicted"
 
     def _load_failures(self) -> None:
         """Read ``OUT/failures.csv`` of an earlier run (the failed views of stages skipped now)."""
@@ -512,6 +578,17 @@ class AblationRun:
 
 def _named(run):
     return replace(run, label=run.method)
+
+
+def _call(work: Callable[[], _T]) -> _T:
+    """``work()``, a stage's library call; what would end its command with an error (bad input, a file
+    that cannot be read, or a bug) is StageFailed with that command's error line, and the run goes on."""
+    try:
+        return work()
+    except (ValueError, OSError) as exc:
+        raise StageFailed(f"chore-eval: error: {exc}") from exc
+    except Exception as exc:  # a bug in a stage must not end the whole run
+        raise StageFailed(f"chore-eval: error: {type(exc).__name__}: {exc}") from exc
 
 
 def _digest(path: Path) -> str | None:
