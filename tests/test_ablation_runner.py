@@ -327,3 +327,31 @@ def test_an_ablation_whose_main_row_could_not_run_exits_1(tree, tmp_path, monkey
     capsys.readouterr()
     assert eval_main(["--ablation", str(tree), "-o", str(tmp_path / "out"), "--rows", "bg"]) == 1
     assert "error: the main row (g) has no scores: pred/g_full not run" in capsys.readouterr().err
+
+
+def test_a_rows_options_give_the_record_chore_eval_run_builds():
+    from chore_eval.cli.eval import build_parser
+
+    options = ["--chore-profile", "fast", "--chore-rescue", "0", "--chore-rotation-init", "identity",
+               "--chore-human-steps", "2,2,3"]
+    args = build_parser().parse_args(["run", "--method", "chore", "root", "-o", "out", *options])
+    assert methods.parse_method_options("chore", options) == methods.method_options("chore", args)
+    assert methods.parse_method_options("naive", []) == methods.method_options("naive", args)
+    with pytest.raises(ValueError, match="unrecognized arguments: --chore-nothing"):
+        methods.parse_method_options("chore", ["--chore-nothing"])
+    with pytest.raises(ValueError, match="argument --chore-rotation-init: invalid choice"):
+        methods.parse_method_options("chore", ["--chore-rotation-init", "sideways"])
+
+
+def test_a_stage_whose_library_call_fails_says_why_and_the_run_goes_on(tree, tmp_path, oracle_method):
+    rows = (*STUB_ROWS[:3], RowSpec("d", "depth-aware", ("--naive-nothing",), method="naive",
+                                    checkpoint_option=None, definition="a row with a bad option"),
+            STUB_ROWS[-1])
+    summary = AblationRun(_options(tree, tmp_path / "out", _checkpoints(tmp_path / "ckpt"), rows=("d", "g"),
+                                   baselines=()), rows=rows, baselines=(), calls=Recorder().calls).run()
+    stage = summary.stages["pred/d_no_rotation_init"]
+    assert stage["status"] == "failed"
+    assert stage["note"] == ("chore-eval: error: chore-eval run --method naive: unrecognized arguments: "
+                             "--naive-nothing")
+    assert summary.stages["scores/d_no_rotation_init"]["status"] == "not run"
+    assert summary.stages["scores/g_full"]["status"] == "done"

@@ -1,9 +1,9 @@
 """``chore-eval --ablation``: every ablation row and baseline on one dataset, scored with one protocol.
 
-The run is a list of stages, each one library call: the work of a documented command of the toolkit,
-whose command line is printed before it runs (``$ chore-eval run ...``: the same work, by hand), or for
-row a the scoring of saved points. The dataset and the retraining stages run their commands
-(``chore-synth``, the recipe's):
+The run is a list of stages. Before it runs, each prints the documented command of the toolkit that
+does its work (``$ chore-eval run ...``: the same work by hand). The dataset and retraining stages run
+those commands (``chore-synth``, the recipe's); the prediction and scoring stages make the library calls
+the commands make (:class:`StageCalls`), in this process; row a scores saved points:
 
 1. ``dataset``: without a dataset, ``chore-synth`` makes the demo-scale synthetic one (reused when there);
 2. with ``--retrain``: ``retrain/data`` and ``retrain/<variant>``, the commands of the checkpoints'
@@ -180,7 +180,9 @@ class RunSummary:
 
 
 class AblationRun:
-    """Plans and runs the stages of one ablation (see the module docstring)."""
+    """Plans and runs the stages of one ablation (see the module docstring): the ``rows`` and
+    ``baselines`` that ``options`` selects; ``calls`` are what the stages call (:class:`StageCalls`: by
+    default the library's methods runner and scoring, and the console commands)."""
 
     def __init__(self, options: AblationOptions, rows: Sequence[RowSpec] = ROWS,
                  baselines: Sequence[BaselineSpec] = BASELINES, calls: StageCalls | None = None):
@@ -231,8 +233,8 @@ class AblationRun:
         return args + (["--workers", str(o.workers)] if o.workers else []) + list(method_args)
 
     def _run_options(self, method: str, pred: Path) -> RunOptions:
-        """The options of :func:`_run_argv`'s command, but the method's own: ``method`` over the split's
-        views of the dataset into ``pred``."""
+        """What :meth:`_run_argv`'s command is asked to do besides the method's own options: ``method``
+        over the split's views of the dataset into ``pred``, the run's seed and workers."""
         o = self.options
         return RunOptions(method=method, gt_root=self.root, output=pred, split=o.split, kinect=o.kinect,
                           seed=o.seed, execution=ExecutionOptions(workers=o.workers))
