@@ -12,23 +12,16 @@ import json
 
 import pandas as pd
 import pytest
-import torch
 
 from chore_eval.ablation.runner import AblationOptions, AblationRun, StageCalls
-from chore_eval.model.checkpoint import save_checkpoint
-from chore_eval.model.config import with_variant
-from chore_eval.model.network import ChoreNet
-from tests.fixtures.model_items import micro_config
+from tests.fixtures.model_items import micro_checkpoint
 
 FEW_STEPS = ("--chore-human-steps", "2,2,3", "--chore-object-steps", "2,2,2")
 
 
 def _micro_checkpoints(folder, variants):
     for variant in variants:
-        torch.manual_seed(0)
-        config = with_variant(micro_config(), variant)
-        save_checkpoint(folder / f"{variant}.pt", {"model": ChoreNet(config.model).state_dict(),
-                                                   "config": config.to_dict(), "variant": variant})
+        micro_checkpoint(folder / f"{variant}.pt", variant)
     return folder
 
 

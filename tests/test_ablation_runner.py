@@ -28,6 +28,7 @@ from chore_eval.ablation.runner import (
 from chore_eval.behave import read_mesh, read_object_fit
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
 from chore_eval.cli.eval import main as eval_main
+from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.stages import run_console
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.geometry.sampling import sample_surface
@@ -231,6 +232,24 @@ def test_cli_flag_and_subcommand_are_the_same_command(tree, tmp_path, capsys):
     with pytest.raises(SystemExit):
         eval_main(["--ablation", "--help"])
     assert "neural reconstruction only" in capsys.readouterr().out
+
+
+def test_the_cli_hands_its_executor_to_the_run_and_the_stages_pass_it_on(tree, tmp_path, monkeypatch):
+    import chore_eval.ablation.runner as runner_module
+
+    pytest.importorskip("ray", reason="--executor ray needs Ray (pip install 'chore-toolkit[ray]')")
+
+    asked = []
+    monkeypatch.setattr(runner_module, "run_ablation", lambda options: asked.append(options) or
+                        runner_module.RunSummary(tmp_path, tmp_path))
+    assert eval_main(["--ablation", str(tree), "--workers", "3", "--executor", "ray", "--ray-address",
+                      "head:6379"]) == 0
+    assert asked[0].execution == ExecutionOptions(workers=3, executor="ray", ray_address="head:6379")
+    assert eval_main(["--ablation", str(tree), "--ray-address", "head:6379"]) == 2  # without --executor ray
+    # the printed commands say where they ran; the fingerprints do not (the outputs are the same bytes)
+    assert asked[0].execution_args() == ["--workers", "3", "--executor", "ray", "--ray-address", "head:6379"]
+    argv = ["run", "--method", "naive", str(tree), *asked[0].execution_args(), "--seed", "0"]
+    assert runner_module._portable(argv, tree, tmp_path) == ["run", "--method", "naive", "--seed", "0"]
 
 
 def test_retrain_runs_the_recipe_and_uses_what_it_exports(tree, tmp_path, oracle_method):

@@ -23,6 +23,7 @@ import pytest
 ray = pytest.importorskip("ray", reason="Ray is not installed (pip install 'chore-toolkit[ray]'), so "
                                         "--executor ray cannot be tested")
 
+from chore_eval.ablation.runner import AblationOptions, StageCalls, run_ablation  # noqa: E402
 from chore_eval.cli.eval import main as eval_main  # noqa: E402
 from chore_eval.common.parallel import ExecutionOptions  # noqa: E402
 from chore_eval.common.ray_executor import LOCAL_SYSTEM_CONFIG  # noqa: E402
@@ -33,6 +34,7 @@ from preprocessing.cli import main as prep_main  # noqa: E402
 from preprocessing.manifest import read_manifest, row_key  # noqa: E402
 from preprocessing.prepare import PrepConfig, prepare_item  # noqa: E402
 from preprocessing.targets import QuerySettings  # noqa: E402
+from tests.fixtures.model_items import micro_checkpoint  # noqa: E402
 from tests.fixtures.synth_tree import synth_fixture_config  # noqa: E402
 
 pytestmark = pytest.mark.slow
@@ -147,6 +149,37 @@ def test_the_chore_fitter_on_ray_writes_the_local_predictions(cluster, synth_roo
     assert sum(k.endswith("k1.chore.json") for k in outputs["ray"]) >= 2
     assert sum(k.endswith("k1.neural.npz") for k in outputs["ray"]) >= 2
     assert outputs["ray"] == outputs["local"]
+
+
+def test_the_ablation_on_ray_gives_the_local_tables(cluster, synth_root, tmp_path):
+    checkpoints = tmp_path / "ckpt"
+    micro_checkpoint(checkpoints / "depth-aware.pt")
+    reports, default = {}, StageCalls()
+    for name, execution in {"local": {"workers": 1},
+                            "ray": {"executor": "ray", "ray_address": cluster}}.items():
+        executors: list[str] = []  # where each prediction and scoring stage was asked to run
+
+        def predict(run, options, executors=executors):
+            executors.append(run.execution.executor)
+            return default.predict(run, options)
+
+        def score(config, output, dataset, execution, executors=executors):
+            executors.append(execution.executor)
+            return default.score(config, output, dataset, execution)
+
+        options = AblationOptions(behave_root=synth_root, out=tmp_path / name, checkpoints=checkpoints,
+                                  rows=("a", "g"), baselines=("naive", "mocap"), resamples=50,
+                                  fit_args=("--chore-human-steps", "1,1,1", "--chore-object-steps", "1,1,1"),
+                                  **execution)
+        summary = run_ablation(options, calls=StageCalls(predict=predict, score=score))
+        assert {s["status"] for s in summary.stages.values()} == {"done"}
+        assert executors == [options.executor] * 6  # g, naive and mocap: each predicted and scored
+        frames = pd.read_csv(tmp_path / name / "scores" / "g_full" / "frames.csv")
+        assert len(frames) == 2 and (frames["status"] == "scored").all()
+        reports[name] = {k: v.replace(str(tmp_path / name).encode(), b"<OUT>")
+                         for k, v in _files(tmp_path / name / "report").items()}
+    assert set(reports["ray"]) >= {"ablation.md", "ablation.csv", "table1.md", "table2.md", "orderings.csv"}
+    assert reports["ray"] == reports["local"]
 
 
 # ---- faults ----------------------------------------------------------------------------------------

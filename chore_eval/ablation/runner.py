@@ -135,6 +135,8 @@ class AblationOptions:
     protocol: str = "chore-paper"
     min_visibility: float = 0.3
     workers: int | None = None
+    executor: str = "local"  # where every stage's views and frames run (ExecutionOptions.executor)
+    ray_address: str = "auto"
     seed: int = 0
     overwrite: bool = False
     baselines: tuple[str, ...] = tuple(b.name for b in BASELINES)
@@ -142,6 +144,19 @@ class AblationOptions:
     resamples: int = DEFAULT_RESAMPLES
     dataset_folder: Path = DEFAULT_DATASET  # where the demo-scale dataset is made without BEHAVE_ROOT
     fit_args: tuple[str, ...] = ()  # more options of the fitter for every fitted row (`--chore-...`: steps)
+
+
+    @property
+    def execution(self) -> ExecutionOptions:
+        """How every stage spreads its views or frames: ``workers`` processes, or tasks on a Ray cluster."""
+        return ExecutionOptions(workers=self.workers, executor=self.executor, ray_address=self.ray_address)
+
+    def execution_args(self) -> list[str]:
+        """The command-line options of :attr:`execution` (what the printed commands pass on)."""
+        args = ["--workers", str(self.workers)] if self.workers else []
+        if self.executor != "local":
+            args += ["--executor", self.executor, "--ray-address", self.ray_address]
+        return args
 
 
 def resolve_paths(options: AblationOptions) -> AblationOptions:
@@ -230,20 +245,20 @@ class AblationRun:
         o = self.options
         args = ["run", "--method", method, str(self.root), "-o", str(pred), "--split", o.split, "--kinect",
                 str(o.kinect), "--seed", str(o.seed)]
-        return args + (["--workers", str(o.workers)] if o.workers else []) + list(method_args)
+        return args + o.execution_args() + list(method_args)
 
     def _run_options(self, method: str, pred: Path) -> RunOptions:
         """What :meth:`_run_argv`'s command is asked to do besides the method's own options: ``method``
         over the split's views of the dataset into ``pred``, the run's seed and workers."""
         o = self.options
         return RunOptions(method=method, gt_root=self.root, output=pred, split=o.split, kinect=o.kinect,
-                          seed=o.seed, execution=ExecutionOptions(workers=o.workers))
+                          seed=o.seed, execution=o.execution)
 
     def _score_args(self) -> list[str]:
         o = self.options
         args = ["--gt", str(self.root), "--protocol", o.protocol, "--split", o.split, "--kinect",
                 str(o.kinect), "--min-visibility", str(o.min_visibility), "--seed", str(o.seed)]
-        return args + (["--workers", str(o.workers)] if o.workers else [])
+        return args + o.execution_args()
 
     def _score_config(self, method: str, pred: Path) -> ScoreConfig:
         """What :meth:`_score_args` ask for: the predictions in ``pred``, named ``method``, against the
@@ -280,7 +295,7 @@ class AblationRun:
     def _dataset_stage(self) -> Stage:
         o = self.options
         argv = [str(self.root), "--sequences", str(DEMO_SEQUENCES), "--frames", str(DEMO_FRAMES),
-                "--seed", str(o.seed)] + (["--workers", str(o.workers)] if o.workers else [])
+                "--seed", str(o.seed), *o.execution_args()]
 
         def execute() -> str:
             if (self.root / "split.json").is_file():
@@ -368,7 +383,7 @@ class AblationRun:
 
         def execute() -> str:
             print(command_line("chore-eval", argv), flush=True)
-            config, execution = self._score_config(name, pred), ExecutionOptions(workers=self.options.workers)
+            config, execution = self._score_config(name, pred), self.options.execution
             scored = _call(lambda: self.calls.score(config, out, self.root.name, execution))
             if scored.run is None:
                 raise StageFailed(f"chore-eval: error: {scored.nothing_selected()}")
@@ -393,7 +408,7 @@ class AblationRun:
             from chore_eval.reports.report import write_score_dir
 
             config = replace(self._score_config(row.folder, g_pred), joints=False, contacts=False)
-            scores = score_neural_reconstruction(config, execution=ExecutionOptions(workers=o.workers))
+            scores = score_neural_reconstruction(config, execution=o.execution)
             if not scores:
                 raise StageFailed("no frames selected")
             run = write_score_dir(out, scores, config, self.root.name)
@@ -611,13 +626,14 @@ def _steps(commands: list[list[str]]) -> int:
 
 
 def _portable(argv: Sequence[str], root: Path, out: Path) -> list[str]:
-    """``argv`` without what does not change results (paths of the dataset and output, worker count)."""
+    """``argv`` without what does not change results (paths of the dataset and output, where and on how
+    many workers it runs)."""
     keep, skip = [], False
     for token in argv:
         if skip:
             skip = False
             continue
-        if token == "--workers":
+        if token in ("--workers", "--executor", "--ray-address"):
             skip = True
             continue
         if token in (str(root), str(out)) or token.endswith(".pt"):

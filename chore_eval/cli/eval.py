@@ -191,12 +191,17 @@ def cmd_ablation(args: argparse.Namespace) -> int:
         raise UsageError(str(exc)) from None
     if args.behave_root is not None and not Path(args.behave_root).is_dir():
         raise UsageError(f"{args.behave_root}: no such folder")
+    try:
+        execution = execution_from_args(args)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     options = AblationOptions(
         behave_root=None if args.behave_root is None else Path(args.behave_root),
         out=None if args.output is None else Path(args.output),
         checkpoints=None if args.checkpoints is None else Path(args.checkpoints),
         retrain=args.retrain, rows=rows, profile=args.profile, split=args.split, kinect=args.kinect,
-        protocol=args.protocol, min_visibility=args.min_visibility, workers=args.workers, seed=args.seed,
+        protocol=args.protocol, min_visibility=args.min_visibility, workers=execution.workers,
+        executor=execution.executor, ray_address=execution.ray_address, seed=args.seed,
         overwrite=args.overwrite, resamples=args.resamples,
         report_dir=None if args.report_dir is None else Path(args.report_dir))
     if options.checkpoints is not None and not options.checkpoints.is_dir():
@@ -259,7 +264,9 @@ def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
                              "default chore-paper")
     parser.add_argument("--min-visibility", type=float, default=0.3,
                         help="frames scored: visible/full object pixels at least this (default 0.3)")
-    parser.add_argument("--workers", type=int, default=None, help="processes per stage (default: all cores)")
+    add_execution_arguments(parser, task="view",
+                            note="every stage (the dataset, the fits, the scoring) is spread so; the "
+                                 "tables are the same with any of these settings")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the dataset, the fits, the surface samples and the bootstrap "
                              "(default 0)")
