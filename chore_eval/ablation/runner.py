@@ -309,7 +309,13 @@ class AblationRun:
     def _training_stages(self) -> list[Stage]:
         """The recipe next to the checkpoints (``recipe.json``), run into ``OUT/training``: its data
         commands, then each variant's training and export (to ``OUT/training/checkpoints/``)."""
-        from chore_eval.model.reference import data_commands, read_recipe, train_commands
+        from chore_eval.model.reference import (
+            data_commands,
+            read_recipe,
+            run_resumable,
+            train_commands,
+            training_steps,
+        )
 
         source = self.options.checkpoints or ckpt.default_folder()
         recipe = read_recipe(source / "recipe.json")
@@ -320,9 +326,7 @@ class AblationRun:
         data = data_commands(work, variants, recipe)
 
         def run(commands: list[list[str]]) -> str:
-            for command in commands:
-                run_command(self.calls.command, command[0], command[1:])
-            return ""
+            return run_resumable(self.calls.command, commands)
 
         stages = [Stage("retrain/data", "items", self.views() * 4, lambda: {"commands": data},
                         lambda: run(data), work, guarded=True)]
@@ -332,8 +336,8 @@ class AblationRun:
             def inputs(commands: list[list[str]] = commands) -> dict[str, Any]:
                 return {"commands": commands, "data": self.stage_runner.recorded_fingerprint("retrain/data")}
 
-            # Not guarded: the recipe's commands resume (and chore-train refuses a run of another kind).
-            stages.append(Stage(f"retrain/{variant}", "train", _steps(commands), inputs,
+            # Not guarded: a training continues with --resume (and chore-train refuses a run of another kind).
+            stages.append(Stage(f"retrain/{variant}", "train", training_steps(commands), inputs,
                                 lambda commands=commands: run(commands), depends=("retrain/data",)))
         return stages
 
@@ -611,18 +615,6 @@ def _call(work: Callable[[], _T]) -> _T:
 def _digest(path: Path) -> str | None:
     """SHA-256 of a small file (a prediction folder's run.json), None when it is not there."""
     return file_sha256(path)[:16] if path.is_file() else None
-
-
-def _steps(commands: list[list[str]]) -> int:
-    """Training steps named by ``--steps`` in ``commands`` (for the ETA; 1000 when none is)."""
-    steps = 0
-    for argv in commands:
-        if "--steps" in argv[:-1]:
-            try:
-                steps += int(argv[argv.index("--steps") + 1])
-            except ValueError:
-                pass
-    return steps or 1000
 
 
 def _portable(argv: Sequence[str], root: Path, out: Path) -> list[str]:

@@ -241,8 +241,9 @@ def _data_target(command: list[str]) -> Path:
     return Path(command[min(first, len(command) - 1)])
 
 
-def _run_resumable(runner: CommandRunner, commands: list[list[str]]) -> str:
-    """Run each of ``commands`` made safe to run again (:func:`_resumable`); a note of what was skipped."""
+def run_resumable(runner: CommandRunner, commands: list[list[str]]) -> str:
+    """Run each of ``commands`` made safe to run again (:func:`_resumable`) with ``runner``; a note of
+    what was skipped."""
     skipped = 0
     for command in commands:
         resumable = _resumable(command)
@@ -280,8 +281,9 @@ def _retrain_stage(name: str, step: RetrainStage, stage_runner: StageRunner, run
         return {"commands": step.commands, "data": data}
 
     training = name.startswith("train/")
-    return Stage(name, "train" if training else "data", _steps(step.commands) if training else 1, inputs,
-                 lambda: _run_resumable(runner, step.commands), step.output, depends=step.reads)
+    units = training_steps(step.commands) if training else 1
+    return Stage(name, "train" if training else "data", units, inputs,
+                 lambda: run_resumable(runner, step.commands), step.output, depends=step.reads)
 
 
 def _print_plan(plan: dict[str, RetrainStage], stages: list[Stage], stage_runner: StageRunner) -> None:
@@ -297,7 +299,7 @@ def _print_plan(plan: dict[str, RetrainStage], stages: list[Stage], stage_runner
             print(command_line(command[0], command[1:]), flush=True)
 
 
-def _steps(commands: list[list[str]]) -> int:
+def training_steps(commands: list[list[str]]) -> int:
     """The most training steps any of ``commands`` names with ``--steps`` (1 when none does)."""
     return max((int(c[c.index("--steps") + 1]) for c in commands if "--steps" in c[:-1]
                 and c[c.index("--steps") + 1].isdigit()), default=1)
