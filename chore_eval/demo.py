@@ -45,7 +45,7 @@ from typing import Any
 
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.machine import cpu_flags, machine_record
-from chore_eval.common.plugins import EXIT_NOTHING_DONE
+from chore_eval.common.plugins import CONSOLE_SCRIPTS, EXIT_NOTHING_DONE, toolkit_packages
 from chore_eval.common.provenance import file_sha256, source_digest
 from chore_eval.common.stages import (
     CommandRunner,
@@ -56,6 +56,7 @@ from chore_eval.common.stages import (
     run_command,
     run_console,
 )
+from chore_eval.methods.registry import METHOD_GROUP
 from chore_eval.model.precision import choose_precision
 from chore_eval.reports.reference_check import (
     BEYOND,
@@ -113,7 +114,8 @@ class DemoRun:
         self.stage_runner = StageRunner(work / STATE_FILE, "demo", prior_seconds=PRIOR_SECONDS,
                                   redo=f"remove it to make it again, or use another --out than {work}",
                                   stop_on_failure=True)
-        self.code = source_digest()  # a changed toolkit runs every stage but the dataset's again
+        # A changed toolkit (the code of its commands and methods) runs every stage but the dataset's again.
+        self.code = source_digest(toolkit_packages(CONSOLE_SCRIPTS, METHOD_GROUP))
         self.ablation_status = 0  # the ablation command's exit status (1: one of its stages failed)
 
     def plan(self) -> list[Stage]:

@@ -171,7 +171,7 @@ def test_a_changed_toolkit_reruns_every_stage_but_the_dataset(tmp_path, quick_ma
     commands = _Commands(tmp_path)
     _run(tmp_path, commands)
     commands.names()
-    monkeypatch.setattr(demo, "source_digest", lambda: "another toolkit")
+    monkeypatch.setattr(demo, "source_digest", lambda packages: "another toolkit")
     _run(tmp_path, commands)
     assert commands.names() == ["chore-prep", "chore-prep", "ablation", "run", "score mocap", "score phosa",
                                 "score chore", "report"]
@@ -185,7 +185,8 @@ def test_the_source_digest_follows_the_code(tmp_path):
     assert source_digest(("pkg",), tmp_path) == first
     (tmp_path / "pkg" / "sub" / "b.py").write_text("y = 3\n")
     assert source_digest(("pkg",), tmp_path) != first
-    assert len(source_digest()) == 64
+    assert demo.toolkit_packages(demo.CONSOLE_SCRIPTS, demo.METHOD_GROUP) == \
+        ("baselines", "chore_eval", "preprocessing")
 
 
 def test_a_failed_ablation_stage_exits_1_and_runs_again_and_other_failures_stop_the_demo(tmp_path,

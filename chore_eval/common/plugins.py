@@ -82,6 +82,13 @@ def toolkit_entry_points(group: str) -> tuple[EntryPoint, ...]:
     return own
 
 
+def toolkit_packages(*groups: str) -> tuple[str, ...]:
+    """The top-level packages (sorted) that the toolkit's own entries of ``groups`` live in: the code a
+    command of the toolkit runs (e.g. the console scripts' and the methods' packages)."""
+    entries = [ep for group in groups for ep in toolkit_entry_points(group)]
+    return tuple(sorted({ep.value.split(":")[0].split(".")[0] for ep in entries}))
+
+
 def console_main(program: str):
     """The ``main(argv) -> int`` of the toolkit's console script ``program`` (e.g. ``chore-prep``), found
     by its entry point so the library does not import the package that provides it. LookupError when no

@@ -42,15 +42,11 @@ def file_sha256(path: str | Path) -> str:
     return digest.hexdigest()
 
 
-#: The packages whose code makes the toolkit's outputs (beside ``chore_eval`` in a checkout or install).
-SOURCE_PACKAGES = ("chore_eval", "preprocessing", "baselines")
-
-
-def source_digest(packages: Sequence[str] = SOURCE_PACKAGES, base: Path | None = None) -> str:
-    """The SHA-256 (hex) of the toolkit's Python sources: every ``*.py`` of ``packages`` (folders of
-    ``base``, by default the one holding this package), by relative path and bytes. A resumable run keeps
-    it among a stage's inputs, so that a changed toolkit runs the stage again instead of reusing what the
-    old code made."""
+def source_digest(packages: Sequence[str], base: Path | None = None) -> str:
+    """The SHA-256 (hex) of Python sources: every ``*.py`` of ``packages`` (folders of ``base``, by default
+    the one holding ``chore_eval``), by relative path and bytes. A resumable run keeps the toolkit's among
+    a stage's inputs, so that a changed toolkit runs the stage again instead of reusing what the old code
+    made."""
     base = base or Path(__file__).resolve().parents[2]
     digest = hashlib.sha256()
     for package in packages:
