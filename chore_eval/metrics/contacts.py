@@ -14,12 +14,14 @@ not). The same rule runs on the predicted and the GT side.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.kdtree import PointTree
 from chore_eval.geometry.ordering import z_ordered
-from chore_eval.geometry.sampling import MeshSampler
+from chore_eval.geometry.sampling import MeshSampler, SurfaceSamples
 
 CONTACT_THRESHOLD = 0.02  # metres
 CONTACT_SAMPLES = 10_000
@@ -122,6 +124,33 @@ def contact_scores(pred_contacts: np.ndarray, gt_contacts: np.ndarray) -> dict[s
     return {"precision": precision, "recall": recall, "f1": f1, "n_pred": n_pred, "n_gt": n_gt}
 
 
+@dataclass(frozen=True)
+class GroundTruthContacts:
+    """The GT side of :func:`reconstruction_contacts`: ``samples`` drawn on the GT object and (count,)
+    bool ``contacts``, which of their points are in contact with the GT body."""
+
+    samples: SurfaceSamples
+    contacts: np.ndarray
+
+
+def ground_truth_contacts(gt_body: tuple[np.ndarray, np.ndarray], gt_object_sampler: MeshSampler, count: int,
+                          rng: np.random.Generator,
+                          threshold: float = CONTACT_THRESHOLD) -> GroundTruthContacts:
+    """``count`` samples of the GT object's sampler (its draws from ``rng``) and their contacts with the
+    (vertices, faces) ``gt_body``."""
+    samples = gt_object_sampler.sample(count, rng)
+    return GroundTruthContacts(samples, contact_mask(*gt_body, samples.points, threshold))
+
+
+def contacts_against(gt: GroundTruthContacts, pred_body: tuple[np.ndarray, np.ndarray],
+                     pred_object_vertices: np.ndarray, object_faces: np.ndarray,
+                     threshold: float = CONTACT_THRESHOLD) -> dict[str, float]:
+    """:func:`contact_scores` of a predicted (body, object) pair at the GT samples' faces and barycentric
+    coordinates on the predicted object (topology ``object_faces``, the GT object's)."""
+    pred_points = gt.samples.on(pred_object_vertices, object_faces)
+    return contact_scores(contact_mask(*pred_body, pred_points, threshold), gt.contacts)
+
+
 def reconstruction_contacts(pred_body: tuple[np.ndarray, np.ndarray], pred_object_vertices: np.ndarray,
                             gt_body: tuple[np.ndarray, np.ndarray], gt_object_vertices: np.ndarray,
                             object_faces: np.ndarray, rng: np.random.Generator,
@@ -134,8 +163,6 @@ def reconstruction_contacts(pred_body: tuple[np.ndarray, np.ndarray], pred_objec
     side's contacts are computed within its own reconstruction. ``gt_object_sampler``: the GT object's
     :class:`~chore_eval.geometry.sampling.MeshSampler`, when the caller has one.
     """
-    gt_points, pred_points = corresponding_samples(gt_object_vertices, pred_object_vertices, object_faces,
-                                                   count, rng, gt_object_sampler)
-    gt_contacts = contact_mask(*gt_body, gt_points, threshold)
-    pred_contacts = contact_mask(*pred_body, pred_points, threshold)
-    return contact_scores(pred_contacts, gt_contacts)
+    sampler = gt_object_sampler or MeshSampler(gt_object_vertices, object_faces)
+    gt = ground_truth_contacts(gt_body, sampler, count, rng, threshold)
+    return contacts_against(gt, pred_body, pred_object_vertices, object_faces, threshold)

@@ -17,7 +17,7 @@ import numpy as np
 
 from chore_eval.geometry.procrustes import SimilarityTransform, similarity_transform
 from chore_eval.geometry.sampling import MeshSampler, sample_surface
-from chore_eval.metrics.contacts import reconstruction_contacts
+from chore_eval.metrics.contacts import CONTACT_SAMPLES, CONTACT_THRESHOLD, contacts_against
 from chore_eval.metrics.joints import auc, mpjpe, pa_mpjpe, pck
 from chore_eval.metrics.object_pose import (
     Symmetries,
@@ -27,6 +27,7 @@ from chore_eval.metrics.object_pose import (
     rotation_error_deg,
 )
 from chore_eval.metrics.protocols import Protocol
+from chore_eval.metrics.sharing import Part, SharedGroundTruth
 from chore_eval.metrics.surfaces import chamfer_distance, v2v_error
 
 NAN = float("nan")
@@ -61,10 +62,11 @@ class Reconstruction:
         return self.object_vertices is not None
 
 
-def _surface_chamfer(pred: MeshSampler, gt: MeshSampler, count: int, rng: np.random.Generator) -> float:
+def _surface_chamfer(pred: MeshSampler, gt: SharedGroundTruth, part: Part, count: int,
+                     rng: np.random.Generator) -> float:
+    """Chamfer of ``count`` samples on ``pred`` and, drawn after them, ``count`` on the GT ``part``."""
     pred_pts = pred.sample(count, rng).points
-    gt_pts = gt.sample(count, rng).points
-    return chamfer_distance(pred_pts, gt_pts)
+    return chamfer_distance(pred_pts, gt.surface(part, count, rng))
 
 
 def protocol_alignment(pred: Reconstruction, gt: Reconstruction,
@@ -110,31 +112,36 @@ def score_point_clouds(human_points: np.ndarray, object_points: np.ndarray | Non
 def score_reconstruction(pred: Reconstruction, gt: Reconstruction, protocol: Protocol,
                          rng: np.random.Generator, K: np.ndarray | None = None,
                          template_points: np.ndarray | None = None,
-                         symmetries: Symmetries = None, contacts: bool = True) -> dict[str, float | str]:
+                         symmetries: Symmetries = None, contacts: bool = True,
+                         shared: SharedGroundTruth | None = None) -> dict[str, float | str]:
     """All per-frame metrics of :data:`FRAME_METRICS` (NaN where not applicable) plus ``alignment``.
 
     ``K`` (3, 3) enables MSPD; ``template_points`` (W, 3), the centred template the GT pose acts on,
-    enables MSSD / MSPD / rotation error (with ``symmetries`` as in :mod:`.object_pose`). Raises ValueError
-    when the predicted and GT meshes do not correspond (different vertex counts) where alignment needs it.
+    enables MSSD / MSPD / rotation error (with ``symmetries`` as in :mod:`.object_pose`). ``shared``: the
+    :class:`~chore_eval.metrics.sharing.SharedGroundTruth` of ``gt``, when several reconstructions of the
+    frame are scored against it, each with its own generator in the frame's initial state (the values are
+    those of a call without it). Raises ValueError when the predicted and GT meshes do not correspond
+    (different vertex counts) where alignment needs it, or ``shared`` holds another GT.
     """
+    if shared is None:
+        shared = SharedGroundTruth(gt)
+    elif shared.gt is not gt:
+        raise ValueError("shared holds the draws of another ground truth")
     out: dict[str, float | str] = dict.fromkeys(FRAME_METRICS, NAN)
     align, out["alignment"] = protocol_alignment(pred, gt, protocol)
     out["procrustes_scale"] = align.scale
     use_object = out["alignment"] == "body+object"
 
-    # One sampler per mesh, shared by the metrics that sample it (the draws, and so the points, are those
-    # of separate sample_surface calls in this order).
-    gt_body = MeshSampler(gt.body_vertices, gt.body_faces)
-    gt_object = MeshSampler(gt.object_vertices, gt.object_faces) if pred.has_object else None
-    out["chamfer_human"] = _surface_chamfer(MeshSampler(align(pred.body_vertices), pred.body_faces), gt_body,
-                                            protocol.samples, rng)
+    # The GT draws come from ``shared``, in this order (see chore_eval.metrics.sharing).
+    out["chamfer_human"] = _surface_chamfer(MeshSampler(align(pred.body_vertices), pred.body_faces), shared,
+                                            "body", protocol.samples, rng)
     body_only = similarity_transform(pred.body_vertices, gt.body_vertices) if use_object else align
     body_only_vertices = body_only(pred.body_vertices)
     out["v2v_human"] = v2v_error(body_only_vertices, gt.body_vertices)
     if pred.has_object:
         obj_faces = pred.object_faces if pred.object_faces is not None else gt.object_faces
         out["chamfer_object"] = _surface_chamfer(MeshSampler(align(pred.object_vertices), obj_faces),
-                                                 gt_object, protocol.samples, rng)
+                                                 shared, "object", protocol.samples, rng)
 
     if pred.joints is not None and gt.joints is not None:
         out.update(_joint_metrics(pred.joints, gt.joints))
@@ -143,15 +150,15 @@ def score_reconstruction(pred: Reconstruction, gt: Reconstruction, protocol: Pro
         out.update(_object_pose_metrics(pred, gt, K, template_points, symmetries))
 
     if contacts and pred.has_object:
-        scores = reconstruction_contacts((pred.body_vertices, pred.body_faces), pred.object_vertices,
-                                         (gt.body_vertices, gt.body_faces), gt.object_vertices,
-                                         gt.object_faces, rng, gt_object_sampler=gt_object)
+        gt_contacts = shared.contacts(CONTACT_SAMPLES, CONTACT_THRESHOLD, rng)
+        scores = contacts_against(gt_contacts, (pred.body_vertices, pred.body_faces), pred.object_vertices,
+                                  gt.object_faces)
         out["contact_precision"] = scores["precision"]
         out["contact_recall"] = scores["recall"]
         out["contact_f1"] = scores["f1"]
     if use_object:  # drawn last, so the samples of every other metric do not depend on it
         out["chamfer_human_body"] = _surface_chamfer(MeshSampler(body_only_vertices, pred.body_faces),
-                                                     gt_body, protocol.samples, rng)
+                                                     shared, "body", protocol.samples, rng)
     else:
         out["chamfer_human_body"] = out["chamfer_human"]
     return out

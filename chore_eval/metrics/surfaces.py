@@ -83,6 +83,12 @@ class PointIndex:
         return out
 
 
+def point_index(points: np.ndarray, name: str = "points") -> PointIndex:
+    """The :class:`PointIndex` of (N, 3) ``points``, checked as every metric here checks its inputs
+    (ValueError for an empty, misshapen or non-finite set; ``name`` says which)."""
+    return PointIndex(_points(points, name))
+
+
 def nearest_distances(x: np.ndarray, y: np.ndarray, workers: int = -1) -> np.ndarray:
     """(N,) Euclidean distance from each point of (N, 3) ``x`` to its nearest point of (M, 3) ``y``.
 
@@ -91,27 +97,31 @@ def nearest_distances(x: np.ndarray, y: np.ndarray, workers: int = -1) -> np.nda
     return PointIndex(y).distances(x, spatial_order(x), thread_budget() if workers == -1 else workers)
 
 
-def chamfer_distance(x: np.ndarray, y: np.ndarray, workers: int = -1) -> float:
+def chamfer_distance(x: np.ndarray, y: np.ndarray | PointIndex, workers: int = -1) -> float:
     """Symmetric Chamfer distance between (N, 3) ``x`` and (M, 3) ``y``, in the units of the points.
 
     mean over x of the distance to the nearest y **plus** mean over y of the distance to the nearest x
     (a sum of the two means, not their average; distances not squared). One tree per set, each set
-    queried in its own Z-order. With two threads or more (``workers``, -1: the thread budget)
+    queried in its own Z-order; ``y`` may be given as its :class:`PointIndex` (of checked points), when
+    the caller measures several sets against it (the same value as from its points).
+    With two threads or more (``workers``, -1: the thread budget)
     the two trees are built and the two directions run at once (the queries release the GIL); the value
     does not depend on the thread count.
     """
     global _SECOND_THREAD
-    x, y = _points(x, "x"), _points(y, "y")
+    x = _points(x, "x")
     threads = thread_budget() if workers == -1 else max(1, workers)
     if threads < 2:
-        x_index, y_index = PointIndex(x), PointIndex(y)
-        return float(y_index.distances(x, x_index.order).mean() + x_index.distances(y, y_index.order).mean())
+        x_index = PointIndex(x)
+        y_index = y if isinstance(y, PointIndex) else point_index(y, "y")
+        return float(y_index.distances(x, x_index.order).mean()
+                     + x_index.distances(y_index.points, y_index.order).mean())
     if _SECOND_THREAD is None:
         _SECOND_THREAD = ThreadPoolExecutor(max_workers=1, thread_name_prefix="chamfer")
-    pending = _SECOND_THREAD.submit(PointIndex, y)
+    pending = None if isinstance(y, PointIndex) else _SECOND_THREAD.submit(point_index, y, "y")
     x_index = PointIndex(x)
-    y_index = pending.result()
-    backward = _SECOND_THREAD.submit(x_index.distances, y, y_index.order, threads // 2)
+    y_index = y if pending is None else pending.result()
+    backward = _SECOND_THREAD.submit(x_index.distances, y_index.points, y_index.order, threads // 2)
     forward = y_index.distances(x, x_index.order, threads - threads // 2)
     return float(forward.mean() + backward.result().mean())
 
