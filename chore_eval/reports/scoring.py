@@ -18,7 +18,7 @@ A row is a :class:`FrameScore`; :meth:`FrameScore.to_row` gives the ``frames.csv
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -32,6 +32,7 @@ from chore_eval.behave.predictions import Prediction, PredictionMissingError, re
 from chore_eval.behave.views import check_mask_size
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.metrics import FRAME_METRICS, PROTOCOLS, Protocol, Reconstruction, score_reconstruction
+from chore_eval.metrics.sharing import SharedGroundTruth
 
 STATUSES = ("scored", "missing", "unreadable", "gt_error", "failed", "low_visibility", "no_full_mask",
             "human_track")
@@ -216,22 +217,72 @@ FrameScorer = Callable[[Reconstruction, GroundTruth, Protocol, np.random.Generat
 
 
 def mesh_scorer(recon: Reconstruction, gt: GroundTruth, protocol: Protocol, rng: np.random.Generator,
-                task: FrameTask, config: ScoreConfig) -> dict[str, Any]:
-    """The default metric step: every metric of :func:`chore_eval.metrics.score_reconstruction`."""
+                task: FrameTask, config: ScoreConfig,
+                shared: SharedGroundTruth | None = None) -> dict[str, Any]:
+    """The default metric step: every metric of :func:`chore_eval.metrics.score_reconstruction`
+    (``shared``: the frame's GT draws, when several methods are scored on it)."""
     return score_reconstruction(recon, gt.recon, protocol, rng, K=gt.K, template_points=gt.template_points,
-                                symmetries=config.symmetries.get(task.category), contacts=config.contacts)
+                                symmetries=config.symmetries.get(task.category), contacts=config.contacts,
+                                shared=shared)
 
 
-def score_frame(task: FrameTask, config: ScoreConfig, scorer: FrameScorer = mesh_scorer) -> FrameScore:
+class FrameGroundTruth:
+    """What every method scored on one frame reads of its GT, read once: the view's visibility, the
+    :class:`GroundTruth` (each, or the BehaveFormatError reading it raised, kept on first use) and the
+    GT draws of :func:`mesh_scorer` (:class:`~chore_eval.metrics.sharing.SharedGroundTruth`). Frame
+    selection, visibility rule and GT loading follow ``config`` (its ``gt_root``, ``min_visibility``,
+    ``joints``, ``body_model_dir``: the same for every method scored with it)."""
+
+    def __init__(self, task: FrameTask, config: ScoreConfig) -> None:
+        self.task, self.config = task, config
+        self.root = shared_root(config.gt_root)
+        self._kept: dict[str, Any] = {}
+        self.draws: SharedGroundTruth | None = None
+
+    def _once(self, name: str, read: Callable[[], Any]) -> Any:
+        if name not in self._kept:
+            try:
+                self._kept[name] = read()
+            except BehaveFormatError as exc:
+                self._kept[name] = exc
+        if isinstance(self._kept[name], BehaveFormatError):
+            raise self._kept[name]
+        return self._kept[name]
+
+    def visibility(self) -> float:
+        """:func:`visibility` of the frame's view."""
+        return self._once("visibility", lambda: visibility(self.root, self.task))
+
+    def ground_truth(self) -> GroundTruth:
+        """:func:`~chore_eval.behave.groundtruth.load_ground_truth` of the frame's view."""
+        def load() -> GroundTruth:
+            task, config = self.task, self.config
+            gt = load_ground_truth(self.root, task.sequence, task.frame, task.kinect, joints=config.joints,
+                                   model_dir=config.body_model_dir)
+            self.draws = SharedGroundTruth(gt.recon)
+            return gt
+        return self._once("ground_truth", load)
+
+    def scorer(self, scorer: FrameScorer) -> FrameScorer:
+        """``scorer``, or for :func:`mesh_scorer` the same step drawing through this frame's GT draws."""
+        if scorer is not mesh_scorer:
+            return scorer
+        return lambda recon, gt, *rest: mesh_scorer(recon, gt, *rest, shared=self.draws)
+
+
+def score_frame(task: FrameTask, config: ScoreConfig, scorer: FrameScorer = mesh_scorer,
+                frame: FrameGroundTruth | None = None) -> FrameScore:
     """One frame's :class:`FrameScore` (see the module docstring for ``status``) with the metric step
-    ``scorer``. Runs in a worker."""
+    ``scorer``; ``frame``: the frame's GT as read for the methods scored before (by default read here).
+    Runs in a worker."""
     score = FrameScore(task.sequence, task.frame, task.kinect, task.category)
     protocol = config.protocol
-    root = shared_root(config.gt_root)
+    frame = FrameGroundTruth(task, config) if frame is None else frame
+    root = frame.root
     excluded, why = "", ""  # the visibility rule's verdict ("low_visibility" or "no_full_mask") and why
     try:
         if config.min_visibility > 0:
-            score = replace(score, visibility=visibility(root, task))
+            score = replace(score, visibility=frame.visibility())
             if np.isnan(score.visibility) and not config.keep_unknown_visibility:
                 excluded, why = "no_full_mask", f"no k{task.kinect}.obj_rend_full: visibility unknown"
             elif score.visibility < config.min_visibility:
@@ -255,14 +306,13 @@ def score_frame(task: FrameTask, config: ScoreConfig, scorer: FrameScorer = mesh
     if excluded:  # the human track only, whose metrics do not look at the object
         pred = Prediction(person=pred.person, obj=None, source=pred.source)
     try:
-        gt = load_ground_truth(root, task.sequence, task.frame, task.kinect, joints=config.joints,
-                               model_dir=config.body_model_dir)
+        gt = frame.ground_truth()
     except BehaveFormatError as exc:
         return replace(score, status="gt_error", message=exc.reason(root.path))
     try:
         recon = prediction_reconstruction(pred, gt, root, task, config)
         rng = protocol.frame_rng(f"{task.sequence}/{task.frame}/k{task.kinect}")
-        metrics = scorer(recon, gt, protocol, rng, task, config)
+        metrics = frame.scorer(scorer)(recon, gt, protocol, rng, task, config)
     except PredictionMissingError as exc:
         return replace(score, status="missing", message=str(exc))
     except (ValueError, OSError) as exc:  # BehaveFormatError and the body model's errors included
@@ -275,9 +325,30 @@ def score_frame(task: FrameTask, config: ScoreConfig, scorer: FrameScorer = mesh
     return score
 
 
-def _score_task(task: FrameTask, run: tuple[ScoreConfig, FrameScorer]) -> FrameScore:
-    """:func:`score_frame` of a task with the run's (configuration, metric step), sent once per worker."""
-    return score_frame(task, *run)
+def _score_task(task: FrameTask, run: tuple[tuple[ScoreConfig, ...], FrameScorer]) -> list[FrameScore]:
+    """:func:`score_frame` of a task for each of the run's configurations, with its metric step, the
+    frame's GT read once (:class:`FrameGroundTruth`); the run is sent once per worker."""
+    configs, scorer = run
+    frame = FrameGroundTruth(task, configs[0])
+    return [score_frame(task, config, scorer, frame) for config in configs]
+
+
+def _score_frames(configs: tuple[ScoreConfig, ...], execution: ExecutionOptions,
+                  rhobin: dict[tuple[str, str, int], Prediction] | None, progress: bool | None,
+                  scorer: FrameScorer) -> list[list[FrameScore]]:
+    """Per configuration, the :class:`FrameScore` of every frame ``configs[0]`` selects, in (sequence,
+    frame) order, all configurations scored in one pass over the frames."""
+    tasks = select_frames(shared_root(configs[0].gt_root), configs[0], rhobin)
+    scores: list[list[FrameScore] | None] = [None] * len(tasks)
+    for index, result in execution.map(_score_task, tasks, shared=(configs, scorer), desc="scoring",
+                                       unit="frame", disable_progress=progress is False):
+        if isinstance(result, Exception):  # a bug, not bad input: keep the frame, say what happened
+            task = tasks[index]
+            result = [FrameScore(task.sequence, task.frame, task.kinect, task.category, status="failed",
+                                 message=f"{type(result).__name__}: {result}")] * len(configs)
+        scores[index] = result
+    done = [r for r in scores if r is not None]
+    return [[frame[i] for frame in done] for i in range(len(configs))]
 
 
 def score_dataset(config: ScoreConfig, execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008
@@ -285,14 +356,37 @@ def score_dataset(config: ScoreConfig, execution: ExecutionOptions = ExecutionOp
                   progress: bool | None = None, scorer: FrameScorer = mesh_scorer) -> list[FrameScore]:
     """The :class:`FrameScore` of every selected frame in (sequence, frame) order, scored as ``execution``
     says with the metric step ``scorer``."""
-    root = shared_root(config.gt_root)
-    tasks = select_frames(root, config, rhobin)
-    scores: list[FrameScore | None] = [None] * len(tasks)
-    for index, result in execution.map(_score_task, tasks, shared=(config, scorer), desc="scoring",
-                                       unit="frame", disable_progress=progress is False):
-        if isinstance(result, Exception):  # a bug, not bad input: keep the frame, say what happened
-            task = tasks[index]
-            result = FrameScore(task.sequence, task.frame, task.kinect, task.category, status="failed",
-                                message=f"{type(result).__name__}: {result}")
-        scores[index] = result
-    return [r for r in scores if r is not None]
+    return _score_frames((config,), execution, rhobin, progress, scorer)[0]
+
+
+#: The fields of :class:`ScoreConfig` that every configuration of :func:`score_methods` shares: which
+#: frames, which GT, and the visibility rule and protocol that decide each frame's GT draws.
+SHARED_FIELDS = ("gt_root", "split", "kinect", "categories", "protocol", "min_visibility",
+                 "keep_unknown_visibility", "joints", "body_model_dir")
+
+
+def score_methods(configs: Sequence[ScoreConfig],
+                  execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008
+                  progress: bool | None = None) -> dict[str, list[FrameScore]]:
+    """Score several prediction folders of the same frames in one pass (e.g. an ablation's rows and
+    baselines): {method: its :class:`FrameScore` list}, each the list :func:`score_dataset` gives for its
+    configuration alone, row for row and bit for bit. Each frame's GT is read once for every method and
+    its surface samples, their KD-trees and the GT contact labels are drawn once for every method whose
+    metrics reach the draw in the same generator state (:mod:`chore_eval.metrics.sharing`).
+
+    ValueError when the configurations differ in a field of :data:`SHARED_FIELDS`, two have the same
+    ``method``, one reads the ``rhobin`` format, or there are none."""
+    configs = tuple(configs)
+    if not configs:
+        raise ValueError("score_methods needs at least one configuration")
+    for name in SHARED_FIELDS:
+        values = {repr(getattr(c, name)) for c in configs}
+        if len(values) > 1:
+            raise ValueError(f"score_methods scores one set of frames: the configurations differ in "
+                             f"{name} ({', '.join(sorted(values))})")
+    methods = [c.method for c in configs]
+    if len(set(methods)) < len(methods):
+        raise ValueError(f"score_methods needs one configuration per method, got {', '.join(methods)}")
+    if any(c.prediction_format != "layout" for c in configs):
+        raise ValueError("score_methods reads prediction folders (format 'layout'), not results.pkl")
+    return dict(zip(methods, _score_frames(configs, execution, None, progress, mesh_scorer), strict=True))
