@@ -21,9 +21,9 @@ from chore_eval.behave.predictions import (
     prediction_paths,
     write_prediction,
 )
+from chore_eval.cli.eval import main as eval_main
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.geometry.rotations import axis_angle_to_matrix
-from chore_eval.methods import RunOptions, run_method
 from chore_eval.metrics import get_protocol
 from chore_eval.metrics.sharing import SharedGroundTruth
 from chore_eval.reports.report import write_score_dir
@@ -156,8 +156,8 @@ def test_duplicate_methods_and_results_pkl_are_refused(tree, folders):
 def test_methods_runs_on_the_synthetic_tree(synth_root, tmp_path):
     configs = []
     for method in ("naive", "mocap"):
-        run_method(RunOptions(method=method, gt_root=Path(synth_root), output=tmp_path / method, split="all",
-                              execution=ONE))
+        assert eval_main(["run", "--method", method, str(synth_root), "-o", str(tmp_path / method),
+                          "--split", "all", "--workers", "1"]) == 0
         configs.append(ScoreConfig(gt_root=str(synth_root), pred_root=str(tmp_path / method), method=method,
                                    split="all"))
     together = score_methods(configs, ONE, progress=False)
