@@ -111,7 +111,7 @@ def test_one_pass_gives_each_methods_rows_bit_for_bit(tree, folders, protocol):
 
 def test_frames_csv_byte_for_byte(tree, folders, tmp_path):
     configs = _configs(tree, folders)
-    together = score_methods(configs, ONE, progress=False)
+    together = score_methods(configs, ExecutionOptions(workers=2), progress=False)  # through the pool
     for config in configs:
         alone = score_dataset(config, ONE, progress=False)
         write_score_dir(tmp_path / "one-pass" / config.method, together[config.method], config, "writer tree")
@@ -131,6 +131,18 @@ def test_the_gt_draws_are_shared_and_restore_the_generator(tree, folders):
     assert shared.surface("body", 500, second) is drawn and shared.hits == 1
     assert first.random() == second.random()  # the kept draw left the generator where drawing does
     assert shared.surface("body", 500, second) is not drawn and shared.draws == 2  # another state
+
+
+def _fixed_scorer(recon, gt, protocol, rng, task, config):
+    return {"alignment": "none", "mpjpe": 1.5, "points": len(recon.body_vertices)}
+
+
+def test_a_metric_step_of_its_own_is_used_as_given(tree, folders):
+    config = _configs(tree, folders)[0]
+    scores = score_dataset(config, ONE, progress=False, scorer=_fixed_scorer)
+    scored = [s for s in scores if s.status == "scored"]
+    assert scored and all(s.metrics["mpjpe"] == 1.5 and s.alignment == "none" and s.extra["points"] > 0
+                          for s in scored)
 
 
 @pytest.mark.parametrize("field, value", [("gt_root", "elsewhere"), ("protocol", get_protocol("rhobin")),

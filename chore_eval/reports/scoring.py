@@ -14,6 +14,9 @@ from the joint and object tracks, scored for the challenge's human track, which 
 only :data:`HUMAN_TRACK_METRICS` are kept).
 
 A row is a :class:`FrameScore`; :meth:`FrameScore.to_row` gives the ``frames.csv`` columns in order.
+:func:`score_dataset` scores one prediction folder; :func:`score_methods` several of the same frames in
+one pass, each frame's GT read and drawn once for all (:class:`FrameGroundTruth`), every folder's rows
+those of :func:`score_dataset` alone, bit for bit.
 """
 
 from __future__ import annotations
