@@ -33,6 +33,7 @@ import numpy as np  # noqa: E402
 
 import chore_eval.metrics.contacts as contacts  # noqa: E402
 import chore_eval.metrics.reconstruction as reconstruction  # noqa: E402
+import chore_eval.metrics.sharing as sharing  # noqa: E402
 import chore_eval.reports.scoring as scoring  # noqa: E402
 from chore_eval.behave.layout import shared_root  # noqa: E402
 from chore_eval.body.model import BodyModel  # noqa: E402
@@ -82,21 +83,30 @@ class PreviousSampler:
         return SurfaceSamples(points, face_ids, points_to_barycentric(tri[face_ids], points))
 
 
+class PlainPoints:
+    """The GT samples as points, in place of their :class:`PointIndex` (the previous Chamfer built its
+    own trees)."""
+
+    def __init__(self, points, name="points"):
+        self.points = np.asarray(points, dtype=np.float64)
+
+
 @contextmanager
 def previous_implementation():
     """Swap the previous joints, Chamfer, contact and sampling code into the scoring modules (this
     process)."""
     saved = (BodyModel.joints, reconstruction.chamfer_distance, contacts.contact_mask,
-             reconstruction.MeshSampler, contacts.MeshSampler)
+             reconstruction.MeshSampler, sharing.MeshSampler, contacts.MeshSampler, sharing.point_index)
     BodyModel.joints = lambda self, pose=None, betas=None, trans=None: self(pose, betas, trans).joints
-    reconstruction.chamfer_distance = previous_chamfer
+    reconstruction.chamfer_distance = lambda x, y: previous_chamfer(x, y.points)
     contacts.contact_mask = plain_contact_mask
-    reconstruction.MeshSampler = contacts.MeshSampler = PreviousSampler
+    reconstruction.MeshSampler = sharing.MeshSampler = contacts.MeshSampler = PreviousSampler
+    sharing.point_index = PlainPoints
     try:
         yield
     finally:
         (BodyModel.joints, reconstruction.chamfer_distance, contacts.contact_mask, reconstruction.MeshSampler,
-         contacts.MeshSampler) = saved
+         sharing.MeshSampler, contacts.MeshSampler, sharing.point_index) = saved
 
 
 def make_data(folder: Path, sequences: int, frames: int) -> tuple[Path, Path]:
