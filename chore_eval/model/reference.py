@@ -242,7 +242,7 @@ def _data_target(command: list[str]) -> Path:
 
 
 def run_resumable(runner: CommandRunner, commands: list[list[str]]) -> str:
-    """Run each of ``commands`` made safe to run again (:func:`_resumable`) with ``runner``; a note of
+    """Run each of ``commands`` made safe to run again (``_resumable``) with ``runner``; a note of
     what was skipped."""
     skipped = 0
     for command in commands:
@@ -259,7 +259,7 @@ def retrain(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES, dry_run:
     """Run the recipe's commands for ``names`` into ``work``, one stage of :func:`retrain_plan` at a time on
     a :class:`~chore_eval.common.stages.StageRunner` (state in ``work/state.json``): a re-run skips a
     stage that finished with the same commands (and, for training, the same data stages' fingerprints) and
-    continues the others where they stopped (:func:`_resumable`). ``dry_run``: print the commands it would
+    continues the others where they stopped (``_resumable``). ``dry_run``: print the commands it would
     run and write nothing. StageError (a ValueError) names a stage that failed."""
     work = Path(work)
     plan = retrain_plan(work, names, recipe)
@@ -288,7 +288,7 @@ def _retrain_stage(name: str, step: RetrainStage, stage_runner: StageRunner, run
 
 def _print_plan(plan: dict[str, RetrainStage], stages: list[Stage], stage_runner: StageRunner) -> None:
     """Print the commands a run would run: ``# NAME: finished`` for a stage it would skip (one whose data
-    stages would run again does not count), else each command left to run (:func:`_resumable`)."""
+    stages would run again does not count), else each command left to run (``_resumable``)."""
     pending: set[str] = set()
     for stage, step in zip(stages, plan.values(), strict=True):
         if not pending.intersection(step.reads) and stage_runner.finished(stage):
