@@ -72,9 +72,11 @@ def skin_vertices(vertices: torch.Tensor, weights: torch.Tensor, transforms: tor
     # Blend in a vertex-last layout (B, column, row, V): every slice below is contiguous, which keeps
     # the elementwise work and its backward cheap on the CPU.
     columns = transforms.permute(0, 3, 2, 1).reshape(batch, 12, num_joints)
-    blended = (columns @ weights.T).reshape(batch, 4, 3, -1)
-    v = vertices.transpose(1, 2)
-    out = blended[:, 0] * v[:, 0:1] + blended[:, 1] * v[:, 1:2] + blended[:, 2] * v[:, 2:3] + blended[:, 3]
+    # unbind and split rather than indexing: the backward of each selection would allocate and zero-fill
+    # a tensor of the whole input, and autograd would then sum those
+    b0, b1, b2, b3 = (columns @ weights.T).reshape(batch, 4, 3, -1).unbind(1)
+    x, y, z = vertices.transpose(1, 2).split(1, dim=1)
+    out = b0 * x + b1 * y + b2 * z + b3
     return out.transpose(1, 2).contiguous()
 
 

@@ -34,7 +34,7 @@ from chore_eval.fitting.losses import (
     part_term,
     pose_init_term,
 )
-from chore_eval.fitting.optim import EarlyStop, PhaseResult, early_stop_rule, release_decay, run_phase
+from chore_eval.fitting.optim import EarlyStop, PhaseResult, adam, early_stop_rule, release_decay, run_phase
 from chore_eval.fitting.start import HumanInit
 from chore_eval.geometry.sampling import face_areas
 
@@ -197,15 +197,15 @@ def _run_phases(params: _BodyParams, terms: _HumanTerms, config: FitConfig) -> d
     """H1, H2 and H3 (see the module docstring)."""
     h, acc = config.human, config.quirks.accumulate_grad_human
     params.pose_free(False)
-    adam = torch.optim.Adam([params.top_betas, params.trans], lr=h.lr_global)
-    phases = {"H1": run_phase("H1", adam, h.global_steps, terms.phase("H1"), accumulate=acc,
+    optimizer = adam([params.top_betas, params.trans], h.lr_global)
+    phases = {"H1": run_phase("H1", optimizer, h.global_steps, terms.phase("H1"), accumulate=acc,
                               decay=_decay(config, "H1"))}
     params.pose_free(True)
-    adam = torch.optim.Adam([params.trans, params.global_pose, params.body_pose, params.top_betas,
-                             params.other_betas], lr=h.lr_pose, betas=(0.9, 0.999))
-    phases["H2"] = run_phase("H2", adam, h.pose_steps, terms.phase("H2"), accumulate=acc,
+    optimizer = adam([params.trans, params.global_pose, params.body_pose, params.top_betas,
+                      params.other_betas], h.lr_pose)
+    phases["H2"] = run_phase("H2", optimizer, h.pose_steps, terms.phase("H2"), accumulate=acc,
                              decay=_decay(config, "H2"))
-    phases["H3"] = run_phase("H3", adam, h.kpt_steps, terms.phase("H3"), accumulate=acc,
+    phases["H3"] = run_phase("H3", optimizer, h.kpt_steps, terms.phase("H3"), accumulate=acc,
                              decay=_decay(config, "H3"), early_stop=_early_stop(config))
     return phases
 

@@ -46,7 +46,7 @@ from chore_eval.fitting.losses import (
     scale_prior,
     translation_anchor,
 )
-from chore_eval.fitting.optim import EarlyStop, PhaseResult, early_stop_rule, release_decay, run_phase
+from chore_eval.fitting.optim import EarlyStop, PhaseResult, adam, early_stop_rule, release_decay, run_phase
 from chore_eval.fitting.rescue import OverlapRescue
 from chore_eval.fitting.start import FitTemplate, ObjectInit
 from chore_eval.geometry.distances import MeshQuery
@@ -362,17 +362,17 @@ class ObjectStage:
         pose = ObjectPose(R_init, init.t, init.s, quirks.rotation_param, quirks.svd_noise, generator)
         terms = _PhaseTerms(self, pose, {} if self.skip_reason is None else {"O2": self.skip_reason})
         acc = quirks.accumulate_grad_object
-        phases = {"O1": run_phase("O1", torch.optim.Adam([pose.t, pose.rot, pose.s], lr=schedule.lr),
+        phases = {"O1": run_phase("O1", adam([pose.t, pose.rot, pose.s], schedule.lr),
                                   schedule.udf_steps, terms.o1, accumulate=acc, decay=_decay(quirks, "O1"))}
         if self.anchor_mask is not None and self.target is not None:
             _recentre_off_mask(pose, self.template, self.camera, self.target, self.anchor_mask[0])
         if self.target is not None:
             terms.anchor = pose.t.detach().clone()
-            phases["O2"] = run_phase("O2", torch.optim.Adam([pose.rot, pose.s, pose.t], lr=schedule.lr),
+            phases["O2"] = run_phase("O2", adam([pose.rot, pose.s, pose.t], schedule.lr),
                                      schedule.sil_steps, terms.o2, accumulate=acc, decay=_decay(quirks, "O2"))
         else:
             phases["O2"] = PhaseResult("O2")
-        phases["O3"] = run_phase("O3", torch.optim.Adam([pose.t, pose.s], lr=schedule.lr_contact),
+        phases["O3"] = run_phase("O3", adam([pose.t, pose.s], schedule.lr_contact),
                                  schedule.contact_steps, terms.o3, accumulate=acc, decay=_decay(quirks, "O3"),
                                  early_stop=_early_stop(schedule))
         if not self.config.ablation.contact:

@@ -46,6 +46,13 @@ def release_decay(phase: str) -> Callable[[int], float]:
     return lambda k: 1.0 / (1.0 + d(k))
 
 
+def adam(params: list[torch.Tensor], lr: float) -> torch.optim.Adam:
+    """torch's Adam (default betas 0.9, 0.999 and eps) over ``params`` at learning rate ``lr``, in its
+    multi-tensor form: on the CPU torch runs those ``_foreach`` ops tensor by tensor, so the arithmetic is
+    the per-tensor loop's, with fewer Python-level calls per step."""
+    return torch.optim.Adam(params, lr=lr, foreach=True)
+
+
 @dataclass(frozen=True)
 class EarlyStop:
     """An early-stop rule for one phase.

@@ -129,6 +129,9 @@ class ChorePredictor:
         img = network_tensor(image, self.resolution).to(self.device)
         with torch.no_grad(), self._autocast():
             features = self.model.encode(img[None])
+        # float32 once: the feature sampling runs in float32 under autocast, which would otherwise cast
+        # the bfloat16 maps again at every query (the same values either way)
+        features = EncodedImage([m.float() for m in features.stacks], features.skip.float())
         return EncodedView(
             features, _as_tensor(K, self.device).reshape(1, 3, 3), _as_tensor(crop, self.device).reshape(1, 3)
         )
