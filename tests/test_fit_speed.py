@@ -1,13 +1,17 @@
 """The fitter's speed paths give the same values as the plain definitions: BODY_25 keypoints gathered in
-one index, the optimisation's thread setting."""
+one index, the optimisation's thread setting, the multi-tensor Adam, feature sampling along a grid row,
+skinning by unbind and split."""
 
 import numpy as np
 import pytest
 import torch
 
 from chore_eval.body.keypoints import _JOINT_SLOTS, _LANDMARK_SLOTS, body25_keypoints
+from chore_eval.body.lbs import skin_vertices
 from chore_eval.common.parallel import torch_threads
 from chore_eval.fitting.method import FIT_THREADS, ChoreOptions
+from chore_eval.fitting.optim import adam
+from chore_eval.model.sampling import sample_features
 
 
 def _landmarks(num_vertices: int) -> dict[str, int]:
@@ -56,3 +60,53 @@ def test_chore_options_threads():
     assert ChoreOptions().threads == FIT_THREADS == 1
     with pytest.raises(ValueError, match="--chore-threads"):
         ChoreOptions(threads=0)
+
+
+def _adam_run(make) -> list[torch.Tensor]:
+    """Parameters after 30 steps of a quadratic with noisy weights, one zero_grad per 10 steps."""
+    torch.manual_seed(0)
+    params = [torch.randn(1, n, requires_grad=True) for n in (3, 63, 2)]
+    optimizer, noise = make(params), torch.Generator().manual_seed(1)
+    for k in range(30):
+        if k % 10 == 0:
+            optimizer.zero_grad(set_to_none=True)
+        sum(((p - 0.3) ** 2 * torch.rand(p.shape, generator=noise)).sum() for p in params).backward()
+        optimizer.step()
+    return [p.detach() for p in params]
+
+
+def test_multi_tensor_adam_is_the_per_tensor_loop_bit_for_bit():
+    ours = _adam_run(lambda params: adam(params, 0.006))
+    loop = _adam_run(lambda params: torch.optim.Adam(params, lr=0.006, foreach=False))
+    assert all(torch.equal(a, b) for a, b in zip(ours, loop, strict=True))
+
+
+@pytest.mark.parametrize("aligned", [False, True])
+def test_feature_sampling_along_a_row_equals_a_column(aligned):
+    torch.manual_seed(0)
+    feature_map = torch.randn(1, 16, 12, 12)
+    grid = (torch.rand(1, 300, 2) * 2.4 - 1.2).requires_grad_(True)
+    ours = sample_features(feature_map, grid, aligned)
+    column = torch.nn.functional.grid_sample(feature_map, grid[:, :, None, :], align_corners=aligned)
+    column = column.squeeze(-1).transpose(1, 2)
+    weights = torch.randn_like(ours)
+    (grad_ours,) = torch.autograd.grad((ours * weights).sum(), grid)
+    (grad_column,) = torch.autograd.grad((column * weights).sum(), grid)
+    assert torch.equal(ours, column) and torch.equal(grad_ours, grad_column)
+
+
+def test_skinning_equals_its_indexed_definition():
+    torch.manual_seed(0)
+    vertices = torch.randn(2, 40, 3, requires_grad=True)
+    transforms = torch.randn(2, 5, 3, 4, requires_grad=True)
+    weights = torch.rand(40, 5)
+    ours = skin_vertices(vertices, weights, transforms)
+    blended = (transforms.permute(0, 3, 2, 1).reshape(2, 12, 5) @ weights.T).reshape(2, 4, 3, -1)
+    v = vertices.transpose(1, 2)
+    plain = (blended[:, 0] * v[:, 0:1] + blended[:, 1] * v[:, 1:2] + blended[:, 2] * v[:, 2:3]
+             + blended[:, 3]).transpose(1, 2)
+    weights_out = torch.randn_like(ours)
+    grads = torch.autograd.grad((ours * weights_out).sum(), (vertices, transforms))
+    plain_grads = torch.autograd.grad((plain * weights_out).sum(), (vertices, transforms))
+    assert torch.equal(ours, plain)
+    assert all(torch.equal(a, b) for a, b in zip(grads, plain_grads, strict=True))
