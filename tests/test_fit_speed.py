@@ -1,6 +1,5 @@
 """The fitter's speed paths give the same values as the plain definitions: BODY_25 keypoints gathered in
-one index, the optimisation's thread setting, the multi-tensor Adam, feature sampling along a grid row,
-skinning by unbind and split."""
+one index, the optimisation's thread setting, the multi-tensor Adam, skinning by unbind and split."""
 
 import numpy as np
 import pytest
@@ -11,7 +10,6 @@ from chore_eval.body.lbs import skin_vertices
 from chore_eval.common.parallel import torch_threads
 from chore_eval.fitting.method import FIT_THREADS, ChoreOptions
 from chore_eval.fitting.optim import adam
-from chore_eval.model.sampling import sample_features
 
 
 def _landmarks(num_vertices: int) -> dict[str, int]:
@@ -79,20 +77,6 @@ def test_multi_tensor_adam_is_the_per_tensor_loop_bit_for_bit():
     ours = _adam_run(lambda params: adam(params, 0.006))
     loop = _adam_run(lambda params: torch.optim.Adam(params, lr=0.006, foreach=False))
     assert all(torch.equal(a, b) for a, b in zip(ours, loop, strict=True))
-
-
-@pytest.mark.parametrize("aligned", [False, True])
-def test_feature_sampling_along_a_row_equals_a_column(aligned):
-    torch.manual_seed(0)
-    feature_map = torch.randn(1, 16, 12, 12)
-    grid = (torch.rand(1, 300, 2) * 2.4 - 1.2).requires_grad_(True)
-    ours = sample_features(feature_map, grid, aligned)
-    column = torch.nn.functional.grid_sample(feature_map, grid[:, :, None, :], align_corners=aligned)
-    column = column.squeeze(-1).transpose(1, 2)
-    weights = torch.randn_like(ours)
-    (grad_ours,) = torch.autograd.grad((ours * weights).sum(), grid)
-    (grad_column,) = torch.autograd.grad((column * weights).sum(), grid)
-    assert torch.equal(ours, column) and torch.equal(grad_ours, grad_column)
 
 
 def test_skinning_equals_its_indexed_definition():

@@ -88,10 +88,7 @@ def sample_features(
     convention above says; ``True`` (``ModelConfig.sample_align_corners``, the CHORE release's networks)
     reads it at the centres of the corner cells, up to half a feature cell nearer the centre.
     """
-    # the N points as one row of the sampling grid: the CPU kernel vectorises along a row, so a
-    # (B, 1, N, 2) grid fills its vectors where a (B, N, 1, 2) column runs one point per vector (the
-    # values are the same)
     sampled = F.grid_sample(
-        feature_map, grid[:, None], mode="bilinear", padding_mode="zeros", align_corners=align_corners
+        feature_map, grid[:, :, None, :], mode="bilinear", padding_mode="zeros", align_corners=align_corners
     )
-    return sampled.squeeze(2).transpose(1, 2)
+    return sampled.squeeze(-1).transpose(1, 2)
