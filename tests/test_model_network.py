@@ -12,7 +12,7 @@ import torch
 from chore_eval.geometry.camera import kinect_color_intrinsics
 from chore_eval.model.config import config_from_dict, named_config, paper_config, tiny_config, with_variant
 from chore_eval.model.data import ItemSet, draw_counts, draw_point_indices, find_items, step_indices
-from chore_eval.model.decoders import HEAD_SIZES, PointMLP
+from chore_eval.model.decoders import HEAD_SIZES
 from chore_eval.model.losses import Targets, chore_loss, clamped_l1, masked_mse, part_cross_entropy
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.sampling import crop_grid, project_points, sample_features
@@ -190,30 +190,6 @@ def test_bfloat16_autocast_keeps_metre_layers_in_float32() -> None:
     torch.testing.assert_close(fast.udf, reference.udf, atol=0.02, rtol=0.05)
     with pytest.raises(ValueError, match="unknown precision"):
         micro_config(precision="float8")
-
-
-def test_frozen_decoder_casts_once_and_follows_weight_changes() -> None:
-    torch.manual_seed(0)
-    mlp = PointMLP(8, (16, 16, 16), 3)
-    x = torch.randn(50, 8, requires_grad=True)
-
-    def autocast_forward() -> tuple[torch.Tensor, torch.Tensor]:
-        x.grad = None
-        with torch.autocast("cpu", dtype=torch.bfloat16):
-            out = mlp(x)
-        out.square().sum().backward()
-        return out.detach(), x.grad.clone()
-
-    trained = autocast_forward()  # weights with requires_grad: autocast casts them at each call
-    mlp.requires_grad_(False)
-    frozen = autocast_forward()
-    assert all(torch.equal(a, b) for a, b in zip(trained, frozen, strict=True))
-    assert len(mlp._casts) == 2 and autocast_forward()[0].equal(frozen[0])
-    with torch.no_grad():
-        mlp.hidden[1].weight.mul_(2.0)  # an in-place change must not reuse the stale copy
-    changed = autocast_forward()[0]
-    mlp.requires_grad_(True)
-    assert changed.equal(autocast_forward()[0]) and not changed.equal(frozen[0])
 
 
 def test_item_draws_follow_sigma_fractions_and_are_deterministic(micro_prep) -> None:

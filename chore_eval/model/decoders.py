@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Collection
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from chore_eval.body.skeleton import NUM_PARTS
@@ -31,9 +30,7 @@ class PointMLP(nn.Module):
 
     Under autocast (``TrainConfig.precision = "bfloat16"``) only the hidden layers run in bfloat16: the
     input layer reads metre coordinates and the output layer writes metre values (the body centre sits
-    near z = 2.2 m, where a bfloat16 step is 1.6 cm), so both stay in float32. Frozen hidden layers
-    (weights without ``requires_grad``, as in the predictor) keep their autocast copies until the weights
-    change, instead of casting them again at every call (the same values).
+    near z = 2.2 m, where a bfloat16 step is 1.6 cm), so both stay in float32.
     """
 
     def __init__(self, in_features: int, hidden: tuple[int, ...], out_features: int):
@@ -43,30 +40,13 @@ class PointMLP(nn.Module):
         self.input = nn.Linear(in_features, hidden[0])
         self.hidden = nn.ModuleList(nn.Linear(a, b) for a, b in zip(hidden[:-1], hidden[1:], strict=True))
         self.output = nn.Linear(hidden[-1], out_features)
-        self._casts: dict[int, tuple[tuple, torch.Tensor, torch.Tensor]] = {}
-
-    def _hidden_weights(self, index: int, dtype: torch.dtype) -> tuple[torch.Tensor, torch.Tensor]:
-        """Hidden layer ``index``'s frozen weight and bias in ``dtype``, cast once per change of theirs."""
-        layer = self.hidden[index]
-        key = (dtype, layer.weight.data_ptr(), layer.weight._version, layer.bias.data_ptr(),
-               layer.bias._version)
-        cached = self._casts.get(index)
-        if cached is None or cached[0] != key:
-            cached = (key, layer.weight.to(dtype), layer.bias.to(dtype))
-            self._casts[index] = cached
-        return cached[1], cached[2]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        device = x.device.type
-        with torch.autocast(device, enabled=False):
+        with torch.autocast(x.device.type, enabled=False):
             h = torch.relu(self.input(x.float()))
-        cast = torch.get_autocast_dtype(device) if torch.is_autocast_enabled(device) else None
-        for index, layer in enumerate(self.hidden):
-            if cast is None or layer.weight.requires_grad or layer.bias.requires_grad:
-                h = torch.relu(layer(h))
-            else:
-                h = torch.relu(F.linear(h, *self._hidden_weights(index, cast)))
-        with torch.autocast(device, enabled=False):
+        for layer in self.hidden:
+            h = torch.relu(layer(h))
+        with torch.autocast(x.device.type, enabled=False):
             return self.output(h.float())
 
 
