@@ -47,8 +47,8 @@ import torch
 
 from chore_eval.behave import BehaveRoot
 from chore_eval.common.machine import machine_line
-from chore_eval.fitting.config import fit_profile
 from chore_eval.fitting.fields import CountingFields
+from chore_eval.fitting.fit_config import fit_profile
 from chore_eval.fitting.method import ChoreOptions, default_checkpoint, view_problem
 from chore_eval.fitting.oracle import oracle_fit, oracle_view
 

@@ -34,8 +34,8 @@ from chore_eval.behave.layout import shared_root  # noqa: E402
 from chore_eval.behave.predictions import read_prediction, write_prediction  # noqa: E402
 from chore_eval.common.machine import machine_line  # noqa: E402
 from chore_eval.common.parallel import ExecutionOptions  # noqa: E402
+from chore_eval.evaluation.scoring import ScoreConfig, score_dataset, score_methods, select_frames  # noqa: E402
 from chore_eval.metrics import get_protocol  # noqa: E402
-from chore_eval.reports.scoring import ScoreConfig, score_dataset, score_methods, select_frames  # noqa: E402
 
 ONE = ExecutionOptions(workers=1)
 

@@ -31,10 +31,10 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")  # a pool worker's setting; the re
 
 import numpy as np  # noqa: E402
 
+import chore_eval.evaluation.scoring as scoring  # noqa: E402
 import chore_eval.metrics.contacts as contacts  # noqa: E402
 import chore_eval.metrics.reconstruction as reconstruction  # noqa: E402
 import chore_eval.metrics.sharing as sharing  # noqa: E402
-import chore_eval.reports.scoring as scoring  # noqa: E402
 from chore_eval.behave.layout import shared_root  # noqa: E402
 from chore_eval.body.model import BodyModel  # noqa: E402
 from chore_eval.common.machine import fresh_process_records, machine_line, peak_rss_mib  # noqa: E402

@@ -19,7 +19,7 @@ import torch
 from chore_eval.geometry.camera import kinect_color_intrinsics, project
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.render.silhouette import RenderBox, exact_mask, render_silhouette, render_silhouette_dense
-from chore_eval.synth.templates import build_template
+from chore_eval.synth.procedural import build_template
 
 
 def _time(fn, repeats: int) -> float:

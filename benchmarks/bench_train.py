@@ -22,9 +22,9 @@ import torch
 from chore_eval.common.machine import machine_line
 from chore_eval.geometry.camera import kinect_color_intrinsics
 from chore_eval.model.config import ChoreConfig, named_config
-from chore_eval.model.losses import Targets, chore_loss
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.precision import choose_precision, precision_autocast
+from chore_eval.model.training_losses import Targets, chore_loss
 
 
 def make_batch(config: ChoreConfig, batch: int, device: torch.device) -> tuple:

@@ -12,7 +12,7 @@
    ``chore-eval report``: the comparison in ``OUT/reports/demo/``.
 6. The comparison of every table with the committed reference (the repository's ``reports/demo/`` and
    ``reports/ablation/``): one verdict per table, identical, within tolerance or beyond it (then the
-   largest differences and exit status 3); ``chore_eval.reports.reference_check``.
+   largest differences and exit status 3); ``chore_eval.evaluation.reference_check``.
 
 Everything goes under ``--out`` (default ``work-data/demo/``, git-ignored), never over committed files;
 ``--write-reference`` (``make reference``, for maintainers) writes the reports into the reference itself
@@ -56,9 +56,7 @@ from chore_eval.common.stages import (
     run_command,
     run_console,
 )
-from chore_eval.methods.registry import METHOD_GROUP
-from chore_eval.model.precision import choose_precision
-from chore_eval.reports.reference_check import (
+from chore_eval.evaluation.reference_check import (
     BEYOND,
     IDENTICAL,
     WITHIN,
@@ -67,6 +65,8 @@ from chore_eval.reports.reference_check import (
     read_tolerances,
     verdict_lines,
 )
+from chore_eval.methods.registry import METHOD_GROUP
+from chore_eval.model.precision import choose_precision
 
 #: Human-only methods are scored with body-only Procrustes (the paper's Table 2); the others with the
 #: paper's combined protocol.

@@ -4,8 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from chore_eval.metrics import get_protocol
-from chore_eval.reports.ablation import (
+from chore_eval.evaluation.ablation import (
     CHAMFER_METRICS,
     ReportSettings,
     ablation_entries,
@@ -16,9 +15,10 @@ from chore_eval.reports.ablation import (
     write_table1,
     write_table2,
 )
-from chore_eval.reports.paper import TABLE1
-from chore_eval.reports.report import ScoreRun
-from chore_eval.reports.tables import frames_frame
+from chore_eval.evaluation.paper import TABLE1
+from chore_eval.evaluation.report import ScoreRun
+from chore_eval.evaluation.tables import frames_frame
+from chore_eval.metrics import get_protocol
 
 SETTINGS = ReportSettings(seed=0, resamples=2000)
 

@@ -78,7 +78,7 @@ def test_importing_every_library_module_loads_no_upper_package():
 #: module may import its own package and any lower floor, never a higher one. ``chore_eval`` is the root
 #: package itself (``__version__``), ``demo`` the module ``chore_eval/demo.py``.
 FLOORS = ("chore_eval", "common", "geometry", "metrics", "body", "behave", "synth", "render", "model",
-          "methods", "reports", "fitting", "ablation", "cli", "demo")
+          "methods", "evaluation", "fitting", "ablation", "cli", "demo")
 
 
 @dataclass(frozen=True)
@@ -238,6 +238,31 @@ def test_the_floor_checker_sees_lazy_and_relative_imports(tmp_path):
 
 
 # ---- method discovery ---------------------------------------------------------------------------------
+
+# ---- module names -------------------------------------------------------------------------------------
+
+def reused_module_names(roots: list[Path]) -> dict[str, list[str]]:
+    """Module basenames (``__init__`` aside) that more than one ``*.py`` under ``roots`` has, with the
+    files: a name says what a module holds only when no other module has it."""
+    found: dict[str, list[str]] = {}
+    for root in roots:
+        for path in sorted(root.rglob("*.py")):
+            if path.stem != "__init__":
+                found.setdefault(path.stem, []).append(str(path.relative_to(root.parent)))
+    return {name: paths for name, paths in found.items() if len(paths) > 1}
+
+
+def test_no_two_modules_of_the_toolkit_share_a_name():
+    assert reused_module_names([LIBRARY, *(REPO / name for name in UPPER_PACKAGES)]) == {}
+
+
+def test_the_name_checker_sees_a_reused_name(tmp_path):
+    for folder in ("a", "b"):
+        (tmp_path / "pkg" / folder).mkdir(parents=True)
+        (tmp_path / "pkg" / folder / "losses.py").write_text("")
+        (tmp_path / "pkg" / folder / "__init__.py").write_text("")
+    assert reused_module_names([tmp_path / "pkg"]) == {"losses": ["pkg/a/losses.py", "pkg/b/losses.py"]}
+
 
 # ---- the size of functions ------------------------------------------------------------------------------
 

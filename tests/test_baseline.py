@@ -14,7 +14,7 @@ from baselines.phosa.init import (
     box_matched_translation,
     initialise_object,
 )
-from baselines.phosa.losses import (
+from baselines.phosa.interaction import (
     coarse_interaction_loss,
     ordinal_depth_loss,
     part_interaction_loss,
@@ -25,7 +25,7 @@ from chore_eval.geometry.camera import kinect_color_intrinsics, project
 from chore_eval.geometry.masks import mask_bbox
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.render.silhouette import RenderBox, exact_mask
-from chore_eval.synth.templates import build_template
+from chore_eval.synth.procedural import build_template
 
 K = kinect_color_intrinsics(0.25)
 

@@ -5,7 +5,7 @@ import pandas as pd
 import pytest
 
 from chore_eval.common.rng import keyed_rng
-from chore_eval.reports.bootstrap import cluster_bootstrap_mean, paired_bootstrap, paired_differences
+from chore_eval.evaluation.bootstrap import cluster_bootstrap_mean, paired_bootstrap, paired_differences
 
 
 def _frames(values, sequences, status=None):

@@ -13,7 +13,7 @@ import pytest
 from chore_eval import demo
 from chore_eval.common.provenance import source_digest
 from chore_eval.common.stages import command_line
-from chore_eval.reports.reference_check import TABLES
+from chore_eval.evaluation.reference_check import TABLES
 
 
 def test_kernel_pins_need_the_cpu_flags_and_yield_to_the_users_setting():

@@ -26,7 +26,7 @@ from chore_eval.geometry.camera import (
     kinect_color_intrinsics,
     project,
 )
-from chore_eval.synth.templates import PROCEDURAL_TEMPLATES
+from chore_eval.synth.procedural import PROCEDURAL_TEMPLATES
 
 W, H = 160, 120
 

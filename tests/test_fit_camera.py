@@ -8,7 +8,7 @@ import torch
 
 from chore_eval.behave.templates import ObjectTemplate
 from chore_eval.body import body_center, load_body_model
-from chore_eval.fitting.camera import (
+from chore_eval.fitting.fit_frame import (
     camera_from_view,
     fit_camera,
     map_back,
@@ -23,8 +23,8 @@ from chore_eval.geometry.procrustes import similarity_transform
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.model.inputs import base_crop_side, prepare_test_view
 from chore_eval.model.network import ChoreNet
+from chore_eval.model.pixel_features import crop_grid, virtual_intrinsics
 from chore_eval.model.predictor import ChorePredictor
-from chore_eval.model.sampling import crop_grid, virtual_intrinsics
 from tests.fixtures.model_items import micro_config
 
 

@@ -8,7 +8,7 @@ import json
 import pytest
 import torch
 
-from chore_eval.fitting.config import FAST_PINIT, FitConfig, FitQuirks, FitWeights, fit_profile
+from chore_eval.fitting.fit_config import FAST_PINIT, FitConfig, FitQuirks, FitWeights, fit_profile
 from chore_eval.fitting.optim import EarlyStop, release_decay, run_phase
 
 

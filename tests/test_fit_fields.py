@@ -7,6 +7,7 @@ import pytest
 import torch
 import trimesh
 
+from chore_eval.fitting.energy import part_term
 from chore_eval.fitting.fields import (
     CountingFields,
     OracleFields,
@@ -14,7 +15,6 @@ from chore_eval.fitting.fields import (
     face_part_labels,
     predictor_fields,
 )
-from chore_eval.fitting.losses import part_term
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.predictor import ChorePredictor

@@ -9,7 +9,7 @@ import torch
 
 from chore_eval.behave import BehaveRoot
 from chore_eval.body import body_center, load_body_model, smpl_to_smplh_pose
-from chore_eval.fitting.config import fit_profile
+from chore_eval.fitting.fit_config import fit_profile
 from chore_eval.fitting.human import stratified_vertices, vertex_areas
 from chore_eval.fitting.oracle import oracle_view
 from chore_eval.fitting.start import (

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from chore_eval.cli.eval import main as eval_main
-from chore_eval.fitting.config import FitQuirks, fit_profile
+from chore_eval.fitting.fit_config import FitQuirks, fit_profile
 from chore_eval.fitting.method import ChoreOptions, load_pose_prior
 from chore_eval.methods import available_methods
 

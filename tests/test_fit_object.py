@@ -12,9 +12,9 @@ import torch
 import trimesh
 
 from chore_eval.fitting import object as object_stage
-from chore_eval.fitting.camera import FitCamera
-from chore_eval.fitting.config import FitQuirks, fit_profile
 from chore_eval.fitting.fields import OracleFields
+from chore_eval.fitting.fit_config import FitQuirks, fit_profile
+from chore_eval.fitting.fit_frame import FitCamera
 from chore_eval.fitting.human import HumanFit
 from chore_eval.fitting.object import MIN_MASK_PIXELS, fit_object, mask_target
 from chore_eval.fitting.start import FitTemplate, ObjectInit
@@ -23,7 +23,7 @@ from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.rotations import axis_angle_to_matrix, rotation_angle_deg
 from chore_eval.geometry.sampling import sample_surface
-from chore_eval.synth.templates import build_template
+from chore_eval.synth.procedural import build_template
 
 K = kinect_color_intrinsics(0.25)
 SIZE = (384, 512)  # (H, W) of the 0.25-scale Kinect image

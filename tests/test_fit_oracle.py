@@ -8,7 +8,7 @@ import pytest
 
 from chore_eval.behave import BehaveRoot
 from chore_eval.common.parallel import ExecutionOptions
-from chore_eval.fitting.config import fit_profile
+from chore_eval.fitting.fit_config import fit_profile
 from chore_eval.fitting.oracle import oracle_fit, oracle_view
 from chore_eval.geometry.rotations import rotation_angle_deg
 from chore_eval.synth.generate import SynthConfig, generate

@@ -8,7 +8,7 @@ import pytest
 import torch
 import trimesh
 
-from chore_eval.fitting.losses import (
+from chore_eval.fitting.energy import (
     clamped_udf,
     collision_loss,
     contact_term,

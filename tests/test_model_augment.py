@@ -12,7 +12,7 @@ from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.rotations import random_rotations
 from chore_eval.model.augment import mirror_pca_axes, mirror_rotation, mirror_sample, part_flip_permutation
 from chore_eval.model.data import ItemError, ItemSet, find_items
-from chore_eval.model.sampling import crop_grid, sample_features
+from chore_eval.model.pixel_features import crop_grid, sample_features
 from tests.fixtures.model_items import micro_config
 
 MIRROR = np.diag([-1.0, 1.0, 1.0])

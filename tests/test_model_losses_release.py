@@ -7,8 +7,8 @@ import torch
 import torch.nn.functional as F
 
 from chore_eval.model.config import LossConfig, config_from_dict, paper_config, tiny_config
-from chore_eval.model.losses import Targets, chore_loss
 from chore_eval.model.network import FieldOutput
+from chore_eval.model.training_losses import Targets, chore_loss
 
 
 def release_get_errors(preds_per_stack, df_h, df_o, parts_gt, pca_gt, body_center, obj_center, max_dist):

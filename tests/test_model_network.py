@@ -13,9 +13,9 @@ from chore_eval.geometry.camera import kinect_color_intrinsics
 from chore_eval.model.config import config_from_dict, named_config, paper_config, tiny_config, with_variant
 from chore_eval.model.data import ItemSet, draw_counts, draw_point_indices, find_items, step_indices
 from chore_eval.model.decoders import HEAD_SIZES
-from chore_eval.model.losses import Targets, chore_loss, clamped_l1, masked_mse, part_cross_entropy
 from chore_eval.model.network import ChoreNet
-from chore_eval.model.sampling import crop_grid, project_points, sample_features
+from chore_eval.model.pixel_features import crop_grid, project_points, sample_features
+from chore_eval.model.training_losses import Targets, chore_loss, clamped_l1, masked_mse, part_cross_entropy
 from tests.fixtures.model_items import micro_config, write_prep_root
 
 

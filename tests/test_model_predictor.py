@@ -17,6 +17,7 @@ from chore_eval.geometry.camera import (
 )
 from chore_eval.geometry.rotations import random_rotations
 from chore_eval.model.checkpoint import CheckpointError, save_checkpoint
+from chore_eval.model.generator import neural_reconstruction, project_to_zero_level, surface_points
 from chore_eval.model.inputs import (
     InputError,
     base_crop_side,
@@ -26,7 +27,6 @@ from chore_eval.model.inputs import (
 )
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.predictor import ChorePredictor, PointFields
-from chore_eval.model.reconstruction import neural_reconstruction, project_to_zero_level, surface_points
 from tests.fixtures.model_items import make_item, micro_config
 
 

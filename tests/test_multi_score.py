@@ -23,11 +23,11 @@ from chore_eval.behave.predictions import (
 )
 from chore_eval.cli.eval import main as eval_main
 from chore_eval.common.parallel import ExecutionOptions
+from chore_eval.evaluation.report import write_score_dir
+from chore_eval.evaluation.scoring import ScoreConfig, score_dataset, score_methods
 from chore_eval.geometry.rotations import axis_angle_to_matrix
 from chore_eval.metrics import get_protocol
 from chore_eval.metrics.sharing import SharedGroundTruth
-from chore_eval.reports.report import write_score_dir
-from chore_eval.reports.scoring import ScoreConfig, score_dataset, score_methods
 from tests.fixtures.behave_tree import BOX, MONITOR, frame_names, gt_in_view, write_small_behave_tree
 
 ONE = ExecutionOptions(workers=1)

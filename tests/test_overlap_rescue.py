@@ -9,7 +9,7 @@ import pytest
 
 from baselines.methods import CategoryTemplate, PhosaOptions, joint_stage
 from baselines.phosa.optimise import JointConfig, optimise_scene
-from chore_eval.fitting.config import RESCUE_MASK_ANCHOR, fit_profile
+from chore_eval.fitting.fit_config import RESCUE_MASK_ANCHOR, fit_profile
 from chore_eval.fitting.method import ChoreOptions
 from chore_eval.fitting.rescue import KEPT_FIRST, KEPT_RESCUED, rescue_anchor, rescue_fit
 from chore_eval.fitting.view import fit_object_rescued

@@ -12,7 +12,7 @@ from baselines.phosa.optimise import JointConfig, Scene, optimise_scene
 from chore_eval.body import PART_NAMES
 from chore_eval.geometry.camera import intrinsics_matrix
 from chore_eval.render.silhouette import RenderBox, exact_mask, mask_overlap
-from chore_eval.synth.templates import build_template
+from chore_eval.synth.procedural import build_template
 
 K = intrinsics_matrix(500.0, 500.0, 256.0, 192.0)
 W, H = 512, 384

@@ -17,7 +17,7 @@ from chore_eval.render.pictures import (
     side_camera,
     side_picture,
 )
-from chore_eval.synth.templates import build_template
+from chore_eval.synth.procedural import build_template
 
 K = np.array([[300.0, 0.0, 159.5], [0.0, 300.0, 119.5], [0.0, 0.0, 1.0]])
 SIZE = (320, 240)
@@ -164,7 +164,7 @@ def test_cdf_draws_each_method_in_its_colour_in_both_panels(monkeypatch, tmp_pat
     import pandas as pd
     from matplotlib.colors import to_rgb
 
-    from chore_eval.reports import plots
+    from chore_eval.evaluation import plots
 
     figures = []
     monkeypatch.setattr(plots, "_save", lambda fig, path: figures.append(fig) or path)
@@ -192,8 +192,8 @@ def test_ablation_differences_draw_each_row_in_its_methods_colour(monkeypatch, t
     import pandas as pd
     from matplotlib.colors import to_rgb
 
-    from chore_eval.reports import interval_plot
-    from chore_eval.reports.comparison import Metric
+    from chore_eval.evaluation import interval_plot
+    from chore_eval.evaluation.comparison import Metric
 
     figures = []
     monkeypatch.setattr(interval_plot, "_save", lambda fig, path: figures.append(fig) or path)

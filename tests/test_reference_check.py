@@ -8,7 +8,7 @@ import math
 import pandas as pd
 import pytest
 
-from chore_eval.reports.reference_check import (
+from chore_eval.evaluation.reference_check import (
     BEYOND,
     COUNT,
     IDENTICAL,

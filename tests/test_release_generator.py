@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import torch
 
-from chore_eval.fitting.camera import fit_camera
-from chore_eval.fitting.config import fit_profile
+from chore_eval.fitting.fit_config import fit_profile
+from chore_eval.fitting.fit_frame import fit_camera
 from chore_eval.fitting.start import field_estimates
 from chore_eval.geometry.camera import kinect_color_intrinsics
+from chore_eval.model.generator import release_surface_points
 from chore_eval.model.predictor import PointFields
-from chore_eval.model.reconstruction import release_surface_points
 
 CENTRE = np.array([0.2, -0.1, 2.2])
 RADIUS = 0.3

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from chore_eval.fitting.camera import camera_from_view
+from chore_eval.fitting.fit_frame import camera_from_view
 from chore_eval.fitting.method import ChoreOptions, _network, add_chore_arguments, network_precision
 from chore_eval.geometry.camera import kinect_color_intrinsics
 from chore_eval.model.checkpoint import load_checkpoint, save_checkpoint

@@ -9,7 +9,7 @@ from chore_eval.behave import BehaveRoot
 from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.rotations import axis_angle_to_matrix, random_rotations
 from chore_eval.model.data import ItemSet
-from chore_eval.model.evaluation import mean_rotation_fields
+from chore_eval.model.field_metrics import mean_rotation_fields
 from chore_eval.model.heldout import rotation_init_errors
 from chore_eval.model.items import item_path, write_item
 from chore_eval.model.network import ChoreNet

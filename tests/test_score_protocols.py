@@ -13,8 +13,8 @@ import pytest
 import trimesh
 
 from chore_eval.cli.eval import main
+from chore_eval.evaluation.report import HUMAN_CAPTION
 from chore_eval.metrics import Reconstruction, get_protocol, score_reconstruction
-from chore_eval.reports.report import HUMAN_CAPTION
 from tests.fixtures.behave_tree import MONITOR, frame_names, gt_in_view, write_small_behave_tree
 
 

@@ -16,7 +16,7 @@ from chore_eval.metrics.symmetries import (
     category_symmetry,
     symmetric_rotation_error_deg,
 )
-from chore_eval.synth.templates import CATEGORIES, build_template
+from chore_eval.synth.procedural import CATEGORIES, build_template
 
 #: Beyond tessellation (< 1 mm on the full-resolution meshes) and below the nearest near-symmetry
 #: (boxmedium's and boxsmall's quarter turns, whose sides differ by 1 cm: 5 mm).

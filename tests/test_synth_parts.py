@@ -11,7 +11,7 @@ from chore_eval.body import load_body_model
 from chore_eval.geometry.camera import KINECT_COLOR_FX, project
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.synth import poses, render, rig, scenes, simulate
-from chore_eval.synth.templates import BOX_SIZES, CATEGORIES, SIMPLIFIED_FACES, build_template
+from chore_eval.synth.procedural import BOX_SIZES, CATEGORIES, SIMPLIFIED_FACES, build_template
 
 
 @pytest.fixture(scope="module")

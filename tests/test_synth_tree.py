@@ -33,8 +33,8 @@ from chore_eval.geometry.camera import project
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.procrustes import similarity_transform
 from chore_eval.synth.generate import SynthConfig, generate
+from chore_eval.synth.procedural import CATEGORIES
 from chore_eval.synth.simulate import MOCAP_V2V_RANGE
-from chore_eval.synth.templates import CATEGORIES
 from preprocessing.inventory import build_inventory
 
 pytestmark = pytest.mark.slow

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from chore_eval.body import body_center, load_body_model
-from chore_eval.fitting.config import FitQuirks
+from chore_eval.fitting.fit_config import FitQuirks
 from chore_eval.geometry.camera import kinect_color_intrinsics, project
 from chore_eval.model.inputs import InputError, camera_crop_side, crop_anchor_point, crop_side_at_test_time
 from chore_eval.model.variants import DEFAULT_Z0, depth_aware_scale

@@ -11,8 +11,8 @@ import torch
 
 from chore_eval.cli.train import main as train_main
 from chore_eval.model.checkpoint import list_checkpoints, load_checkpoint, model_from_checkpoint
-from chore_eval.model.losses import LOSS_TERMS
-from chore_eval.model.train import TrainOptions, lr_factor, split_items, train
+from chore_eval.model.training import TrainOptions, lr_factor, split_items, train
+from chore_eval.model.training_losses import LOSS_TERMS
 from tests.fixtures.model_items import micro_config, write_prep_root
 
 

@@ -26,7 +26,7 @@ WRAPPER = textwrap.dedent("""
     import os, sys
     from pathlib import Path
     from chore_eval.cli import train as cli
-    from chore_eval.model import train
+    from chore_eval.model import training
 
     def noting(what, write):
         def wrapped(path, *args, **kwargs):
@@ -35,8 +35,8 @@ WRAPPER = textwrap.dedent("""
             return write(path, *args, **kwargs)
         return wrapped
 
-    train.save_checkpoint = noting("checkpoint", train.save_checkpoint)
-    train.write_json_atomic = noting("json", train.write_json_atomic)
+    training.save_checkpoint = noting("checkpoint", training.save_checkpoint)
+    training.write_json_atomic = noting("json", training.write_json_atomic)
     sys.exit(cli.main(sys.argv[1:]))
 """)
 

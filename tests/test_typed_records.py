@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 import torch
 
+from chore_eval.evaluation.scoring import FrameScore, ScoreConfig
 from chore_eval.metrics import FRAME_METRICS, get_protocol
 from chore_eval.model import checkpoint as ckpt
 from chore_eval.model.checkpoint import DEFAULT_VARIANT, read_checkpoint, save_checkpoint
 from chore_eval.model.config import tiny_config
 from chore_eval.model.network import ChoreNet
-from chore_eval.reports.scoring import FrameScore, ScoreConfig
 
 FIXTURE = Path(__file__).parent / "data" / "release_fixture"
 IDENTIFICATION = ["sequence", "frame", "kinect", "category", "status", "message", "visibility", "human_only",

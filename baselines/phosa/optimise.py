@@ -18,12 +18,12 @@ import torch
 
 from baselines.phosa.heuristics import CategoryHeuristics
 from baselines.phosa.init import SilhouetteTarget
-from baselines.phosa.losses import (
+from baselines.phosa.interaction import (
     coarse_interaction_loss,
     ordinal_depth_loss,
     part_interaction_loss,
 )
-from chore_eval.fitting.losses import collision_loss
+from chore_eval.fitting.energy import collision_loss
 from chore_eval.geometry.distances import MeshQuery
 from chore_eval.geometry.masks import mask_bbox
 from chore_eval.render.silhouette import (

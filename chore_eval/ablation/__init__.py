@@ -5,5 +5,5 @@
 - :mod:`.neural`: row a, the neural reconstruction scored with row g's alignment;
 - :mod:`.runner`: the resumable stages, from the dataset to the reports.
 
-The tables themselves are :mod:`chore_eval.reports.ablation`.
+The tables themselves are :mod:`chore_eval.evaluation.ablation`.
 """

@@ -19,9 +19,9 @@ import numpy as np
 from chore_eval.behave.groundtruth import GroundTruth
 from chore_eval.behave.predictions import PredictionMissingError, prediction_paths
 from chore_eval.common.parallel import ExecutionOptions
+from chore_eval.evaluation.scoring import FrameScore, FrameTask, ScoreConfig, score_dataset
 from chore_eval.metrics import Protocol, protocol_alignment, score_point_clouds
 from chore_eval.metrics.reconstruction import FRAME_METRICS, Reconstruction
-from chore_eval.reports.scoring import FrameScore, FrameTask, ScoreConfig, score_dataset
 
 NEURAL_KEYS = ("human_points", "object_points")
 
@@ -51,7 +51,7 @@ def read_neural(path: Path) -> dict[str, np.ndarray]:
 
 def neural_scorer(recon: Reconstruction, gt: GroundTruth, protocol: Protocol, rng: np.random.Generator,
                   task: FrameTask, config: ScoreConfig) -> dict[str, Any]:
-    """The metric step of :func:`chore_eval.reports.scoring.score_frame` for row a (picklable)."""
+    """The metric step of :func:`chore_eval.evaluation.scoring.score_frame` for row a (picklable)."""
     points = read_neural(neural_path(config.pred_root, task.sequence, task.frame, task.kinect))
     align, alignment = protocol_alignment(recon, gt.recon, protocol)
     out: dict[str, Any] = dict.fromkeys(FRAME_METRICS, np.nan)

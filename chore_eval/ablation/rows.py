@@ -1,7 +1,7 @@
 """What each ablation row and baseline runs: method, checkpoint variant, the fitter options it changes.
 
 Rows follow the paper's ablation table (``docs/fitter.md#the-ablation-rows``; folder names and paper
-numbers in :data:`chore_eval.reports.paper.ABLATION_ROWS`). Each fitted row is one
+numbers in :data:`chore_eval.evaluation.paper.ABLATION_ROWS`). Each fitted row is one
 ``chore-eval run --method chore`` with the listed options added to the common ones (profile, checkpoint,
 split, view, seed); row a fits nothing and scores the neural points that row g saved. The definitions
 are written into ``ablation.md``.
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from chore_eval.reports.paper import ABLATION_BY_KEY
+from chore_eval.evaluation.paper import ABLATION_BY_KEY
 
 #: Options of every fitted row, before the row's own: the overlap rescue off
 #: (``docs/fitter.md#the-overlap-rescue``). The rows measure the paper's components, which the release

@@ -10,10 +10,10 @@ the commands make (:class:`StageCalls`), in this process; row a scores saved poi
    ``recipe.json`` (:mod:`chore_eval.model.reference`) run into ``OUT/training``;
 3. per row b–g and per baseline: ``pred/<name>`` (``chore-eval run``:
    :func:`~chore_eval.methods.run_method`) then ``scores/<name>`` (``chore-eval score``:
-   :func:`~chore_eval.reports.score_folder.score_predictions`); row a: ``scores/a_neural_recon`` from
+   :func:`~chore_eval.evaluation.score_folder.score_predictions`); row a: ``scores/a_neural_recon`` from
    row g's saved neural points (Table 2 reads the body-aligned metrics every score folder has);
 4. ``report``: ``ablation.md``/``.csv``, ``table1.md``, ``table2.md``, ``orderings.csv``, plots and the
-   full comparison ``report.md`` (:mod:`chore_eval.reports.ablation`).
+   full comparison ``report.md`` (:mod:`chore_eval.evaluation.ablation`).
 
 **Resume.** ``OUT/state.json`` (written by :class:`~chore_eval.common.stages.StageRunner`) records for
 each stage a fingerprint of what it depends on (options, checkpoint digests, the fingerprints, outcomes
@@ -57,15 +57,15 @@ from chore_eval.common.stages import (
     run_command,
     run_console,
 )
+from chore_eval.evaluation.bootstrap import DEFAULT_RESAMPLES
+from chore_eval.evaluation.paper import ABLATION_BY_KEY
+from chore_eval.evaluation.scoring import ScoreConfig
 from chore_eval.methods import RunOptions, RunResult, parse_method_options, run_method
 from chore_eval.metrics import PROTOCOLS, get_protocol
 from chore_eval.model.variants import DEPTH_AWARE
-from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
-from chore_eval.reports.paper import ABLATION_BY_KEY
-from chore_eval.reports.scoring import ScoreConfig
 
 if TYPE_CHECKING:
-    from chore_eval.reports.score_folder import ScoredFolder
+    from chore_eval.evaluation.score_folder import ScoredFolder
 
 _T = TypeVar("_T")
 
@@ -93,10 +93,10 @@ class AblationError(StageError):
 
 def score_predictions(config: ScoreConfig, output: Path, dataset: str,
                       execution: ExecutionOptions) -> ScoredFolder:
-    """:func:`chore_eval.reports.score_folder.score_predictions` (imported when first called: it brings
+    """:func:`chore_eval.evaluation.score_folder.score_predictions` (imported when first called: it brings
     the plotting libraries, which ``chore-eval``'s parser, reading this module's defaults, does not
     need)."""
-    from chore_eval.reports import score_folder
+    from chore_eval.evaluation import score_folder
 
     return score_folder.score_predictions(config, output, dataset, execution)
 
@@ -409,7 +409,7 @@ class AblationRun:
 
         def execute() -> str:
             from chore_eval.ablation.neural import score_neural_reconstruction
-            from chore_eval.reports.report import write_score_dir
+            from chore_eval.evaluation.report import write_score_dir
 
             config = replace(self._score_config(row.folder, g_pred), joints=False, contacts=False)
             scores = score_neural_reconstruction(config, execution=o.execution)
@@ -538,7 +538,7 @@ class AblationRun:
                 "report_dir": str(o.report_dir), "version": __version__}
 
     def _report(self) -> str:
-        from chore_eval.reports.ablation import (
+        from chore_eval.evaluation.ablation import (
             ReportSettings,
             ablation_entries,
             write_ablation,
@@ -546,7 +546,7 @@ class AblationRun:
             write_table1,
             write_table2,
         )
-        from chore_eval.reports.report import ScoreDirError, load_score_dir, write_comparison
+        from chore_eval.evaluation.report import ScoreDirError, load_score_dir, write_comparison
 
         def load(folder: Path):
             try:

@@ -121,7 +121,7 @@ def load_template(root: str | Path, name: str) -> ObjectTemplate:
 class BuiltinTemplates:
     """Templates a :class:`TemplateLibrary` serves when it has no folder: ``names`` the categories it
     knows, ``build(name)`` the (V, 3) vertices (metres) and (F, 3) faces of one of them. The toolkit's
-    procedural ones are :data:`chore_eval.synth.templates.PROCEDURAL_TEMPLATES`."""
+    procedural ones are :data:`chore_eval.synth.procedural.PROCEDURAL_TEMPLATES`."""
 
     names: tuple[str, ...]
     build: Callable[[str], tuple[np.ndarray, np.ndarray]]

@@ -36,13 +36,13 @@ class UsageError(ValueError):
 # ---- score ---------------------------------------------------------------------------------------------
 
 def cmd_score(args: argparse.Namespace) -> int:
-    from chore_eval.reports.score_folder import (
+    from chore_eval.evaluation.score_folder import (
         load_symmetries,
         read_prediction_input,
         recorded_method,
         score_predictions,
     )
-    from chore_eval.reports.scoring import ScoreConfig
+    from chore_eval.evaluation.scoring import ScoreConfig
 
     execution = execution_from_args(args)  # first: a missing Ray is one line, before anything is read
     root = BehaveRoot(args.gt)
@@ -75,7 +75,7 @@ def cmd_score(args: argparse.Namespace) -> int:
 # ---- report --------------------------------------------------------------------------------------------
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from chore_eval.reports.report import ScoreDirError, load_score_dir, write_comparison
+    from chore_eval.evaluation.report import ScoreDirError, load_score_dir, write_comparison
 
     runs = []
     for folder in args.score_dirs:
@@ -92,7 +92,7 @@ def cmd_report(args: argparse.Namespace) -> int:
     score_dirs = [os.path.relpath(Path(f).resolve(), out) for f in args.score_dirs]
     config = {"score_dirs": score_dirs, "ablation": args.ablation, "gallery": not args.no_gallery}
     if args.ablation:
-        from chore_eval.reports.ablation import (
+        from chore_eval.evaluation.ablation import (
             ReportSettings,
             ablation_entries,
             ablation_row_key,
@@ -169,7 +169,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         print(f"chore-eval: error: no view was predicted ({len(result.failures)} failed)", file=sys.stderr)
         return EXIT_NOTHING_DONE
     if run.photos is not None and not args.no_render:
-        from chore_eval.render.views import render_folder
+        from chore_eval.render.prediction_folder import render_folder
 
         drawn = render_folder(run.output, run.output, seed=run.seed, execution=run.execution)
         print(f"{len(drawn.rendered)} views drawn (overlay, side view, scene.glb) → {args.output}")
@@ -228,7 +228,7 @@ def cmd_ablation(args: argparse.Namespace) -> int:
 
 def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
     from chore_eval.ablation.runner import DEFAULT_DATASET, DEFAULT_OUT, OUT_SUFFIX, PROFILES, TABLE_PROTOCOLS
-    from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
+    from chore_eval.evaluation.bootstrap import DEFAULT_RESAMPLES
 
     parser.add_argument("behave_root", nargs="?", default=None, metavar="BEHAVE_ROOT",
                         help="BEHAVE-format dataset (default: the demo-scale synthetic dataset in "
@@ -280,7 +280,7 @@ def _add_ablation_arguments(parser: argparse.ArgumentParser) -> None:
 # ---- render, export-demo-layout ------------------------------------------------------------------------
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from chore_eval.render.views import RenderInputError, render_folder
+    from chore_eval.render.prediction_folder import RenderInputError, render_folder
 
     try:
         result = render_folder(args.pred_root, args.output, gt_root=args.gt, seed=args.seed,
@@ -453,7 +453,7 @@ def _add_ablation_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser
 
 def _add_render_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Add ``chore-eval render`` (pictures of the predictions) to ``sub``."""
-    from chore_eval.render.views import DEFAULT_MAX_SIDE
+    from chore_eval.render.prediction_folder import DEFAULT_MAX_SIDE
 
     render = sub.add_parser(
         "render", help="draw every prediction: overlay on the input image, side view, glTF scene",

@@ -12,7 +12,7 @@ from chore_eval.common.parallel import add_execution_arguments, execution_from_a
 from chore_eval.common.paths import check_output_folder
 from chore_eval.common.ray_executor import RayUnavailableError
 from chore_eval.synth.generate import DEFAULT_IMAGE_SCALE, SynthConfig, generate
-from chore_eval.synth.templates import CATEGORIES
+from chore_eval.synth.procedural import CATEGORIES
 
 
 def build_parser() -> argparse.ArgumentParser:

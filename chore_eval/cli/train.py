@@ -19,7 +19,7 @@ from chore_eval.common.paths import check_output_folder
 from chore_eval.model.checkpoint import CheckpointError
 from chore_eval.model.config import PRECISIONS, ChoreConfig, config_from_dict, named_config
 from chore_eval.model.data import ItemError
-from chore_eval.model.train import TrainingError, TrainOptions, train
+from chore_eval.model.training import TrainingError, TrainOptions, train
 from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 
 

@@ -23,10 +23,7 @@ import torch
 
 from chore_eval.body.model import BodyModel
 from chore_eval.body.skeleton import body_center as joints_body_center
-from chore_eval.fitting.camera import FitCamera, project_uv
-from chore_eval.fitting.config import FitConfig
-from chore_eval.fitting.fields import ALL_HEADS, FieldQuery
-from chore_eval.fitting.losses import (
+from chore_eval.fitting.energy import (
     clamped_udf,
     depth_term,
     gaussian_pose_prior,
@@ -34,6 +31,9 @@ from chore_eval.fitting.losses import (
     part_term,
     pose_init_term,
 )
+from chore_eval.fitting.fields import ALL_HEADS, FieldQuery
+from chore_eval.fitting.fit_config import FitConfig
+from chore_eval.fitting.fit_frame import FitCamera, project_uv
 from chore_eval.fitting.optim import EarlyStop, PhaseResult, adam, early_stop_rule, release_decay, run_phase
 from chore_eval.fitting.start import HumanInit
 from chore_eval.geometry.sampling import face_areas

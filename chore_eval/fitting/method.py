@@ -39,8 +39,8 @@ from chore_eval.common.argtypes import count, counts, non_negative
 from chore_eval.common.atomic import save_npz_atomic, write_json_atomic
 from chore_eval.common.parallel import torch_threads
 from chore_eval.common.safe_pickle import load_pickle
-from chore_eval.fitting.camera import camera_from_view
-from chore_eval.fitting.config import (
+from chore_eval.fitting.fields import FieldQuery, predictor_fields
+from chore_eval.fitting.fit_config import (
     INIT_MODES,
     PROFILES,
     RESCUE_MASK_ANCHOR,
@@ -50,7 +50,7 @@ from chore_eval.fitting.config import (
     FitQuirks,
     fit_profile,
 )
-from chore_eval.fitting.fields import FieldQuery, predictor_fields
+from chore_eval.fitting.fit_frame import camera_from_view
 from chore_eval.fitting.start import FitTemplate, fit_template
 from chore_eval.fitting.view import ViewFit, ViewProblem, fit_record, fit_view, neural_points, to_prediction
 from chore_eval.methods import BodyModelOptions, MethodSpec, RunContext, existing_prediction

@@ -34,11 +34,7 @@ import numpy as np
 import roma
 import torch
 
-from chore_eval.fitting.camera import FitCamera
-from chore_eval.fitting.config import FitConfig, FitQuirks, ObjectSchedule
-from chore_eval.fitting.fields import FieldQuery, PointFields
-from chore_eval.fitting.human import HumanFit
-from chore_eval.fitting.losses import (
+from chore_eval.fitting.energy import (
     clamped_udf,
     collision_loss,
     contact_term,
@@ -46,6 +42,10 @@ from chore_eval.fitting.losses import (
     scale_prior,
     translation_anchor,
 )
+from chore_eval.fitting.fields import FieldQuery, PointFields
+from chore_eval.fitting.fit_config import FitConfig, FitQuirks, ObjectSchedule
+from chore_eval.fitting.fit_frame import FitCamera
+from chore_eval.fitting.human import HumanFit
 from chore_eval.fitting.optim import EarlyStop, PhaseResult, adam, early_stop_rule, release_decay, run_phase
 from chore_eval.fitting.rescue import OverlapRescue
 from chore_eval.fitting.start import FitTemplate, ObjectInit

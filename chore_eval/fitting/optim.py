@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from chore_eval.fitting.config import STEPS_PER_ITERATION
+from chore_eval.fitting.fit_config import STEPS_PER_ITERATION
 
 #: The phases of the two stages, in order.
 PHASES = ("H1", "H2", "H3", "O1", "O2", "O3")

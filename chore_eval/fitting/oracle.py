@@ -26,9 +26,9 @@ from chore_eval.behave.predictions import PersonPrediction, Prediction
 from chore_eval.behave.views import read_view_inputs
 from chore_eval.body import body_center
 from chore_eval.body.model import BodyModel
-from chore_eval.fitting.camera import FitCamera, fit_camera, map_back, map_to_fit
-from chore_eval.fitting.config import FitConfig
 from chore_eval.fitting.fields import OracleFields
+from chore_eval.fitting.fit_config import FitConfig
+from chore_eval.fitting.fit_frame import FitCamera, fit_camera, map_back, map_to_fit
 from chore_eval.fitting.start import FitTemplate, fit_template
 from chore_eval.fitting.view import ViewFit, ViewProblem, fit_view, object_prediction, to_prediction
 from chore_eval.geometry.camera import backproject, project
@@ -71,7 +71,7 @@ class OracleView:
 def fit_frame_points(camera: FitCamera, points: np.ndarray, shift: np.ndarray, mode: str = "pixel"
                      ) -> np.ndarray:
     """Real-camera points (N, 3) in the fit frame of a depth-aware ``camera``: ``rigid`` adds the
-    translation ``shift`` (:func:`~chore_eval.fitting.camera.map_to_fit` of the body centre); ``pixel``
+    translation ``shift`` (:func:`~chore_eval.fitting.fit_frame.map_to_fit` of the body centre); ``pixel``
     keeps each point's real pixel exactly under ``K_eff`` and moves its depth by ``shift``'s z, which is
     what a pixel-aligned network sees (its surfaces lie on the rays of the pixels showing them). The two
     agree at the body centre and differ at second order elsewhere (1–4 px on 512-wide views)."""
@@ -179,7 +179,7 @@ def start_prediction(fit: ViewFit, model: BodyModel, template: FitTemplate) -> P
 
 
 def oracle_fit(view: OracleView, config: FitConfig, rng: np.random.Generator, seed: int = 0) -> OracleFit:
-    """Fit an :class:`OracleView` with ``config`` (a :class:`~chore_eval.fitting.config.FitConfig`)
+    """Fit an :class:`OracleView` with ``config`` (a :class:`~chore_eval.fitting.fit_config.FitConfig`)
     and score the fit and its start against the GT."""
     start = time.perf_counter()
     fit = fit_view(view.problem(config), rng)

@@ -4,7 +4,7 @@
 - :func:`field_estimates`: the body centre, object offset and rotation-field means, taken over points
   on the predicted surfaces. ``rays`` (the ``fast`` profiles): mask pixels lifted along the camera rays
   to the depth of lowest UDF near z0, then projected onto the zero level; ``neural`` (the release): the
-  neural reconstruction's points (:func:`chore_eval.model.reconstruction.surface_points`). The
+  neural reconstruction's points (:func:`chore_eval.model.generator.surface_points`). The
   estimators are CHORE's (means of the fields), over different points.
 - :func:`human_init`: the FrankMocap pose and shape, hands flat, placed at the predicted body centre.
 - :func:`rotation_init`: R0 = SO3(B̄ᵀ·A) from the mean predicted PCA axes B̄ and the template's axes A
@@ -13,7 +13,7 @@
 - :func:`object_init`: rotation, translation t0 = ĥ + ō (or the fitted body centre, row e) and scale
   s0 = the body's height ratio, plus the seeded surface samples the object terms are evaluated at.
 
-Everything here is in the fit frame (:mod:`chore_eval.fitting.camera`), metres.
+Everything here is in the fit frame (:mod:`chore_eval.fitting.fit_frame`), metres.
 """
 
 from __future__ import annotations
@@ -26,13 +26,13 @@ import torch
 
 from chore_eval.behave.templates import ObjectTemplate
 from chore_eval.body.skeleton import body_center as joints_body_center
-from chore_eval.fitting.camera import FitCamera
-from chore_eval.fitting.config import EstimateSchedule, FitConfig
 from chore_eval.fitting.fields import FieldQuery
+from chore_eval.fitting.fit_config import EstimateSchedule, FitConfig
+from chore_eval.fitting.fit_frame import FitCamera
 from chore_eval.geometry.camera import backproject
 from chore_eval.geometry.pca import pca_axes
 from chore_eval.geometry.sampling import sample_surface
-from chore_eval.model.reconstruction import (
+from chore_eval.model.generator import (
     DEFAULT_BOX,
     GeneratedSurface,
     project_to_zero_level,

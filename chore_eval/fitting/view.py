@@ -20,9 +20,9 @@ import numpy as np
 
 from chore_eval.behave.predictions import ObjectPrediction, PersonPrediction, Prediction
 from chore_eval.body.model import BodyModel
-from chore_eval.fitting.camera import FitCamera, map_back, map_points_back
-from chore_eval.fitting.config import FitConfig
 from chore_eval.fitting.fields import CountingFields, FieldQuery
+from chore_eval.fitting.fit_config import FitConfig
+from chore_eval.fitting.fit_frame import FitCamera, map_back, map_points_back
 from chore_eval.fitting.human import HumanFit, fit_human
 from chore_eval.fitting.object import ObjectFit, fit_object
 from chore_eval.fitting.rescue import rescue_anchor, rescue_fit
@@ -189,7 +189,7 @@ def object_prediction(camera: FitCamera, t_fix: np.ndarray, R: np.ndarray, t: np
 
     ``pixel_map_back`` off (the release): moved by the body's rigid ``t_fix``, so rotation R,
     translation s·t + t_fix, scale s. On: every posed vertex is mapped back on its own pixel's ray
-    (:func:`~chore_eval.fitting.camera.map_points_back`) and the template's similarity pose is the
+    (:func:`~chore_eval.fitting.fit_frame.map_points_back`) and the template's similarity pose is the
     least-squares one onto those points, which undoes the fit frame's distortion at the object's depth.
     """
     faces = np.asarray(template.faces, dtype=np.int64)

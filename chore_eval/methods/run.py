@@ -32,7 +32,7 @@ from chore_eval.methods.records import (
 from chore_eval.methods.registry import available_methods
 from chore_eval.methods.spec import RunContext
 from chore_eval.render.silhouette import LOW_OVERLAP_IOU
-from chore_eval.synth.templates import photo_templates
+from chore_eval.synth.procedural import photo_templates
 
 __all__ = ["plain_reason", "run_method"]
 

@@ -10,7 +10,7 @@ only defined modulo the group. Each category has
 - ``full``: every rotation (a ball).
 
 The table (:data:`CATEGORY_SYMMETRIES`) is derived from the toolkit's procedural templates
-(``chore_eval.synth.templates``), whose shapes are exact (a test checks that every listed element maps
+(``chore_eval.synth.procedural``), whose shapes are exact (a test checks that every listed element maps
 each template onto itself and that the asymmetric ones have none). Real BEHAVE templates are scans of
 the same objects: their shapes are close but only approximately symmetric, and a real object's print
 (a box's labels) can tell poses apart that its shape cannot.

@@ -64,7 +64,7 @@ class ModelConfig:
         return self.channels + self.stem_channels + 3
 
 
-#: LossConfig.pose_reduction choices (chore_eval.model.losses explains each).
+#: LossConfig.pose_reduction choices (chore_eval.model.training_losses explains each).
 POSE_REDUCTIONS = ("release", "masked_points")
 
 
@@ -82,8 +82,8 @@ class LossConfig:
     pose_mask_distance: float = 0.05  # pose terms only at points this close to the GT surface
     # Part cross-entropy only at points this close to the body (None: every point, the release).
     parts_mask_distance: float | None = None
-    # How the pose terms are averaged (chore_eval.model.losses): "release" (CHORE's get_errors, exactly)
-    # or "masked_points" (over the masked points only; tiny's deviation).
+    # How the pose terms are averaged (chore_eval.model.training_losses): "release" (CHORE's get_errors,
+    # exactly) or "masked_points" (over the masked points only; tiny's deviation).
     pose_reduction: str = "release"
 
     def __post_init__(self) -> None:

@@ -21,7 +21,7 @@ from chore_eval.common.rng import keyed_rng
 from chore_eval.model.augment import mirror_sample
 from chore_eval.model.config import ChoreConfig
 from chore_eval.model.items import ItemFormatError, list_items, load_item, read_splits
-from chore_eval.model.losses import Targets
+from chore_eval.model.training_losses import Targets
 
 
 class ItemError(ValueError):

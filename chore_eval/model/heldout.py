@@ -4,7 +4,7 @@
       [--variant depth-aware] [--split test] [--max-items N] [--recon-items N] [--seed S]
       [--precision auto|float32|bfloat16]
 
-Field metrics (:func:`chore_eval.model.evaluation.evaluate_items`) use every item of the split with
+Field metrics (:func:`chore_eval.model.field_metrics.evaluate_items`) use every item of the split with
 points drawn as in training. Neural reconstruction runs on the first ``--recon-items`` items; its
 human and object points are compared with the GT meshes of the BEHAVE root (moved into the item's
 frame: view camera frame, then v ↦ scale·v + shift) by Chamfer distance (mean nearest-neighbour
@@ -43,10 +43,10 @@ from chore_eval.metrics.symmetries import category_symmetry, symmetric_rotation_
 from chore_eval.model.checkpoint import CheckpointError, model_from_checkpoint
 from chore_eval.model.config import PRECISIONS
 from chore_eval.model.data import ItemError, ItemSet, find_items
-from chore_eval.model.evaluation import evaluate_items, mean_rotation_fields
+from chore_eval.model.field_metrics import evaluate_items, mean_rotation_fields
+from chore_eval.model.generator import neural_reconstruction
 from chore_eval.model.items import load_item
 from chore_eval.model.predictor import ChorePredictor
-from chore_eval.model.reconstruction import neural_reconstruction
 from chore_eval.model.rotation_field import rotation_from_field
 from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
 

@@ -4,7 +4,7 @@ depth z0) and the 5-channel crop.
 Pure array functions (no file access). The crop centre and the 5-channel image come from
 :mod:`chore_eval.model.crop` (the training crop), so training and test inputs are made by one code
 path; only the crop side differs at test time. Crop convention and the test-time virtual camera:
-:mod:`chore_eval.model.sampling`.
+:mod:`chore_eval.model.pixel_features`.
 """
 
 from __future__ import annotations
@@ -16,8 +16,8 @@ import numpy as np
 from chore_eval.body.keypoints import BODY25_NAMES
 from chore_eval.geometry.camera import project
 from chore_eval.model.crop import base_crop_side, camera_crop_side, network_input, training_crop
+from chore_eval.model.pixel_features import virtual_intrinsics
 from chore_eval.model.release_input import TEST_INPUTS, release_network_input
-from chore_eval.model.sampling import virtual_intrinsics
 from chore_eval.model.variants import DEFAULT_Z0, DEPTH_AWARE, VARIANTS
 
 __all__ = ["CROP_ANCHORS", "InputError", "PreparedView", "base_crop_side", "camera_crop_side",
@@ -125,10 +125,10 @@ class PreparedView:
     for the depth-aware variant the zoomed crop of side ``ratio·base_side``; for the direct- and
     weak-perspective variants the training crop (side ``base_side``, no zoom; ``ratio`` is still the
     crop rule's, which the weak variant needs to place its fit in depth). ``K`` the view's intrinsics;
-    ``K_eff`` the intrinsics to query the network with (:func:`chore_eval.model.sampling.virtual_intrinsics`
-    for depth-aware, ``K`` otherwise). ``encode(image, K_eff, crop)`` is CHORE's test camera: the network
-    sees the person as a body of metric size at z0, and ``project(p, K_eff)`` is the real image pixel of
-    a fit-frame point.
+    ``K_eff`` the intrinsics to query the network with
+    (:func:`chore_eval.model.pixel_features.virtual_intrinsics` for depth-aware, ``K`` otherwise).
+    ``encode(image, K_eff, crop)`` is CHORE's test camera: the network sees the person as a body of
+    metric size at z0, and ``project(p, K_eff)`` is the real image pixel of a fit-frame point.
     """
 
     image: np.ndarray

@@ -16,7 +16,7 @@ from torch import nn
 from chore_eval.model.config import ModelConfig
 from chore_eval.model.decoders import ChoreDecoders
 from chore_eval.model.encoder import EncodedImage, StackedHourglass
-from chore_eval.model.sampling import crop_grid, sample_features
+from chore_eval.model.pixel_features import crop_grid, sample_features
 
 
 @dataclass

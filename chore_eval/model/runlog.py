@@ -8,7 +8,7 @@ from typing import Any
 import pandas as pd
 
 from chore_eval.common.atomic import atomic_path, write_text_atomic
-from chore_eval.model.losses import LOSS_TERMS
+from chore_eval.model.training_losses import LOSS_TERMS
 
 
 class TrainingLog:

@@ -29,7 +29,7 @@ from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.provenance import write_provenance
 from chore_eval.common.rng import keyed_rng
 from chore_eval.synth import appearance, poses, render, rig, scenes, simulate
-from chore_eval.synth.templates import CATEGORIES, build_template
+from chore_eval.synth.procedural import CATEGORIES, build_template
 
 TRAIN_DATES = ("Date01", "Date02", "Date04", "Date05", "Date06", "Date07")
 TEST_DATE = "Date03"

@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from chore_eval.body.skeleton import part_ids
 from chore_eval.geometry.distances import MeshQuery
-from chore_eval.synth.templates import Template
+from chore_eval.synth.procedural import Template
 
 #: Deepest allowed body vertex inside the object, metres.
 PENETRATION_TOL = 0.006

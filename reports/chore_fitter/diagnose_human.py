@@ -27,8 +27,8 @@ import torch
 from chore_eval.behave import BehaveRoot
 from chore_eval.common.machine import machine_line
 from chore_eval.common.parallel import parallel_map
-from chore_eval.fitting.camera import map_back
-from chore_eval.fitting.config import fit_profile
+from chore_eval.fitting.fit_config import fit_profile
+from chore_eval.fitting.fit_frame import map_back
 from chore_eval.fitting.oracle import oracle_view, score_against_gt
 from chore_eval.geometry.camera import project
 
@@ -80,9 +80,9 @@ def terms_at_gt(root: str, sequence: str, frame: str) -> str:
     """The ``fast`` profile's weighted H3 terms at the GT body itself (its vertex subset, exact fields,
     the view's keypoints), and the body joints whose FrankMocap angle is farthest from the GT's."""
     from chore_eval.body.skeleton import SMPL_BODY_NAMES
-    from chore_eval.fitting.camera import project_uv
+    from chore_eval.fitting.energy import clamped_udf, keypoint_term, part_term, pose_init_term
+    from chore_eval.fitting.fit_frame import project_uv
     from chore_eval.fitting.human import stratified_vertices, vertex_areas
-    from chore_eval.fitting.losses import clamped_udf, keypoint_term, part_term, pose_init_term
     from chore_eval.fitting.oracle import fit_frame_points
     from chore_eval.fitting.start import human_init
 

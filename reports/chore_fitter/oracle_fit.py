@@ -30,7 +30,7 @@ from chore_eval.behave import BehaveRoot
 from chore_eval.common.atomic import write_text_atomic
 from chore_eval.common.machine import machine_line
 from chore_eval.common.parallel import parallel_map
-from chore_eval.fitting.config import fit_profile
+from chore_eval.fitting.fit_config import fit_profile
 from chore_eval.fitting.oracle import oracle_fit, oracle_view
 from chore_eval.geometry.rotations import rotation_angle_deg
 

@@ -79,7 +79,7 @@ def profile_prep(repeats: int, previous: bool) -> str:
 def profile_score(root: Path, predictions: Path, previous: bool) -> str:
     import bench_score
 
-    import chore_eval.reports.scoring as scoring
+    import chore_eval.evaluation.scoring as scoring
     from chore_eval.behave.layout import shared_root
 
     config = bench_score._config(root, predictions)

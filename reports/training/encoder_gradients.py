@@ -14,9 +14,9 @@ import torch
 from chore_eval.model.checkpoint import load_checkpoint
 from chore_eval.model.config import config_from_dict
 from chore_eval.model.data import ItemSet
-from chore_eval.model.losses import LOSS_TERMS, stack_loss
 from chore_eval.model.network import ChoreNet
-from chore_eval.model.train import split_items
+from chore_eval.model.training import split_items
+from chore_eval.model.training_losses import LOSS_TERMS, stack_loss
 
 
 def main(checkpoint: str, prep_root: str) -> None:

@@ -36,7 +36,7 @@ from chore_eval.behave.groundtruth import load_view_ground_truth
 from chore_eval.behave.readers import read_mesh
 from chore_eval.common.atomic import write_text_atomic
 from chore_eval.common.rng import keyed_rng
-from chore_eval.fitting.camera import fit_camera, map_points_back
+from chore_eval.fitting.fit_frame import fit_camera, map_points_back
 from chore_eval.metrics.symmetries import category_symmetry, symmetric_rotation_error_deg
 
 RESAMPLES = 10_000
@@ -60,7 +60,7 @@ def paired(a: pd.DataFrame, b: pd.DataFrame) -> pd.DataFrame:
 
 def ratio_interval(pairs: pd.DataFrame, rng: np.random.Generator) -> tuple[float, float, float]:
     """sum(a)/sum(b) (the ratio of the means) and its 95 % percentile interval, resampling sequences
-    (a ratio of means is not a mean, so :func:`chore_eval.reports.bootstrap.cluster_bootstrap_mean`
+    (a ratio of means is not a mean, so :func:`chore_eval.evaluation.bootstrap.cluster_bootstrap_mean`
     does not apply; the resampling is the same)."""
     _, index = np.unique(pairs["sequence"].to_numpy(), return_inverse=True)
     sums_a = np.bincount(index, weights=pairs["a"].to_numpy())
@@ -94,7 +94,7 @@ def comparison_rows(pairs: pd.DataFrame, name: str, seed: int) -> list[dict]:
 def object_centre(record: dict, pose: dict) -> np.ndarray:
     """(3,) real-camera centre of one of a ``k<view>.chore.json`` record's object poses (``init.object``
     or ``object``: s·(R·v + t) on the template centred on its vertex mean, fit frame), mapped back as the
-    fitter maps its output (:func:`chore_eval.fitting.camera.map_points_back`), metres."""
+    fitter maps its output (:func:`chore_eval.fitting.fit_frame.map_points_back`), metres."""
     c = record["camera"]
     camera = fit_camera(np.asarray(c["K"]), np.asarray(c["crop"]), c["base_side"], c["variant"], c["z0"])
     centre = float(pose["s"]) * np.asarray(pose["t"], dtype=np.float64)

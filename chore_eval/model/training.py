@@ -42,11 +42,11 @@ from chore_eval.model.checkpoint import (
 )
 from chore_eval.model.config import ChoreConfig, with_variant
 from chore_eval.model.data import ItemSet, find_items, has_split, step_indices, steps_per_epoch
-from chore_eval.model.evaluation import evaluate_items
-from chore_eval.model.losses import LOSS_TERMS, chore_loss
+from chore_eval.model.field_metrics import evaluate_items
 from chore_eval.model.network import ChoreNet
 from chore_eval.model.precision import PrecisionChoice, announce, choose_precision, precision_autocast
 from chore_eval.model.runlog import TrainingLog, plot_learning_curve
+from chore_eval.model.training_losses import LOSS_TERMS, chore_loss
 from chore_eval.model.variants import DEPTH_AWARE
 
 

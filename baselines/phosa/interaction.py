@@ -1,5 +1,5 @@
 """PHOSA's interaction and depth-order terms, as pure torch functions (metres). The collision term is
-:func:`chore_eval.fitting.losses.collision_loss`, shared with the CHORE fitter."""
+:func:`chore_eval.fitting.energy.collision_loss`, shared with the CHORE fitter."""
 
 from __future__ import annotations
 

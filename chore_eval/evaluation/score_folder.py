@@ -1,8 +1,8 @@
 """Scoring a prediction folder into a score folder, as ``chore-eval score`` does (the command only parses
-its options into a :class:`~chore_eval.reports.scoring.ScoreConfig` and prints what this returns).
+its options into a :class:`~chore_eval.evaluation.scoring.ScoreConfig` and prints what this returns).
 
-:func:`score_predictions` scores every selected frame (:func:`~chore_eval.reports.scoring.score_dataset`)
-and writes the score folder (:func:`~chore_eval.reports.report.write_score_dir`, file by file
+:func:`score_predictions` scores every selected frame (:func:`~chore_eval.evaluation.scoring.score_dataset`)
+and writes the score folder (:func:`~chore_eval.evaluation.report.write_score_dir`, file by file
 atomically), with the prediction views that have no ground truth and the scored fits whose object misses
 its mask (from the prediction folder's ``run.json``); its :class:`ScoredFolder` holds the run and the
 lines that say what happened. The inputs it reads: the predictions (:func:`read_prediction_input`), the
@@ -21,9 +21,9 @@ import numpy as np
 from chore_eval.behave.layout import shared_root
 from chore_eval.behave.predictions import Prediction, read_rhobin_results
 from chore_eval.common.parallel import ExecutionOptions
+from chore_eval.evaluation.report import ScoreRun, write_score_dir
+from chore_eval.evaluation.scoring import ScoreConfig, score_dataset, unmatched_predictions
 from chore_eval.methods.records import read_run_record, recorded_low_overlap
-from chore_eval.reports.report import ScoreRun, write_score_dir
-from chore_eval.reports.scoring import ScoreConfig, score_dataset, unmatched_predictions
 
 __all__ = ["ScoredFolder", "load_symmetries", "read_prediction_input", "recorded_method",
            "score_predictions"]

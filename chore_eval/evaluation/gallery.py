@@ -1,12 +1,12 @@
 """Report galleries: per method, the best, median and worst frames by object Chamfer, drawn beside the GT.
 
-Each picture is a view's panel (:mod:`chore_eval.render.views`): the prediction over the input image and
-from the side (left, in the method's colour), the ground truth in the same views (right, grey). The
-frames are the method's scored frames with the lowest, the median (lower median for an even count) and
-the highest object Chamfer; a human-only method has no object Chamfer and no gallery. Pictures are JPEG
-in ``gallery/<method>/<rank>.jpg`` beside ``report.md``. A score folder whose predictions or dataset are
-not where it says (a report made on another machine) or that scored a ``results.pkl`` gets a note
-instead.
+Each picture is a view's panel (:mod:`chore_eval.render.prediction_folder`): the prediction over the
+input image and from the side (left, in the method's colour), the ground truth in the same views
+(right, grey). The frames are the method's scored frames with the lowest, the median (lower median for
+an even count) and the highest object Chamfer; a human-only method has no object Chamfer and no
+gallery. Pictures are JPEG in ``gallery/<method>/<rank>.jpg`` beside ``report.md``. A score folder whose
+predictions or dataset are not where it says (a report made on another machine) or that scored a
+``results.pkl`` gets a note instead.
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ def _folder_name(name: str) -> str:
 def gallery_tasks(run: Any, color: RGB, out_dir: Path) -> tuple[list[tuple[Any, str]], list[dict[str, Any]],
                                                                   str]:
     """(panel tasks, picked frames, note) of one score run; no tasks and a note when it has no gallery."""
-    from chore_eval.render.views import RenderInputError, render_tasks
+    from chore_eval.render.prediction_folder import RenderInputError, render_tasks
 
     config = run.meta.get("config", {})
     if config.get("prediction_format", "layout") != "layout":
@@ -89,7 +89,7 @@ def write_galleries(out_dir: str | Path, runs: list[Any], colors: dict[str, RGB]
                     ) -> list[dict[str, Any]]:
     """Draw every run's gallery under ``out_dir``; returns per run {"name", "note", "rows"}, each row
     {"rank", "view", "value" (display unit), "path" (relative to ``out_dir``), "problem" (or "")}."""
-    from chore_eval.render.views import panel_task
+    from chore_eval.render.prediction_folder import panel_task
 
     out_dir = Path(out_dir)
     jobs, sections = [], []

@@ -19,8 +19,8 @@ import torch
 
 from chore_eval.model.config import ChoreConfig
 from chore_eval.model.data import ItemSet
-from chore_eval.model.losses import LOSS_TERMS, chore_loss, outside_targets
 from chore_eval.model.network import ChoreNet
+from chore_eval.model.training_losses import LOSS_TERMS, chore_loss, outside_targets
 
 #: The epoch index used for validation draws, far from any training epoch.
 VALIDATION_EPOCH = 10**6

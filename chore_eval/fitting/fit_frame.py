@@ -11,7 +11,7 @@ variant it was trained on:
   the real frame translated in z; back by (0, 0, z0/r − z0).
 
 In the virtual frame a body of metric size sits near depth z0, and a point p projects through ``K_eff``
-onto its real image pixel (``chore_eval.model.sampling`` explains the camera). :func:`map_back`
+onto its real image pixel (``chore_eval.model.pixel_features`` explains the camera). :func:`map_back`
 returns the rigid translation that carries a fit to the real camera: it keeps the metric size, so the
 pose, shape, rotation and contacts stay valid, and it is exact at the body centre's depth. Off that
 depth a point at image offset o from the centre moves by about ``o·Δz·|1/z0 − 1/z_real|`` (second order):
@@ -28,7 +28,7 @@ import torch
 
 from chore_eval.geometry.camera import backproject, project
 from chore_eval.model.inputs import PreparedView
-from chore_eval.model.sampling import virtual_intrinsics
+from chore_eval.model.pixel_features import virtual_intrinsics
 from chore_eval.model.variants import (
     DEFAULT_Z0,
     DEPTH_AWARE,

@@ -18,9 +18,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from chore_eval.evaluation.comparison import Metric  # noqa: E402
+from chore_eval.evaluation.plots import _save  # noqa: E402
 from chore_eval.render.colors import RGB, method_colors  # noqa: E402
-from chore_eval.reports.comparison import Metric  # noqa: E402
-from chore_eval.reports.plots import _save  # noqa: E402
 
 
 def plot_differences(frame: pd.DataFrame, metrics: list[Metric], reference: str, reference_label: str,

@@ -2,8 +2,8 @@
 
 One builder serves the ablation table, Table 1 and Table 2: for each entry, the mean ± std of each
 metric over its scored frames; the paper's value; the paired difference to the reference entry over the
-views both scored, with its sequence-bootstrap 95 % interval (:mod:`chore_eval.reports.bootstrap`); and,
-for each of the paper's orderings (:mod:`chore_eval.reports.paper`), a verdict:
+views both scored, with its sequence-bootstrap 95 % interval (:mod:`chore_eval.evaluation.bootstrap`); and,
+for each of the paper's orderings (:mod:`chore_eval.evaluation.paper`), a verdict:
 
 - ``holds``: the interval of rhs − lhs lies above zero;
 - ``reversed``: it lies below zero;
@@ -20,11 +20,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from chore_eval.evaluation.bootstrap import DEFAULT_RESAMPLES, Interval, paired_bootstrap
+from chore_eval.evaluation.paper import PAPER_UNIT, Ordering
+from chore_eval.evaluation.report import ScoreRun
+from chore_eval.evaluation.tables import mean_std
 from chore_eval.metrics import UNIT_SCALES, Protocol
-from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES, Interval, paired_bootstrap
-from chore_eval.reports.paper import PAPER_UNIT, Ordering
-from chore_eval.reports.report import ScoreRun
-from chore_eval.reports.tables import mean_std
 
 
 @dataclass

@@ -12,7 +12,7 @@ A score folder (written by ``chore-eval score``) holds::
     provenance.json  command, configuration, toolkit version, seeds
 
 ``chore-eval report`` reads several such folders and writes the same kinds of files for the comparison,
-plus ``gallery/<method>/{best,median,worst}.jpg`` (:mod:`chore_eval.reports.gallery`).
+plus ``gallery/<method>/{best,median,worst}.jpg`` (:mod:`chore_eval.evaluation.gallery`).
 """
 
 from __future__ import annotations
@@ -28,12 +28,10 @@ import pandas as pd
 from chore_eval.common.atomic import write_json_atomic, write_text_atomic
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.common.provenance import write_provenance
-from chore_eval.metrics import Protocol, get_protocol
-from chore_eval.render.colors import method_colors
-from chore_eval.reports.gallery import write_galleries
-from chore_eval.reports.plots import plot_category_bars, plot_error_cdf
-from chore_eval.reports.scoring import FrameScore, ScoreConfig
-from chore_eval.reports.tables import (
+from chore_eval.evaluation.gallery import write_galleries
+from chore_eval.evaluation.plots import plot_category_bars, plot_error_cdf
+from chore_eval.evaluation.scoring import FrameScore, ScoreConfig
+from chore_eval.evaluation.tables import (
     category_table,
     counts,
     coverage,
@@ -42,6 +40,8 @@ from chore_eval.reports.tables import (
     recall_table,
     summary_table,
 )
+from chore_eval.metrics import Protocol, get_protocol
+from chore_eval.render.colors import method_colors
 
 
 class ScoreDirError(ValueError):
@@ -278,7 +278,7 @@ HUMAN_CAPTION = (
 
 
 def gallery_lines(sections: list[dict[str, Any]], unit: str) -> list[str]:
-    """The gallery section of a report from :func:`chore_eval.reports.gallery.write_galleries`."""
+    """The gallery section of a report from :func:`chore_eval.evaluation.gallery.write_galleries`."""
     lines = ["## Gallery", "",
              "Per method, the frames with the lowest, median and highest object Chamfer: the prediction "
              "over the input image and seen from the side (left; contact points in yellow), the ground "
@@ -301,7 +301,7 @@ def gallery_lines(sections: list[dict[str, Any]], unit: str) -> list[str]:
 def render_markdown(runs: list[ScoreRun], title: str, ablation: bool = False,
                     gallery: list[dict[str, Any]] | None = None, fit_flags: bool = False) -> str:
     """The report: main table, per-category table, human pose, object pose, contacts, plots, the gallery
-    (sections of :func:`chore_eval.reports.gallery.write_galleries`, when given), frame status."""
+    (sections of :func:`chore_eval.evaluation.gallery.write_galleries`, when given), frame status."""
     unit = runs[0].unit
     lines = [f"# {title}", ""]
     protocols = sorted({r.protocol.name for r in runs})
@@ -361,7 +361,7 @@ def write_report(out_dir: str | Path, runs: list[ScoreRun], title: str, ablation
                  execution: ExecutionOptions = ExecutionOptions(),  # noqa: B008 (frozen dataclass)
                  fit_flags: bool = False) -> Path:
     """Write report.md, cdf.png and categories.png (and, with ``gallery``, the pictures of
-    :mod:`chore_eval.reports.gallery`) for ``runs`` into ``out_dir``; returns report.md. Each run keeps
+    :mod:`chore_eval.evaluation.gallery`) for ``runs`` into ``out_dir``; returns report.md. Each run keeps
     one colour in every plot and picture. ``fit_flags``: list the fits that miss their object mask (a
     score folder's own report)."""
     out = Path(out_dir)

@@ -49,7 +49,7 @@ from chore_eval.render.pictures import (
     side_camera,
     side_picture,
 )
-from chore_eval.synth.templates import photo_templates
+from chore_eval.synth.procedural import photo_templates
 
 #: Longer side of the pictures (pixels); larger inputs are shrunk, smaller ones kept.
 DEFAULT_MAX_SIDE = 1024

@@ -14,7 +14,7 @@ Files written into the output folder (each table also as CSV; distances in the p
 
 Entries are score folders (``frames.csv`` + ``score.json``); an entry without one (a row that was not
 run) is listed with the reason. Differences pair the views both entries scored and resample sequences
-(:mod:`chore_eval.reports.bootstrap`).
+(:mod:`chore_eval.evaluation.bootstrap`).
 """
 
 from __future__ import annotations
@@ -28,10 +28,8 @@ from typing import Any
 import pandas as pd
 
 from chore_eval.common.atomic import write_text_atomic
-from chore_eval.metrics import PROTOCOLS, Protocol
-from chore_eval.render.colors import method_colors
-from chore_eval.reports.bootstrap import DEFAULT_RESAMPLES
-from chore_eval.reports.comparison import (
+from chore_eval.evaluation.bootstrap import DEFAULT_RESAMPLES
+from chore_eval.evaluation.comparison import (
     Comparison,
     Entry,
     Metric,
@@ -40,8 +38,8 @@ from chore_eval.reports.comparison import (
     orderings_frame,
     orderings_markdown,
 )
-from chore_eval.reports.interval_plot import plot_differences
-from chore_eval.reports.paper import (
+from chore_eval.evaluation.interval_plot import plot_differences
+from chore_eval.evaluation.paper import (
     ABLATION_BY_KEY,
     ABLATION_ROWS,
     PAPER_SOURCE,
@@ -52,8 +50,10 @@ from chore_eval.reports.paper import (
     table1_orderings,
     table2_orderings,
 )
-from chore_eval.reports.plots import plot_category_bars, plot_error_cdf
-from chore_eval.reports.report import ScoreRun, per_category_table
+from chore_eval.evaluation.plots import plot_category_bars, plot_error_cdf
+from chore_eval.evaluation.report import ScoreRun, per_category_table
+from chore_eval.metrics import PROTOCOLS, Protocol
+from chore_eval.render.colors import method_colors
 
 CHAMFER_METRICS = [Metric("chamfer_human", "smpl", "SMPL"), Metric("chamfer_object", "object", "Object")]
 #: Table 2's metrics, after a Procrustes on the body alone for every method (every score folder has them).

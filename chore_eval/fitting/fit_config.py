@@ -30,8 +30,8 @@ PROFILES = ("fast", "fast-paper", "release")
 #: Initialisations of the field estimates (``FitConfig.init``).
 INIT_MODES = ("rays", "neural")
 #: Neural-reconstruction generators (``EstimateSchedule.generator``): the toolkit's
-#: (:func:`chore_eval.model.reconstruction.surface_points`) or the release's
-#: (:func:`chore_eval.model.reconstruction.release_surface_points`).
+#: (:func:`chore_eval.model.generator.surface_points`) or the release's
+#: (:func:`chore_eval.model.generator.release_surface_points`).
 GENERATORS = ("toolkit", "release")
 #: Early-stop rules (``HumanSchedule.early_stop``, ``ObjectSchedule.early_stop``).
 EARLY_STOP_RULES = ("release", "plateau", "none")
@@ -227,14 +227,14 @@ class FitQuirks:
       (:data:`chore_eval.model.inputs.CROP_ANCHORS`): ``vertex-mean`` (the release) or ``mid-hip``, the
       point the depth-aware training scales by, so the zoom equals the training scale z0 / z_midhip.
     - ``contact_hinge``: the contact term's pairs pull only beyond the contact threshold, by
-      (d − threshold)² instead of the release's d² (:func:`chore_eval.fitting.losses.contact_term`).
+      (d − threshold)² instead of the release's d² (:func:`chore_eval.fitting.energy.contact_term`).
       A contact point is one the network puts within the threshold of the other surface, so at the
       right pose its distance to the other side's contacts is anywhere up to the threshold; d² pulls
       such pairs together and the object into the body (at the GT-relative pose in 58 of 58 train
       views, ``reports/chore_fitter/diagnose_object.md``). ``fast`` turns it on; the paired measurement
       is in reports/chore_fitter/train_views.md.
     - ``object_pixel_map_back``: the object comes back to the real camera point by point (each posed
-      vertex on its own pixel's ray, :func:`chore_eval.fitting.camera.map_points_back`) and its
+      vertex on its own pixel's ray, :func:`chore_eval.fitting.fit_frame.map_points_back`) and its
       similarity pose is refitted to those points (:func:`chore_eval.fitting.view.object_prediction`);
       off (the release): moved by the body's rigid ``t_fix``, exact only at the body centre's depth.
       The fit frame is the one a pixel-aligned network sees, in which an object 0.4–0.5 m in front of
@@ -301,9 +301,9 @@ class EstimateSchedule:
     of fewer than ``min_mask_pixels`` pixels is replaced by the union of both masks.
     ``neural``: the neural reconstruction with ``neural_points`` points per target from
     ``neural_initial`` seeds, ``neural_steps`` steps, by ``generator`` (:data:`GENERATORS`): ``toolkit``
-    (:func:`chore_eval.model.reconstruction.surface_points`: the filter after the last step, the fields
+    (:func:`chore_eval.model.generator.surface_points`: the filter after the last step, the fields
     read at exactly ``neural_points`` kept points) or ``release`` (the ``release`` profile;
-    :func:`chore_eval.model.reconstruction.release_surface_points`: the filter and the fields read
+    :func:`chore_eval.model.generator.release_surface_points`: the filter and the fields read
     before the last step, round 0 discarded, 20 000 seeds per round around the kept start points with
     σ = 2/3 m, the means over every collected point).
     """

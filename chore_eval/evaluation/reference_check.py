@@ -9,7 +9,7 @@ passes when it is within that table's tolerance for the metric, in the table's u
 demo runs on different CPU code paths. Verdict columns (``holds``, ``not resolved ...``) may flip: at
 demo scale an ordering rests on a few sequences, so a flip is reported as noise, never as a failure.
 
-``python -m chore_eval.reports.reference_check check RUN_ROOT`` compares a run; ``derive RUN_ROOT ...``
+``python -m chore_eval.evaluation.reference_check check RUN_ROOT`` compares a run; ``derive RUN_ROOT ...``
 measures the spread of several runs and the reference and writes the tolerance table.
 """
 
@@ -344,7 +344,8 @@ def _csv(df: pd.DataFrame) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="python -m chore_eval.reports.reference_check", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m chore_eval.evaluation.reference_check",
+                                     description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = parser.add_subparsers(dest="command", required=True)
     check = sub.add_parser("check", help="compare a run's reports root with the reference")
