@@ -12,7 +12,8 @@ The object pose acts on the template centred on its vertex mean (BEHAVE conventi
 v' = scale·R·(v − mean(v)) + translation. Either file of a pair may be missing (a ``.ply`` alone is a
 mesh without parameters; a ``.pkl`` alone is posed by the scorer); a view without any person file has no
 prediction, and a view without object files is a human-only prediction. Every ``.pkl`` is read through the
-allow-list unpickler.
+allow-list unpickler. ``PRED_ROOT/run.json`` is the record of the run that wrote the folder (written by
+:mod:`chore_eval.methods.records`, read by :func:`read_run_record`).
 
 In memory a view's prediction is a :class:`Prediction` of a :class:`PersonPrediction` and an optional
 :class:`ObjectPrediction`: what every method returns, what the writer takes and the readers give back.
@@ -21,6 +22,7 @@ The records check their shapes when made (ValueError naming the field).
 
 from __future__ import annotations
 
+import json
 import pickle
 import re
 from dataclasses import dataclass
@@ -37,9 +39,23 @@ from chore_eval.common.atomic import write_bytes_atomic
 
 __all__ = [
     "PersonPrediction", "ObjectPrediction", "Prediction", "PredictionMissingError", "prediction_paths",
-    "write_prediction", "read_prediction",
+    "write_prediction", "read_prediction", "RUN_RECORD", "read_run_record",
     "read_rhobin_results", "rhobin_image_id",
 ]
+
+#: The record of the run that wrote a prediction folder (its method, dataset, settings and counts).
+RUN_RECORD = "run.json"
+
+
+def read_run_record(pred_root: str | Path) -> dict[str, Any] | None:
+    """The ``run.json`` of the prediction folder ``pred_root``, None when it has none or it is
+    unreadable."""
+    try:
+        record = json.loads((Path(pred_root) / RUN_RECORD).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return record if isinstance(record, dict) else None
+
 
 ROTATION_TOLERANCE = 1e-3
 

@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 
 from chore_eval.behave.layout import shared_root
-from chore_eval.behave.predictions import Prediction, read_rhobin_results
+from chore_eval.behave.predictions import Prediction, read_rhobin_results, read_run_record
 from chore_eval.common.parallel import ExecutionOptions
 from chore_eval.evaluation.report import ScoreRun, write_score_dir
 from chore_eval.evaluation.scoring import ScoreConfig, score_dataset, unmatched_predictions
-from chore_eval.methods.records import read_run_record, recorded_low_overlap
+from chore_eval.methods.records import recorded_low_overlap
 
 __all__ = ["ScoredFolder", "load_symmetries", "read_prediction_input", "recorded_method",
            "score_predictions"]

@@ -12,21 +12,18 @@ from pathlib import Path
 from typing import Any
 
 from chore_eval.behave import FrameRef
-from chore_eval.behave.predictions import prediction_paths
+from chore_eval.behave.predictions import RUN_RECORD, prediction_paths, read_run_record
 from chore_eval.common.atomic import write_json_atomic
 from chore_eval.common.provenance import changed_settings, describe_changes, json_ready
 from chore_eval.methods.options import RunOptions
 from chore_eval.render.silhouette import LOW_OVERLAP_IOU
 
 __all__ = [
-    "OVERLAP_RECORD", "RESCUE_SUMMARY", "RESUME_FLAGS", "RUN_RECORD", "RunMismatchError", "RunResult",
-    "check_resumable", "overlap_record_path", "previous_rescue", "read_run_record",
+    "OVERLAP_RECORD", "RESCUE_SUMMARY", "RESUME_FLAGS", "RunMismatchError", "RunResult",
+    "check_resumable", "overlap_record_path", "previous_rescue",
     "recorded_low_overlap", "run_record", "run_settings", "write_overlap_record", "write_run_record",
 ]
 
-#: A run's record in its output folder: its settings (what a resumed run must match), and at the end the
-#: counts and failures.
-RUN_RECORD = "run.json"
 #: The per-view record of the overlap, beside the view's prediction files: ``k<view>.<OVERLAP_RECORD>``.
 OVERLAP_RECORD = "overlap.json"
 #: The fields of a method's rescue record that ``run.json`` lists per rescued view.
@@ -175,16 +172,6 @@ def run_record(run: RunOptions, settings: dict[str, Any], result: RunResult | No
 def write_run_record(run: RunOptions, settings: dict[str, Any], result: RunResult | None) -> None:
     """Write :func:`run_record` to ``run.output/run.json`` (atomically)."""
     write_json_atomic(Path(run.output) / RUN_RECORD, run_record(run, settings, result))
-
-
-def read_run_record(pred_root: str | Path) -> dict[str, Any] | None:
-    """The ``run.json`` of the prediction folder ``pred_root``, None when it has none or it is
-    unreadable."""
-    try:
-        record = json.loads((Path(pred_root) / RUN_RECORD).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    return record if isinstance(record, dict) else None
 
 
 def recorded_low_overlap(pred_root: str | Path, views: Iterable[tuple[str, str]]) -> dict[str, Any] | None:

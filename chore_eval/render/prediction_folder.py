@@ -30,7 +30,7 @@ from chore_eval.behave import BehaveFormatError, read_color
 from chore_eval.behave.demo_layout import DemoImage, NotDemoLayoutError, find_demo_images
 from chore_eval.behave.groundtruth import load_ground_truth
 from chore_eval.behave.layout import shared_root
-from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction
+from chore_eval.behave.predictions import Prediction, PredictionMissingError, read_prediction, read_run_record
 from chore_eval.behave.templates import ObjectTemplate
 from chore_eval.behave.writer import encode_image
 from chore_eval.common.atomic import write_bytes_atomic, write_json_atomic
@@ -160,16 +160,6 @@ def find_prediction_views(pred_root: str | Path) -> list[tuple[str, int]]:
     return sorted(views)
 
 
-def read_run_record(pred_root: str | Path) -> dict[str, Any]:
-    """``PRED_ROOT/run.json`` ({} when absent or unreadable)."""
-    path = Path(pred_root) / "run.json"
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
-    return data if isinstance(data, dict) else {}
-
-
 @dataclass(frozen=True)
 class RenderTask:
     """One view to draw (picklable): where its prediction is, where its input image and camera come from."""
@@ -287,7 +277,7 @@ def render_tasks(pred_root: str | Path, out_root: str | Path, gt_root: str | Pat
     pred_root = Path(pred_root).resolve()
     if not pred_root.is_dir():
         raise RenderInputError(f"{pred_root}: not a folder of predictions")
-    record = read_run_record(pred_root)
+    record = read_run_record(pred_root) or {}
     method = str(record.get("method") or pred_root.name)
     views = find_prediction_views(pred_root) if views is None else views
     common = dict(pred_root=str(pred_root), out_root=str(Path(out_root).resolve()), method=method, seed=seed,
