@@ -55,6 +55,7 @@ from chore_eval.common.stages import (
     StageSkipped,
     run_command,
     run_console,
+    without_options,
 )
 from chore_eval.evaluation.reference_check import (
     BEYOND,
@@ -140,8 +141,9 @@ class DemoRun:
             run_command(self.runner, program, argv)
             return ""
 
-        return Stage(name, name, 1, lambda: {"argv": _settings(argv), "dataset": self._recorded("dataset"),
-                             "code": self.code}, execute, output, depends=("dataset",))
+        return Stage(name, name, 1, lambda: {"argv": without_options(argv), "code": self.code,
+                                             "dataset": self._recorded("dataset")},
+                     execute, output, depends=("dataset",))
 
     def _recorded(self, stage: str) -> str | None:
         """The fingerprint the state file records for ``stage`` (a part of those of the stages reading it)."""
@@ -158,7 +160,7 @@ class DemoRun:
             return f"synthetic dataset written to {self.data}"
 
         # Guarded: a dataset made with other options is refused, not mixed with or written over.
-        return Stage("dataset", "dataset", 1, lambda: {"argv": _settings(argv)}, execute, self.data,
+        return Stage("dataset", "dataset", 1, lambda: {"argv": without_options(argv)}, execute, self.data,
                      guarded=True)
 
     def _ablation_stage(self) -> Stage:
@@ -174,7 +176,7 @@ class DemoRun:
             return ""
 
         return Stage("ablation", "ablation", 1,
-                     lambda: {"argv": _settings(argv), "dataset": self._recorded("dataset"),
+                     lambda: {"argv": without_options(argv), "dataset": self._recorded("dataset"),
                              "code": self.code}, execute,
                      self.ablation_reports / "ablation.md", depends=("dataset",))
 
@@ -189,7 +191,7 @@ class DemoRun:
         def inputs() -> dict[str, Any]:
             if not (pred / "run.json").is_file():
                 raise StageSkipped(f"no {method} predictions ({pred}): left out of the comparison")
-            return {"argv": _settings(argv), "pred": self._recorded(made_by),
+            return {"argv": without_options(argv), "pred": self._recorded(made_by),
                     "predicted": file_sha256(pred / "run.json"), "code": self.code}
 
         def execute() -> str:
@@ -233,15 +235,6 @@ class DemoRun:
         print(f"\ndemo: reports written to {self.reports / 'report.md'} and "
               f"{self.ablation_reports / 'ablation.md'}")
         return self.ablation_status
-
-
-def _settings(argv: Sequence[str]) -> list[str]:
-    """``argv`` without ``--workers N``, which does not change results (a stage's fingerprinted options)."""
-    kept: list[str] = []
-    for index, token in enumerate(argv):
-        if token != "--workers" and (index == 0 or argv[index - 1] != "--workers"):
-            kept.append(token)
-    return kept
 
 
 def run_demo(work: Path, reports: Path, ablation_reports: Path, sequences: int, frames: int, seed: int,

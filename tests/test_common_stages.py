@@ -18,6 +18,7 @@ from chore_eval.common.stages import (
     fingerprint,
     run_command,
     run_console,
+    without_options,
 )
 
 
@@ -136,3 +137,10 @@ def test_run_console_passes_a_bug_on_when_asked(monkeypatch):
     assert status == 1 and error == "chore-eval: error: KeyError: 'bug'"
     with pytest.raises(KeyError):
         run_console("chore-eval", ["x"], catch=False)
+
+
+def test_without_options_drops_where_a_command_runs_and_keeps_the_rest():
+    argv = ["run", "--workers", "2", "--seed", "0", "--executor", "ray", "--ray-address", "h:1", "x"]
+    assert without_options(argv) == ["run", "--seed", "0", "x"]
+    assert without_options(argv, ("--seed",)) == ["run", "--workers", "2", "--executor", "ray",
+                                                  "--ray-address", "h:1", "x"]

@@ -56,6 +56,7 @@ from chore_eval.common.stages import (
     command_line,
     run_command,
     run_console,
+    without_options,
 )
 from chore_eval.evaluation.bootstrap import DEFAULT_RESAMPLES
 from chore_eval.evaluation.paper import ABLATION_BY_KEY
@@ -620,18 +621,8 @@ def _digest(path: Path) -> str | None:
 def _portable(argv: Sequence[str], root: Path, out: Path) -> list[str]:
     """``argv`` without what does not change results (paths of the dataset and output, where and on how
     many workers it runs)."""
-    keep, skip = [], False
-    for token in argv:
-        if skip:
-            skip = False
-            continue
-        if token in ("--workers", "--executor", "--ray-address"):
-            skip = True
-            continue
-        if token in (str(root), str(out)) or token.endswith(".pt"):
-            continue
-        keep.append(token)
-    return keep
+    return [token for token in without_options(argv)
+            if token not in (str(root), str(out)) and not token.endswith(".pt")]
 
 
 def run_ablation(options: AblationOptions, **kwargs: Any) -> RunSummary:

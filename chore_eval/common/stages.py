@@ -51,6 +51,23 @@ from chore_eval.common.provenance import changed_settings
 CommandRunner = Callable[[str, Sequence[str]], tuple[int, str]]
 
 
+#: Options that say where and on how many workers a command runs, not what it computes: left out of a
+#: stage's fingerprint (the outputs are the same bytes with any of them).
+EXECUTION_OPTIONS = ("--workers", "--executor", "--ray-address")
+
+
+def without_options(argv: Sequence[str], names: Sequence[str] = EXECUTION_OPTIONS) -> list[str]:
+    """``argv`` without each option of ``names`` and the value after it (``--workers 2``)."""
+    kept: list[str] = []
+    skip = False
+    for token in argv:
+        if skip or token in names:
+            skip = not skip and token in names
+            continue
+        kept.append(token)
+    return kept
+
+
 class StageError(ValueError):
     """The run cannot go on (an unreadable state file, an output made with other inputs); one line."""
 
