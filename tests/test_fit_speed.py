@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import torch
 
+from chore_eval.body.files import load_body_model
 from chore_eval.body.keypoints import _JOINT_SLOTS, _LANDMARK_SLOTS, body25_keypoints
 from chore_eval.body.lbs import skin_vertices
-from chore_eval.body.files import load_body_model
 from chore_eval.common.parallel import torch_threads
 from chore_eval.fitting.human import _posed_subset
 from chore_eval.fitting.method import FIT_THREADS, ChoreOptions
