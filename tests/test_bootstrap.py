@@ -5,7 +5,13 @@ import pandas as pd
 import pytest
 
 from chore_eval.common.rng import keyed_rng
-from chore_eval.evaluation.bootstrap import cluster_bootstrap_mean, paired_bootstrap, paired_differences
+from chore_eval.evaluation.bootstrap import (
+    Interval,
+    cluster_bootstrap_mean,
+    paired_bootstrap,
+    paired_differences,
+    sequences_to_resolve,
+)
 
 
 def _frames(values, sequences, status=None):
@@ -84,3 +90,29 @@ def test_pairs_only_views_both_scored():
 def test_non_finite_values_are_refused():
     with pytest.raises(ValueError, match="finite"):
         cluster_bootstrap_mean(np.array([1.0, np.nan]), np.array([0, 1]), keyed_rng(0, "k"))
+
+
+def test_sequences_to_resolve_follows_the_square_root_rule():
+    # half-width 2 at estimate 1 over 10 sequences: 10 · (2.8016 · 2 / 1.96)² = 81.7 → 82
+    assert sequences_to_resolve(Interval(1.0, -1.0, 3.0, 40, 10)) == 82
+    # the same spread with a larger effect needs fewer, never fewer than one more than now
+    assert sequences_to_resolve(Interval(1.9, -0.1, 3.9, 40, 10)) == 23
+    assert sequences_to_resolve(Interval(1.99, -0.01, 3.99, 40, 10)) == 21
+    assert sequences_to_resolve(Interval(2.0, -1e-9, 4.0, 40, 100)) == 205
+    assert sequences_to_resolve(Interval(1.0, 0.5, 1.5, 40, 10)) is None  # resolved already
+    assert sequences_to_resolve(Interval(0.0, -1.0, 1.0, 40, 10)) is None  # no sign to resolve
+    assert sequences_to_resolve(Interval(1.0, np.nan, np.nan, 4, 1)) is None
+    # more power needs more sequences
+    assert sequences_to_resolve(Interval(1.0, -1.0, 3.0, 40, 10), power=0.9) > 82
+
+
+def test_drawn_intervals_shrink_to_resolve_near_the_predicted_size():
+    # a difference of mean 0.3, spread 1 per sequence: 12 sequences rarely resolve it; the rule's n does
+    # about 80 % of the time
+    rng = np.random.default_rng(5)
+    first = cluster_bootstrap_mean(rng.normal(0.3, 1.0, 12), np.arange(12), rng, resamples=2000)
+    needed = sequences_to_resolve(first) or 12
+    resolved = [cluster_bootstrap_mean(rng.normal(0.3, 1.0, needed), np.arange(needed), rng,
+                                       resamples=500).resolved for _ in range(100)]
+    assert needed > 12
+    assert 0.45 < np.mean(resolved) <= 1.0

@@ -16,6 +16,7 @@ from chore_eval.evaluation.reference_check import (
     ReferenceCheckError,
     TableSpec,
     compare_reports,
+    compare_table,
     derive_tolerances,
     main,
     measure_spread,
@@ -150,3 +151,15 @@ def test_command_line_check_and_derive(tmp_path, capsys):
     out.write_text("table,metric\n")
     with pytest.raises(ReferenceCheckError, match="no column 'tolerance'"):
         read_tolerances(out)
+
+
+def test_the_sequences_an_ordering_needs_move_with_its_interval_like_a_verdict(tmp_path):
+    spec = TableSpec("ablation/orderings.csv", ("table", "claim", "metric"))
+    frame = pd.DataFrame({"table": ["ablation"], "claim": ["g < b"], "metric": ["chamfer_object"],
+                          "margin": [13.5], "verdict": ["not resolved (estimate agrees)"],
+                          "sequences_to_resolve": [5]})
+    moved = frame.assign(sequences_to_resolve=[pd.NA], verdict=["holds"])
+    result = compare_table(spec, frame, moved, {})
+    assert result.status == WITHIN and not result.diffs and not result.problems
+    assert result.flips == ["ablation g < b chamfer_object verdict: not resolved (estimate agrees) -> holds",
+                            "ablation g < b chamfer_object sequences_to_resolve: 5 -> (empty)"]

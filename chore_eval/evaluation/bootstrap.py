@@ -13,15 +13,19 @@ another maintained library we may ship offers a seeded cluster bootstrap; it is 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import pandas as pd
+from scipy.stats import norm
 
 from chore_eval.common.rng import keyed_rng
 
 #: Resamples per interval: the 2.5 % / 97.5 % percentiles are then stable to about 1 % of the width.
 DEFAULT_RESAMPLES = 10_000
+#: Power of :func:`sequences_to_resolve`: the chance that a run of that many sequences resolves the sign.
+RESOLVE_POWER = 0.8
 #: Columns that identify one scored view in a ``frames.csv``.
 FRAME_KEY = ("sequence", "frame", "kinect")
 
@@ -45,6 +49,27 @@ class Interval:
     def to_dict(self, prefix: str = "") -> dict[str, float | int]:
         return {f"{prefix}estimate": self.estimate, f"{prefix}low": self.low, f"{prefix}high": self.high,
                 f"{prefix}frames": self.frames, f"{prefix}sequences": self.sequences}
+
+
+def sequences_to_resolve(interval: Interval, power: float = RESOLVE_POWER) -> int | None:
+    """Sequences a paired comparison needs for its interval to exclude zero with probability ``power``,
+    if the true difference is ``interval.estimate`` and the spread per sequence is what this interval
+    shows (the power rule of ``docs/ablation.md``).
+
+    The interval's half-width h shrinks as 1/√sequences, so with n sequences now the need is
+    ``n · ((z + z_power) · h / (z · |estimate|))²``, rounded up, z the two-sided normal quantile of the
+    interval's level (1.96) and z_power that of ``power`` (0.84). None when the interval already excludes
+    zero, has no bounds (fewer than two sequences) or the estimate is zero (no number of sequences gives
+    a sign).
+    """
+    if interval.resolved or not (np.isfinite(interval.low) and np.isfinite(interval.high)):
+        return None
+    if interval.estimate == 0 or not np.isfinite(interval.estimate):
+        return None
+    z = float(norm.ppf(0.5 + interval.level / 2.0))
+    half_width = (interval.high - interval.low) / 2.0
+    factor = (z + float(norm.ppf(power))) * half_width / (z * abs(interval.estimate))
+    return max(interval.sequences + 1, math.ceil(interval.sequences * factor**2))
 
 
 def cluster_bootstrap_mean(values: np.ndarray, groups: np.ndarray, rng: np.random.Generator,

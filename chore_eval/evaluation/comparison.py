@@ -7,7 +7,8 @@ for each of the paper's orderings (:mod:`chore_eval.evaluation.paper`), a verdic
 
 - ``holds``: the interval of rhs − lhs lies above zero;
 - ``reversed``: it lies below zero;
-- ``not resolved``: it contains zero (the point estimate's direction is given);
+- ``not resolved``: it contains zero (the point estimate's direction is given, and the sequences a run
+  would need to resolve it, :func:`~chore_eval.evaluation.bootstrap.sequences_to_resolve`);
 - ``no interval``: fewer than two sequences were scored by both;
 - ``not run``: an entry has no scores.
 """
@@ -20,7 +21,12 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from chore_eval.evaluation.bootstrap import DEFAULT_RESAMPLES, Interval, paired_bootstrap
+from chore_eval.evaluation.bootstrap import (
+    DEFAULT_RESAMPLES,
+    Interval,
+    paired_bootstrap,
+    sequences_to_resolve,
+)
 from chore_eval.evaluation.paper import PAPER_UNIT, Ordering
 from chore_eval.evaluation.report import ScoreRun
 from chore_eval.evaluation.tables import mean_std
@@ -140,10 +146,12 @@ def comparison_frame(comparison: Comparison, reference: str, metrics: list[Metri
 
 
 def orderings_frame(comparison: Comparison, orderings: list[Ordering], table: str) -> pd.DataFrame:
-    """Every ordering: claim, metric, the paper's two values, rhs − lhs here with its interval, verdict."""
+    """Every ordering: claim, metric, the paper's two values, rhs − lhs here with its interval, verdict,
+    and for an unresolved one the sequences that would resolve it (``sequences_to_resolve``)."""
     records = []
     for o in orderings:
         result, interval = comparison.verdict(o)
+        needed = sequences_to_resolve(interval) if interval is not None else None
         records.append({"table": table, "claim": o.text, "metric": o.metric,
                         "paper_lhs": _paper_in(o.paper_lhs, comparison.unit),
                         "paper_rhs": _paper_in(o.paper_rhs, comparison.unit),
@@ -152,8 +160,10 @@ def orderings_frame(comparison: Comparison, orderings: list[Ordering], table: st
                         "margin_high": interval.high if interval else np.nan,
                         "pairs": interval.frames if interval else 0,
                         "pair_sequences": interval.sequences if interval else 0,
-                        "verdict": result})
-    return pd.DataFrame.from_records(records)
+                        "verdict": result,
+                        "sequences_to_resolve": pd.NA if needed is None else needed})
+    frame = pd.DataFrame.from_records(records)
+    return frame.astype({"sequences_to_resolve": "Int64"}) if len(frame) else frame
 
 
 # ---- markdown ------------------------------------------------------------------------------------------
@@ -217,6 +227,9 @@ def orderings_markdown(frame: pd.DataFrame, labels: dict[str, str], unit: str) -
         claim = f"{labels.get(lhs, lhs)} < {labels.get(rhs, rhs)}"
         paper = f"{_number(r['paper_lhs'])} < {_number(r['paper_rhs'])}"
         margin = signed_interval(r["margin"], r["margin_low"], r["margin_high"])
+        verdict = r["verdict"]
+        if not pd.isna(r.get("sequences_to_resolve", pd.NA)):
+            verdict += f"; about {int(r['sequences_to_resolve'])} sequences would resolve it"
         lines.append(f"| {claim} | {names.get(r['metric'], r['metric'])} | {paper} | {margin} | "
-                     f"{int(r['pairs'])} ({int(r['pair_sequences'])}) | {r['verdict']} |")
+                     f"{int(r['pairs'])} ({int(r['pair_sequences'])}) | {verdict} |")
     return lines

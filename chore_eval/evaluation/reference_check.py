@@ -32,6 +32,9 @@ from chore_eval.common.atomic import write_text_atomic
 COUNT = "count"
 #: Column names ending so hold counts.
 COUNT_SUFFIXES = ("frames", "pairs", "pair_sequences")
+#: Columns derived from an interval's width and estimate (the sequences an unresolved ordering needs):
+#: they move with the interval as a verdict does, so a change is listed with the verdicts, never a failure.
+DERIVED_COLUMNS = ("sequences_to_resolve",)
 #: Free-text columns whose numbers are descriptive (row a's neural point counts): a difference is
 #: listed, never a failure.
 NOTE_COLUMNS = ("note",)
@@ -205,7 +208,7 @@ def _compare_cell(spec: TableSpec, result: TableResult, name: str, column: str, 
     if a_empty and b_empty:
         return
     fa, fb = _numeric(a), _numeric(b)
-    metric = cell_metric(spec, column, a_row)
+    metric = None if column in DERIVED_COLUMNS else cell_metric(spec, column, a_row)
     if (fa is not None or a_empty) and (fb is not None or b_empty) and metric is not None:
         if fa == fb:
             return
@@ -217,7 +220,7 @@ def _compare_cell(spec: TableSpec, result: TableResult, name: str, column: str, 
     if str(a) == str(b):
         return
     change = f"{name} {column}: {'(empty)' if a_empty else a} -> {'(empty)' if b_empty else b}"
-    if column.endswith("verdict"):
+    if column.endswith("verdict") or column in DERIVED_COLUMNS:
         result.flips.append(change)
     elif column in NOTE_COLUMNS:
         result.notes.append(change)
