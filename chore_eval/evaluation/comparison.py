@@ -227,9 +227,6 @@ def orderings_markdown(frame: pd.DataFrame, labels: dict[str, str], unit: str) -
         claim = f"{labels.get(lhs, lhs)} < {labels.get(rhs, rhs)}"
         paper = f"{_number(r['paper_lhs'])} < {_number(r['paper_rhs'])}"
         margin = signed_interval(r["margin"], r["margin_low"], r["margin_high"])
-        verdict = r["verdict"]
-        if not pd.isna(r.get("sequences_to_resolve", pd.NA)):
-            verdict += f"; about {int(r['sequences_to_resolve'])} sequences would resolve it"
         lines.append(f"| {claim} | {names.get(r['metric'], r['metric'])} | {paper} | {margin} | "
-                     f"{int(r['pairs'])} ({int(r['pair_sequences'])}) | {verdict} |")
+                     f"{int(r['pairs'])} ({int(r['pair_sequences'])}) | {r['verdict']} |")
     return lines
