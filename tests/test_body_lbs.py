@@ -166,25 +166,3 @@ def test_bad_inputs_raise_clear_errors():
         model(pose=torch.zeros(2, 156), betas=torch.zeros(3, 10))
     with pytest.raises(TypeError, match="floating point"):
         model(pose=torch.zeros(1, 156, dtype=torch.int64))
-
-
-def test_a_subset_poses_exactly_the_full_models_rows(tmp_path):
-    rng = np.random.default_rng(7)
-    model = BodyModel(read_model_file(write_npz(tmp_path / "a.npz", random_model_arrays(rng))))
-    assert model.has_pose_correctives
-    ids = np.array([5, 3, 97, 40, 41, 119])
-    subset = model.subset(ids)
-    pose = torch.as_tensor(rng.normal(scale=0.5, size=(2, 156)), dtype=torch.float32).requires_grad_(True)
-    betas = torch.as_tensor(rng.normal(size=(2, 10)), dtype=torch.float32).requires_grad_(True)
-    trans = torch.as_tensor(rng.normal(size=(2, 3)), dtype=torch.float32)
-    full, part = model(pose, betas, trans), subset(pose, betas, trans)
-    assert part.vertices.shape == (2, len(ids), 3)
-    torch.testing.assert_close(part.vertices, full.vertices[:, ids], rtol=0, atol=1e-6)
-    assert torch.equal(part.joints, full.joints)
-    weights = torch.randn_like(part.vertices)
-    grads = torch.autograd.grad((part.vertices * weights).sum(), (pose, betas))
-    full_grads = torch.autograd.grad((full.vertices[:, ids] * weights).sum(), (pose, betas))
-    for ours, reference in zip(grads, full_grads, strict=True):
-        torch.testing.assert_close(ours, reference, rtol=1e-4, atol=1e-5)
-    with pytest.raises(ValueError, match="vertex ids"):
-        model.subset(np.array([0, 120]))

@@ -1,16 +1,13 @@
 """The fitter's speed paths give the same values as the plain definitions: BODY_25 keypoints gathered in
-one index, the optimisation's thread setting, the multi-tensor Adam, skinning by unbind and split, the
-human stage's keypoints from the body posed at its queried vertices only."""
+one index, the optimisation's thread setting, the multi-tensor Adam, skinning by unbind and split."""
 
 import numpy as np
 import pytest
 import torch
 
-from chore_eval.body.files import load_body_model
 from chore_eval.body.keypoints import _JOINT_SLOTS, _LANDMARK_SLOTS, body25_keypoints
 from chore_eval.body.lbs import skin_vertices
 from chore_eval.common.parallel import torch_threads
-from chore_eval.fitting.human import _posed_subset
 from chore_eval.fitting.method import FIT_THREADS, ChoreOptions
 from chore_eval.fitting.optim import adam
 
@@ -97,17 +94,3 @@ def test_skinning_equals_its_indexed_definition():
     plain_grads = torch.autograd.grad((plain * weights_out).sum(), (vertices, transforms))
     assert torch.equal(ours, plain)
     assert all(torch.equal(a, b) for a, b in zip(grads, plain_grads, strict=True))
-
-
-def test_the_human_stage_subset_gives_the_full_bodys_keypoints_and_queried_vertices():
-    model = load_body_model("free")
-    queried = np.sort(np.random.default_rng(3).choice(model.num_vertices, size=300, replace=False))
-    queried[0] = model.landmarks["nose"]  # one landmark among the queried vertices, the others added
-    body, landmarks = _posed_subset(model, queried)
-    assert len(body.vertex_ids) == 300 + len(set(model.landmarks.values()) - set(queried.tolist()))
-    pose = torch.as_tensor(np.random.default_rng(4).normal(scale=0.3, size=(1, model.pose_size)),
-                           dtype=torch.float32)
-    full, part = model(pose=pose), body(pose=pose)
-    torch.testing.assert_close(part.vertices[0, :300], full.vertices[0, queried], rtol=0, atol=1e-6)
-    torch.testing.assert_close(body25_keypoints(part.vertices[0], part.joints[0], landmarks),
-                               model.body25(full.vertices[0], full.joints[0]), rtol=0, atol=1e-6)

@@ -13,7 +13,7 @@ from chore_eval.body.lbs import linear_blend_skinning, posed_joints
 from chore_eval.body.parts import part_labels_from_weights
 from chore_eval.body.skeleton import NUM_SMPL_JOINTS, NUM_SMPLH_JOINTS, kinematic_levels
 
-__all__ = ["BodyModel", "BodyOutput", "BodyModelData", "BodySubset", "PosedBody"]
+__all__ = ["BodyModel", "BodyOutput", "BodyModelData", "PosedBody"]
 
 
 @dataclass(frozen=True)
@@ -197,33 +197,23 @@ class BodyModel(torch.nn.Module):
         """Posed body. ``pose`` (B, 3J) or (B, 72) axis-angle, ``betas`` (B, l), ``trans`` (B, 3);
         any may be None (zeros). Output dtype and device follow the first tensor given."""
         pose, betas, trans, t = self._inputs(pose, betas, trans)
-        return self._posed(pose, betas, trans, t, t)
-
-    def _posed(self, pose: torch.Tensor, betas: torch.Tensor, trans: torch.Tensor | None,
-               t: dict[str, torch.Tensor], rows: dict[str, torch.Tensor]) -> BodyOutput:
-        """The skinning of checked inputs: the joints from ``t`` (this model's tensors), the vertices
-        from ``rows`` (the same tensors or a :class:`BodySubset`'s rows of them)."""
         vertices, joints = linear_blend_skinning(
             pose,
             betas,
-            rows["template_t"],
-            rows["shapedirs_t"],
+            t["template_t"],
+            t["shapedirs_t"],
             t["joint_template_t"],
             t["joint_shapedirs_t"],
-            rows["weights_t"],
+            t["weights_t"],
             self.parents_t,
             self._levels,
-            rows["posedirs_t"],
+            t["posedirs_t"],
         )
         if trans is not None:
             offset = trans[:, None, :]
             vertices = vertices + offset
             joints = joints + offset
         return BodyOutput(vertices=vertices, joints=joints)
-
-    def subset(self, vertex_ids: np.ndarray) -> BodySubset:
-        """This body posed at the (M,) vertices ``vertex_ids`` only (:class:`BodySubset`)."""
-        return BodySubset(self, vertex_ids)
 
     def joints(
         self,
@@ -277,37 +267,3 @@ class BodyModel(torch.nn.Module):
             f"name={self.name}, gender={self.gender}, vertices={self.num_vertices}, "
             f"joints={self.num_joints}, betas={self.num_betas}, pose_correctives={self.has_pose_correctives}"
         )
-
-
-class BodySubset:
-    """A :class:`BodyModel` posed at some of its vertices: ``subset(pose, betas, trans)`` gives the
-    (B, M, 3) rows ``vertex_ids`` of the model's vertices and its (B, J, 3) joints, at the cost of
-    skinning M vertices instead of V. Each vertex is computed by the same formula as in the full
-    forward, but the matrix products of its backward sum over fewer rows, so gradients may differ in
-    the last bits. The fitter queries a few thousand vertices per step of a 13 718-vertex model."""
-
-    def __init__(self, model: BodyModel, vertex_ids: np.ndarray) -> None:
-        ids = np.asarray(vertex_ids, dtype=np.int64)
-        if ids.ndim != 1 or (len(ids) and (ids.min() < 0 or ids.max() >= model.num_vertices)):
-            raise ValueError(f"vertex ids must be a 1-D array within 0..{model.num_vertices - 1}")
-        self.model = model
-        self.vertex_ids = ids
-        self._rows: dict[tuple[torch.dtype, torch.device], dict[str, torch.Tensor]] = {}
-
-    def _rows_of(self, t: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """The vertex rows of the model's tensors ``t`` (posedirs: the three columns of each vertex)."""
-        key = (t["template_t"].dtype, t["template_t"].device)
-        if key not in self._rows:
-            ids = torch.as_tensor(self.vertex_ids, device=key[1])
-            posedirs = t["posedirs_t"]
-            if posedirs is not None:
-                posedirs = posedirs.reshape(posedirs.shape[0], -1, 3)[:, ids].reshape(posedirs.shape[0], -1)
-            self._rows[key] = {"template_t": t["template_t"][ids], "shapedirs_t": t["shapedirs_t"][ids],
-                               "weights_t": t["weights_t"][ids], "posedirs_t": posedirs}
-        return self._rows[key]
-
-    def __call__(self, pose: torch.Tensor | None = None, betas: torch.Tensor | None = None,
-                 trans: torch.Tensor | None = None) -> BodyOutput:
-        """As :meth:`BodyModel.forward`, with (B, M, 3) vertices."""
-        pose, betas, trans, t = self.model._inputs(pose, betas, trans)
-        return self.model._posed(pose, betas, trans, t, self._rows_of(t))

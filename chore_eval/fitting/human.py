@@ -21,8 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-from chore_eval.body.keypoints import body25_keypoints
-from chore_eval.body.model import BodyModel, BodySubset
+from chore_eval.body.model import BodyModel
 from chore_eval.body.skeleton import body_center as joints_body_center
 from chore_eval.fitting.energy import (
     clamped_udf,
@@ -135,8 +134,8 @@ class _BodyParams:
     def full_betas(self) -> torch.Tensor:
         return torch.cat([self.top_betas, self.other_betas], dim=1)
 
-    def posed(self, model: BodyModel | BodySubset) -> tuple[torch.Tensor, torch.Tensor]:
-        """(vertices (V, 3) or a subset's (M, 3), joints (J, 3)) of ``model`` at the current parameters."""
+    def posed(self, model: BodyModel) -> tuple[torch.Tensor, torch.Tensor]:
+        """(vertices (V, 3), joints (J, 3)) of ``model`` at the current parameters."""
         out = model(pose=self.full_pose(), betas=self.full_betas(), trans=self.trans)
         return out.vertices.squeeze(0), out.joints.squeeze(0)
 
@@ -148,20 +147,16 @@ class _BodyParams:
 
 @dataclass(frozen=True, eq=False)
 class _HumanTerms:
-    """The human stage's per-step terms (``run_phase``'s ``terms(k)`` through :meth:`phase`): the body
-    posed at ``body`` (:func:`_posed_subset`'s vertices: the ``queried`` first, then the BODY_25
-    landmarks not among them), the first ``queried`` of them evaluated with ``heads`` against their part
-    ``labels`` (queried,); ``landmarks`` the BODY_25 vertices' positions in ``body``'s rows;
-    ``keypoints`` (25, 3) or None; ``prior`` (mean, factor) or None; ``z_target`` the MidHip depth (fit
-    frame, metres)."""
+    """The human stage's per-step terms (``run_phase``'s ``terms(k)`` through :meth:`phase`): the vertex
+    ``subset`` (M,) queried with ``heads`` and its part ``labels`` (M,); ``keypoints`` (25, 3) or None;
+    ``prior`` (mean, factor) or None; ``z_target`` the MidHip depth (fit frame, metres)."""
 
     fields: FieldQuery
     camera: FitCamera
-    body: BodySubset
-    queried: int
-    landmarks: dict[str, int]
+    model: BodyModel
     config: FitConfig
     params: _BodyParams
+    subset: torch.Tensor
     labels: torch.Tensor
     heads: tuple[str, ...]
     keypoints: torch.Tensor | None
@@ -175,9 +170,9 @@ class _HumanTerms:
     def terms(self, phase: str, _k: int) -> dict[str, torch.Tensor]:
         """The weighted terms at the current parameters."""
         w, h, body_pose = self.config.weights, self.config.human, self.params.body_pose
-        vertices, joints = self.params.posed(self.body)
-        f = self.fields(vertices[: self.queried], self.heads)
-        kp = body25_keypoints(vertices, joints, self.landmarks)
+        vertices, joints = self.params.posed(self.model)
+        f = self.fields(vertices[self.subset], self.heads)
+        kp = self.model.body25(vertices, joints)
         out = {
             "df_h": w.df_h * clamped_udf(f.udf_human, h.udf_clamp),
             "part": w.part * part_term(f.part_logits, self.labels, h.part_reference_vertices),
@@ -191,17 +186,6 @@ class _HumanTerms:
             out["j2d"] = w.j2d * keypoint_term(uv, self.keypoints, self.camera.crop_side, h.kp_min_conf,
                                                h.j2d_reference)
         return out
-
-
-def _posed_subset(model: BodyModel, queried: np.ndarray) -> tuple[BodySubset, dict[str, int]]:
-    """The body posed at the ``queried`` vertex ids and then the model's BODY_25 landmark vertices not
-    among them (what a step needs of the 13 718 vertices), and the landmarks' rows in it."""
-    if not model.landmarks:
-        raise ValueError(f"{model.source or model.name}: no BODY_25 landmark vertices known for this model")
-    extra = sorted(set(model.landmarks.values()) - set(queried.tolist()))
-    ids = np.concatenate([queried, np.asarray(extra, dtype=np.int64)])
-    row = {int(v): i for i, v in enumerate(ids)}
-    return model.subset(ids), {name: row[v] for name, v in model.landmarks.items()}
 
 
 def _decay(config: FitConfig, phase: str) -> Callable[[int], float] | None:
@@ -240,10 +224,9 @@ def fit_human(fields: FieldQuery, camera: FitCamera, model, init: HumanInit, ope
     labels_all = np.asarray(model.part_labels)
     subset = stratified_vertices(labels_all, vertex_areas(model.template, model.faces), h.body_points,
                                  h.min_points_per_part, rng)
-    body, landmarks = _posed_subset(model, subset)
     terms = _HumanTerms(
-        fields=fields, camera=camera, body=body, queried=len(subset), landmarks=landmarks, config=config,
-        params=params, labels=torch.as_tensor(labels_all[subset], dtype=torch.long),
+        fields=fields, camera=camera, model=model, config=config, params=params,
+        subset=torch.as_tensor(subset), labels=torch.as_tensor(labels_all[subset], dtype=torch.long),
         heads=ALL_HEADS if q.all_heads else ("udf", "parts"),
         keypoints=None if openpose is None else torch.as_tensor(np.asarray(openpose), dtype=dtype),
         prior=None if pose_prior is None else tuple(torch.as_tensor(a, dtype=dtype) for a in pose_prior),
