@@ -10,6 +10,7 @@ from chore_eval.evaluation.ablation import (
     ablation_entries,
     ablation_row_key,
     method_entries,
+    reference_entry,
     write_ablation,
     write_orderings,
     write_table1,
@@ -48,6 +49,16 @@ def test_row_keys_from_folder_names():
     assert ablation_row_key("d_my_variant") == "d"
     assert ablation_row_key("h_other") is None and ablation_row_key("full") is None
 
+
+
+def test_the_reference_entry_is_g_by_default_or_the_one_asked_for():
+    names = {"b", "g", "phosa"}
+    assert reference_entry(names, None) == "g"
+    assert reference_entry({"b", "phosa"}, None) is None
+    assert reference_entry(names, "phosa") == "phosa"
+    assert reference_entry(names, "b_weak_perspective") == "b"
+    with pytest.raises(ValueError, match="c_direct_perspective: not one of the entries"):
+        reference_entry(names, "c_direct_perspective")
 
 def test_ablation_report_differences_orderings_and_missing_rows(tmp_path):
     base = 0.10 + _noise(0)

@@ -95,20 +95,17 @@ def cmd_report(args: argparse.Namespace) -> int:
         from chore_eval.evaluation.ablation import (
             ReportSettings,
             ablation_entries,
-            ablation_row_key,
+            reference_entry,
             settings_record,
             write_ablation,
         )
 
         entries = ablation_entries({run.label: run for run in runs})
-        names = {e.name for e in entries}
-        reference = args.reference
-        if reference is not None and reference not in names:
-            reference = ablation_row_key(reference) or reference
-            if reference not in names:
-                raise UsageError(f"--reference {args.reference}: not one of the score folders "
-                                 f"({', '.join(run.label for run in runs)})")
-        reference = reference or ("g" if "g" in names else None)
+        try:
+            reference = reference_entry({e.name for e in entries}, args.reference)
+        except ValueError:
+            raise UsageError(f"--reference {args.reference}: not one of the score folders "
+                             f"({', '.join(run.label for run in runs)})") from None
         if reference is None:
             print("note: no row g among the score folders (name one g_full, or pass --reference FOLDER): "
                   "ablation.md and the differences are not written", file=sys.stderr)

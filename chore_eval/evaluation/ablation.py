@@ -139,6 +139,20 @@ def ablation_row_key(folder: str) -> str | None:
     return match.group(1) if match else None
 
 
+def reference_entry(names: set[str], requested: str | None) -> str | None:
+    """The entry every ablation difference is taken against: ``requested`` (an entry name, or a folder
+    name that :func:`ablation_row_key` maps to one), else row ``REFERENCE_ROW`` ("g") when present, else
+    None. ValueError when ``requested`` names none of ``names``."""
+    if requested is None:
+        return REFERENCE_ROW if REFERENCE_ROW in names else None
+    if requested in names:
+        return requested
+    key = ablation_row_key(requested)
+    if key in names:
+        return key
+    raise ValueError(f"{requested}: not one of the entries ({', '.join(sorted(names))})")
+
+
 def ablation_entries(runs: dict[str, ScoreRun | None], notes: dict[str, str] | None = None) -> list[Entry]:
     """Entries named by paper row letter where the folder name gives one (else by the folder name)."""
     entries = []
