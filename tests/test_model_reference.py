@@ -146,6 +146,24 @@ def test_the_committed_recipe_exports_the_step_its_training_reaches() -> None:
         assert recipe["checkpoints"][name]["measured"]["train_items"] > 0
 
 
+
+def test_the_alike_trained_networks_differ_from_the_fitters_only_in_their_variant() -> None:
+    """Every ALIKE_1008 entry runs depth-aware-1008's commands with the variant (and the folders named
+    after it) swapped: same data, steps, seed, schedule and threads."""
+    recipe = reference.read_recipe()
+    fitter = recipe["checkpoints"][reference.FITTER_CHECKPOINT]
+    def as_fitters(line: str, name: str) -> str:
+        variant = name.removesuffix("-1008")
+        return (line.replace(f"prep-1008-{variant.split('-')[0]}", "prep-1008")
+                .replace(name, reference.FITTER_CHECKPOINT)
+                .replace(f"--variant {variant}", "--variant depth-aware"))
+
+    for name in reference.ALIKE_1008:
+        entry = recipe["checkpoints"][name]
+        assert [as_fitters(line, name) for line in entry["data"]] == fitter["data"], name
+        assert [as_fitters(line, name) for line in entry["train"]] == fitter["train"], name
+        assert entry["measured"]["train_items"] == fitter["measured"]["train_items"], name
+
 def _retrain_recipe():
     train = "python -m chore_eval.cli.train {work}/prep -o {work}/runs/depth-aware"
     return {"data": ["python -m chore_eval.cli.synth {work}/behave --seed 20",
