@@ -164,6 +164,28 @@ def test_the_alike_trained_networks_differ_from_the_fitters_only_in_their_varian
         assert [as_fitters(line, name) for line in entry["train"]] == fitter["train"], name
         assert entry["measured"]["train_items"] == fitter["measured"]["train_items"], name
 
+
+def test_the_recipes_heldout_figures_are_those_of_their_committed_files() -> None:
+    """Each ``measured.heldout`` summary rounds the numbers of the held-out JSON it names, and that file
+    scored the same checkpoint on the test split."""
+    recipe = reference.read_recipe()
+    root = Path(reference.__file__).resolve().parents[2]
+    summaries = {name: entry["measured"]["heldout"] for name, entry in recipe["checkpoints"].items()
+                 if "heldout" in entry.get("measured", {})}
+    assert {reference.FITTER_CHECKPOINT, *reference.ALIKE_1008} <= set(summaries)
+    for name, summary in summaries.items():
+        report = json.loads((root / summary["file"]).read_text())
+        fields = report["fields"]
+        assert report["checkpoint"].endswith(f"{name}.pt") and report["split"] == "test", name
+        assert summary["views"] == report["items"], name
+        assert summary["part_accuracy"] == pytest.approx(fields["part_accuracy"], abs=0.005), name
+        assert summary["body_center_error_m"] == pytest.approx(fields["body_center_error"], abs=5e-4), name
+        offset = fields["object_offset_error"]
+        assert summary["object_offset_error_m"] == pytest.approx(offset, abs=5e-4), name
+        assert summary["udf_l1_ratio_object"] == pytest.approx(fields["udf_l1_ratio_object"], abs=0.005), name
+        assert summary["rotation_init_median_deg"] == pytest.approx(report["rotation_init"]["median_deg"],
+                                                                    abs=0.05), name
+
 def _retrain_recipe():
     train = "python -m chore_eval.cli.train {work}/prep -o {work}/runs/depth-aware"
     return {"data": ["python -m chore_eval.cli.synth {work}/behave --seed 20",
