@@ -7,9 +7,9 @@ Files (package data, ``chore_eval/model/checkpoints/``), each ``<name>.pt``:
 - ``depth-aware-1008`` (:data:`FITTER_CHECKPOINT`, the CHORE fitter's default network): the
   depth-aware recipe on four times the data (1 008 sequences, of which the first 252 are the others'
   dataset; the same test split held out), 15 000 steps in two commands (10 000, then resumed).
-- ``direct-perspective-1008`` (:data:`ALIKE_1008`): the same data, steps, seed, schedule and
-  augmentation as ``depth-aware-1008`` on the direct-perspective variant, so that the variant is the
-  only difference between the two.
+- ``direct-perspective-1008`` and ``weak-perspective-1008`` (:data:`ALIKE_1008`): the same data, steps,
+  seed, schedule and augmentation as ``depth-aware-1008`` on another variant, so that the variant is the
+  only difference between them.
 
 A file holds the network's weights stored as float16 (about 2 MB; the largest change of any field this
 causes is stated in ``recipe.json``), its configuration, variant, seed and step. No optimiser state:
@@ -48,7 +48,7 @@ RECIPE_FILE = REFERENCE_DIR / "recipe.json"
 #: The CHORE fitter's default network (depth-aware variant).
 FITTER_CHECKPOINT = "depth-aware-1008"
 #: Networks trained exactly like :data:`FITTER_CHECKPOINT` on another variant.
-ALIKE_1008 = ("direct-perspective-1008",)
+ALIKE_1008 = ("direct-perspective-1008", "weak-perspective-1008")
 #: The reference checkpoints, one file per name: the variants are the ablation's.
 REFERENCE_NAMES = (*VARIANTS, FITTER_CHECKPOINT, *ALIKE_1008)
 STORAGE_DTYPE = torch.float16  # 10 mantissa bits: weight rounding far below the fields' errors
