@@ -6,8 +6,7 @@
    the baselines (FrankMocap, PHOSA-style, naive) on the test split (Kinect 1), scored, with the
    ablation table and Tables 1-2 in ``OUT/reports/ablation/``.
 4. ``chore-eval run --method chore``: the CHORE fitter with every default, so with its default network
-   (``depth-aware-1008``; ablation row g runs the 752-item ``depth-aware.pt`` the other rows' networks
-   were trained alike with).
+   (``depth-aware-1008``, also ablation row g's network; rows b and c run the two trained alike with it).
 5. ``chore-eval score`` per method (the baselines from the ablation run, CHORE from step 4) and
    ``chore-eval report``: the comparison in ``OUT/reports/demo/``.
 6. The comparison of every table with the committed reference (the repository's ``reports/demo/`` and

@@ -38,3 +38,26 @@ def test_diagnostic_interval_pairs_views_and_drops_missing_values() -> None:
     estimate, low, high, frames = evidence.diagnostic_interval(row, reference, "centre_fit_cm", 0, "key")
     assert frames == 3 and estimate == pytest.approx((1 + 1 + 4) / 3)
     assert 1.0 <= low <= estimate <= high <= 4.0
+
+
+def test_per_view_spread_pairs_scored_views_in_centimetres() -> None:
+    views = _views(["a", "b", "c", "d"])
+    row = views.assign(status=["scored", "scored", "scored", "missing"],
+                       chamfer_object=[0.05, 0.07, 0.06, 9.0])
+    reference = views.assign(status=["scored", "scored", "scored", "scored"],
+                             chamfer_object=[0.04, 0.04, 0.06, 0.01])
+    spread = evidence.per_view_spread(row, reference, "chamfer_object")
+    assert spread == pytest.approx(np.std([1, 3, 0], ddof=1))
+
+
+def test_the_committed_heldout_ablation_covers_60_sequences_and_its_readme_counts_its_verdicts() -> None:
+    report = Path(__file__).resolve().parents[1] / "reports" / "ablation-heldout"
+    orderings = pd.read_csv(report / "orderings.csv")
+    assert len(orderings) == 20 and (orderings["pair_sequences"] >= 60).all()
+    holds = int((orderings["verdict"] == "holds").sum())
+    reversed_ = int(orderings["verdict"].str.startswith("reversed").sum())
+    readme = (report / "README.md").read_text(encoding="utf-8")
+    assert f"**{holds} of the 20 orderings hold" in readme
+    assert (reversed_ == 0) == ("none is reversed" in readme)
+    steps = pd.read_json(report / "provenance.json", typ="series")["config"]["checkpoint_steps"]
+    assert set(steps.values()) == {15000}  # the three alike-trained networks

@@ -44,6 +44,21 @@ def test_checkpoint_lookup_file_run_folder_and_missing(tmp_path):
         ckpt.resolve(tmp_path, "direct-perspective")
 
 
+def test_the_reference_name_wins_over_the_variant_name_and_the_default_set_is_trained_alike(tmp_path):
+    from chore_eval.model.checkpoint import read_checkpoint
+    from chore_eval.model.reference import ABLATION_NAMES, ALIKE_1008, FITTER_CHECKPOINT
+
+    _save(tmp_path / "depth-aware.pt", "depth-aware")
+    _save(tmp_path / "depth-aware-1008.pt", "depth-aware")
+    assert ckpt.resolve(tmp_path, "depth-aware").path == tmp_path / "depth-aware-1008.pt"
+    assert "weak-perspective-1008.pt" in ckpt.resolve(tmp_path, "weak-perspective").reason
+    assert set(ABLATION_NAMES.values()) == {FITTER_CHECKPOINT, *ALIKE_1008}
+    default = [ckpt.resolve(ckpt.default_folder(), v) for v in ckpt.ABLATION_VARIANTS]
+    assert [r.path.stem for r in default] == [ABLATION_NAMES[v] for v in ckpt.ABLATION_VARIANTS]
+    configs = [read_checkpoint(r.path) for r in default]
+    assert len({(c.step, c.seed) for c in configs}) == 1  # same steps and seed: only the variant differs
+
+
 def test_a_shorter_trained_variant_checkpoint_is_said_to_favour_g(tmp_path):
     _save(tmp_path / "depth-aware.pt", "depth-aware", step=10000)
     _save(tmp_path / "direct-perspective.pt", "direct-perspective", step=4000)

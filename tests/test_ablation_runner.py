@@ -254,7 +254,8 @@ def test_the_cli_hands_its_executor_to_the_run_and_the_stages_pass_it_on(tree, t
 
 def test_retrain_runs_the_recipe_and_uses_what_it_exports(tree, tmp_path, oracle_method):
     # A recipe whose "training" writes a placeholder checkpoint: the runner runs the data commands, then
-    # only the variants the selected rows need, and fits with the checkpoints exported to
+    # only the variants the selected rows need (the entry of the variant's reference name when the recipe
+    # has one, not the entry named after the variant), and fits with the checkpoints exported to
     # OUT/training/checkpoints; a variant the recipe lacks leaves its row not run.
     source = tmp_path / "reference"
     placeholder = _checkpoints(tmp_path / "placeholder") / "depth-aware.pt"
@@ -262,13 +263,16 @@ def test_retrain_runs_the_recipe_and_uses_what_it_exports(tree, tmp_path, oracle
     export = f"python -m chore_eval.model.reference export {placeholder}"
     (source / "recipe.json").write_text(json.dumps(
         {"data": [f"{export} {{work}}/data.pt"],
-         "checkpoints": {"depth-aware": {"train": [f"{export} {{work}}/checkpoints/depth-aware.pt"]}}}))
+         "checkpoints": {name: {"train": [f"{export} {{work}}/checkpoints/{name}.pt"]}
+                         for name in ("depth-aware", "depth-aware-1008")}}))
     out = tmp_path / "out"
     recorder = Recorder()
     summary = AblationRun(_options(tree, out, source, rows=("b", "g"), retrain=True, baselines=()),
                           rows=STUB_ROWS, baselines=(), calls=recorder.calls).run()
     assert (out / "training" / "data.pt").is_file()
     assert [argv[:2] for _, argv in recorder.commands] == [["-m", "chore_eval.model.reference"]] * 2
+    exported = out.resolve() / "training" / "checkpoints" / "depth-aware-1008.pt"
+    assert recorder.commands[1][1][-1] == str(exported)
     assert [name for name in summary.stages if name.startswith("retrain/")] == ["retrain/data",
                                                                               "retrain/depth-aware"]
     assert summary.stages["pred/g_full"]["status"] == "done"

@@ -1,11 +1,14 @@
 """The three network checkpoints the ablation needs, and where they are found.
 
 Variants: ``depth-aware`` (rows d–g), ``weak-perspective`` (row b), ``direct-perspective`` (row c).
-A checkpoint folder holds, per variant, either ``<variant>.pt`` or a ``chore-train`` run folder
-``<variant>/`` (its newest ``checkpoints/step_*.pt`` is used). The reference checkpoints ship with the
-package (:data:`chore_eval.model.reference.REFERENCE_DIR`), next to ``recipe.json``, the commands that
-made them; ``--retrain`` runs that recipe (:func:`chore_eval.model.reference.recipe_commands`) into
-``OUT/training`` and uses the checkpoints it exports to ``OUT/training/checkpoints/``.
+A checkpoint folder holds, per variant, ``<name>.pt`` with the variant's reference name
+(:data:`chore_eval.model.reference.ABLATION_NAMES`, e.g. ``weak-perspective-1008.pt``), else
+``<variant>.pt``, else a ``chore-train`` run folder ``<variant>/`` (its newest ``checkpoints/step_*.pt``);
+the first found is used. The reference checkpoints ship with the package
+(:data:`chore_eval.model.reference.REFERENCE_DIR`), next to ``recipe.json``, the commands that made
+them; ``--retrain`` runs that recipe's entries of the reference names
+(:func:`chore_eval.model.reference.recipe_commands`) into ``OUT/training`` and uses the checkpoints it
+exports to ``OUT/training/checkpoints/``.
 """
 
 from __future__ import annotations
@@ -14,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from chore_eval.common.provenance import file_sha256
-from chore_eval.model.reference import REFERENCE_DIR
+from chore_eval.model.reference import ABLATION_NAMES, REFERENCE_DIR
 from chore_eval.model.variants import DEPTH_AWARE, DIRECT_PERSPECTIVE, WEAK_PERSPECTIVE
 
 #: The checkpoint variants the ablation needs, in its order (rows g, b, c).
@@ -34,10 +37,11 @@ def newest_run_checkpoint(run_dir: Path) -> Path | None:
 
 
 def find_checkpoint(folder: Path, variant: str) -> Path | None:
-    """``folder/<variant>.pt``, else the newest checkpoint of the run folder ``folder/<variant>/``."""
-    direct = folder / f"{variant}.pt"
-    if direct.is_file():
-        return direct
+    """``folder/<ABLATION_NAMES[variant]>.pt``, else ``folder/<variant>.pt``, else the newest checkpoint
+    of the run folder ``folder/<variant>/``."""
+    for stem in (ABLATION_NAMES[variant], variant):
+        if (folder / f"{stem}.pt").is_file():
+            return folder / f"{stem}.pt"
     run_dir = folder / variant
     return newest_run_checkpoint(run_dir) if run_dir.is_dir() else None
 
@@ -60,7 +64,8 @@ def resolve(folder: Path, variant: str) -> Resolved:
 
     path = find_checkpoint(folder, variant)
     if path is None:
-        return Resolved(variant, None, f"no {variant} checkpoint in {folder} (looked for {variant}.pt and "
+        return Resolved(variant, None, f"no {variant} checkpoint in {folder} (looked for "
+                                       f"{ABLATION_NAMES[variant]}.pt, {variant}.pt and "
                                        f"{variant}/checkpoints/step_*.pt)")
     checkpoint = read_checkpoint(path)
     found = checkpoint.variant

@@ -311,6 +311,7 @@ class AblationRun:
         """The recipe next to the checkpoints (``recipe.json``), run into ``OUT/training``: its data
         commands, then each variant's training and export (to ``OUT/training/checkpoints/``)."""
         from chore_eval.model.reference import (
+            ABLATION_NAMES,
             data_commands,
             read_recipe,
             run_resumable,
@@ -323,8 +324,13 @@ class AblationRun:
         work = self.out / "training"
         needed = {row.checkpoint for row in self.rows if row.checkpoint}
         recorded = recipe.get("checkpoints", {})
-        variants = tuple(v for v in ckpt.ABLATION_VARIANTS if v in needed and v in recorded)
-        data = data_commands(work, variants, recipe)
+        names = {}  # each needed variant's recipe entry: its reference name's, else the variant's own
+        for variant in ckpt.ABLATION_VARIANTS:
+            entry = next((n for n in (ABLATION_NAMES[variant], variant) if n in recorded), None)
+            if variant in needed and entry:
+                names[variant] = entry
+        variants = tuple(names)
+        data = data_commands(work, tuple(names.values()), recipe)
 
         def run(commands: list[list[str]]) -> str:
             return run_resumable(self.calls.command, commands)
@@ -332,7 +338,7 @@ class AblationRun:
         stages = [Stage("retrain/data", "items", self.views() * 4, lambda: {"commands": data},
                         lambda: run(data), work, guarded=True)]
         for variant in variants:
-            commands = train_commands(work, variant, recipe)
+            commands = train_commands(work, names[variant], recipe)
 
             def inputs(commands: list[list[str]] = commands) -> dict[str, Any]:
                 return {"commands": commands, "data": self.stage_runner.recorded_fingerprint("retrain/data")}

@@ -3,13 +3,13 @@
 Files (package data, ``chore_eval/model/checkpoints/``), each ``<name>.pt``:
 
 - ``depth-aware``, ``direct-perspective`` and ``weak-perspective``: one network per preprocessing
-  variant, all trained alike on the same 752 items (the ablation's checkpoints, rows b-g);
+  variant, all trained alike on the same 752 items (the ablation's checkpoints before the -1008 ones);
 - ``depth-aware-1008`` (:data:`FITTER_CHECKPOINT`, the CHORE fitter's default network): the
   depth-aware recipe on four times the data (1 008 sequences, of which the first 252 are the others'
   dataset; the same test split held out), 15 000 steps in two commands (10 000, then resumed).
 - ``direct-perspective-1008`` and ``weak-perspective-1008`` (:data:`ALIKE_1008`): the same data, steps,
   seed, schedule and augmentation as ``depth-aware-1008`` on another variant, so that the variant is the
-  only difference between them.
+  only difference; with ``depth-aware-1008`` they are the ablation's networks (:data:`ABLATION_NAMES`).
 
 A file holds the network's weights stored as float16 (about 2 MB; the largest change of any field this
 causes is stated in ``recipe.json``), its configuration, variant, seed and step. No optimiser state:
@@ -40,7 +40,7 @@ import torch
 
 from chore_eval.common.stages import CommandRunner, Stage, StageRunner, command_line, run_command, run_console
 from chore_eval.model.checkpoint import list_checkpoints, read_checkpoint, write_torch_atomic
-from chore_eval.model.variants import DEPTH_AWARE, VARIANTS
+from chore_eval.model.variants import DEPTH_AWARE, DIRECT_PERSPECTIVE, VARIANTS, WEAK_PERSPECTIVE
 
 #: Folder of the committed reference checkpoints (package data).
 REFERENCE_DIR = Path(__file__).resolve().parent / "checkpoints"
@@ -49,6 +49,9 @@ RECIPE_FILE = REFERENCE_DIR / "recipe.json"
 FITTER_CHECKPOINT = "depth-aware-1008"
 #: Networks trained exactly like :data:`FITTER_CHECKPOINT` on another variant.
 ALIKE_1008 = ("direct-perspective-1008", "weak-perspective-1008")
+#: The ablation's network per variant: the three trained alike on the 1 008-sequence set.
+ABLATION_NAMES = {DEPTH_AWARE: FITTER_CHECKPOINT, DIRECT_PERSPECTIVE: ALIKE_1008[0],
+                  WEAK_PERSPECTIVE: ALIKE_1008[1]}
 #: The reference checkpoints, one file per name: the variants are the ablation's.
 REFERENCE_NAMES = (*VARIANTS, FITTER_CHECKPOINT, *ALIKE_1008)
 STORAGE_DTYPE = torch.float16  # 10 mantissa bits: weight rounding far below the fields' errors

@@ -7,10 +7,12 @@ frames.csv`` and the CHORE rows' ``pred/<row>/*/*/k<view>.chore.json`` records, 
 - ``evidence.csv`` / ``evidence.md``: per CHORE row b–f against row g, paired on the views both scored,
   the mean difference and its 95 % sequence-bootstrap interval (``chore_eval.evaluation.bootstrap``) of
   the combined-alignment SMPL and object Chamfer (the table's metrics), the body-only-aligned SMPL
-  Chamfer (``chamfer_human_body``: what the body fit itself did), and the fit's object rotation error,
-  object-centre error, its depth part (along the camera's z axis, absolute), the object centre relative to
-  the body's (what a Procrustes on both meshes keeps) and the body-centroid error, unaligned in the real
-  camera frame; and the share of views whose fitted body is g's to within 1 mm (max vertex distance);
+  Chamfer (``chamfer_human_body``: what the body fit itself did), the per-view standard deviation of
+  the object Chamfer difference (how much a row moves single views, whatever its mean), and the fit's
+  object rotation error, object-centre error, its depth part (along the camera's z axis, absolute), the
+  object centre relative to the body's (what a Procrustes on both meshes keeps) and the body-centroid
+  error, unaligned in the real camera frame; and the share of views whose fitted body is g's to within
+  1 mm (max vertex distance);
 - ``diagnostics_<row>.csv``: the per-view diagnostics
   (``reports/chore_fitter/comparison/targets.py``'s, the one implementation of them).
 
@@ -66,6 +68,14 @@ def same_body_share(ablation: Path, row: str, views: pd.DataFrame) -> float:
     return float(np.mean(same)) if same else np.nan
 
 
+def per_view_spread(frames: pd.DataFrame, reference: pd.DataFrame, metric: str) -> float:
+    """Standard deviation (cm, ddof 1) over the views both scored of ``metric`` (metres) minus the
+    reference's: how far a row moves single views, beside the mean its interval is about."""
+    scored = [f[f["status"] == "scored"][[*FRAME_KEY, metric]] for f in (frames, reference)]
+    joined = scored[0].merge(scored[1], on=list(FRAME_KEY), suffixes=("", "_g"))
+    return float(100.0 * (joined[metric] - joined[f"{metric}_g"]).std(ddof=1))
+
+
 def diagnostic_interval(diag: pd.DataFrame, reference: pd.DataFrame, column: str, seed: int,
                         key: str) -> tuple[float, float, float, int]:
     """Mean of ``column`` in ``diag`` minus ``reference`` over their common views, its interval, views."""
@@ -96,6 +106,7 @@ def evidence(ablation: Path, root: BehaveRoot, out: Path, seed: int) -> pd.DataF
         for metric in SCORE_METRICS:
             i = paired_bootstrap(frames, reference_frames, metric, seed, f"{row}/{metric}", scale=100.0)
             record.update({f"{metric}": i.estimate, f"{metric}_low": i.low, f"{metric}_high": i.high})
+        record["chamfer_object_view_sd"] = per_view_spread(frames, reference_frames, "chamfer_object")
         for column in FIT_METRICS:
             estimate, low, high, _ = diagnostic_interval(diags[row], diags[REFERENCE], column, seed,
                                                          f"{row}/{column}")
@@ -106,13 +117,14 @@ def evidence(ablation: Path, root: BehaveRoot, out: Path, seed: int) -> pd.DataF
 
 def markdown(table: pd.DataFrame) -> str:
     names = {**SCORE_METRICS, **FIT_METRICS}
-    header = ["| row − g | views | body = g's | " + " | ".join(names.values()) + " |",
-              "| --- | ---: | ---: | " + " | ".join("---:" for _ in names) + " |"]
+    header = ["| row − g | views | body = g's | " + " | ".join(names.values())
+              + " | object Chamfer, per-view SD |",
+              "| --- | ---: | ---: | " + " | ".join("---:" for _ in names) + " | ---: |"]
     lines = []
     for r in table.to_dict("records"):
         cells = [f"{r[c]:+.2f} [{r[c + '_low']:+.2f}, {r[c + '_high']:+.2f}]" for c in names]
         lines.append(f"| {r['row']} | {r['views']} | {100 * r['same_body_as_g']:.0f} % | " + " | ".join(cells)
-                     + " |")
+                     + f" | {r['chamfer_object_view_sd']:.2f} |")
     return ("Paired on the views both rows scored: mean of (row − g) with its 95 % interval, resampling "
             "whole sequences (10 000 resamples). Chamfer in cm; the fit diagnostics are unaligned, in the "
             "real camera frame.\n\n" + "\n".join(header + lines) + "\n")
