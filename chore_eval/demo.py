@@ -253,11 +253,18 @@ def _machine(folder: Path) -> str:
         return f"a CPU it does not record (no {MACHINE_FILE})"
 
 
+def _reference_machines(reference: Path) -> str:
+    """The CPU of the committed reference: one, or each folder's when ``demo/`` and ``ablation/`` were
+    regenerated apart (``make reference`` writes both; a maintainer may commit only one)."""
+    demo, ablation = _machine(reference / "demo"), _machine(reference / "ablation")
+    return demo if demo == ablation else f"{demo} for demo/, {ablation} for ablation/"
+
+
 def compare_with_reference(run_root: Path, reference: Path) -> int:
     """Print one verdict per table of ``run_root`` (holding ``demo/`` and ``ablation/``) against the
     committed ``reference``; :data:`EXIT_BEYOND` when a table differs beyond its tolerance, else 0."""
     tolerance_file = reference / TOLERANCE_FILE
-    print(f"\n== compare with the committed reference {reference} (made on {_machine(reference / 'demo')}; "
+    print(f"\n== compare with the committed reference {reference} (made on {_reference_machines(reference)}; "
           f"this run: {_machine(run_root / 'demo')})\ntolerances: {tolerance_file} (derived in "
           f"{reference / 'demo' / 'REFERENCE.md'})", flush=True)
     try:

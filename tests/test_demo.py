@@ -24,6 +24,18 @@ def test_kernel_pins_need_the_cpu_flags_and_yield_to_the_users_setting():
     assert demo.pinned_kernels(None, {}) == {}
 
 
+def test_the_reference_names_each_folders_cpu_when_they_differ(tmp_path):
+    for folder, cpu in (("demo", "Intel Xeon"), ("ablation", "AMD EPYC")):
+        (tmp_path / folder).mkdir()
+        record = {"cpu": cpu, "instruction_sets": ["avx2"]}
+        (tmp_path / folder / demo.MACHINE_FILE).write_text(json.dumps(record))
+    assert demo._reference_machines(tmp_path) == "Intel Xeon (avx2) for demo/, AMD EPYC (avx2) for ablation/"
+    (tmp_path / "demo" / demo.MACHINE_FILE).unlink()
+    assert "a CPU it does not record" in demo._reference_machines(tmp_path)
+    shutil.copy(tmp_path / "ablation" / demo.MACHINE_FILE, tmp_path / "demo" / demo.MACHINE_FILE)
+    assert demo._reference_machines(tmp_path) == "AMD EPYC (avx2)"
+
+
 def test_the_demo_refuses_to_write_into_the_reference(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         demo.main(["--out", str(tmp_path / "ref" / "run"), "--reference", str(tmp_path / "ref")])
