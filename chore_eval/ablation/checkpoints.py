@@ -36,10 +36,16 @@ def newest_run_checkpoint(run_dir: Path) -> Path | None:
     return found[-1][1] if found else None
 
 
+def checkpoint_stems(variant: str) -> tuple[str, str]:
+    """The names a checkpoint of ``variant`` goes by, in the order they are looked for: its reference
+    name (:data:`ABLATION_NAMES`), then the variant's own."""
+    return ABLATION_NAMES[variant], variant
+
+
 def find_checkpoint(folder: Path, variant: str) -> Path | None:
     """``folder/<ABLATION_NAMES[variant]>.pt``, else ``folder/<variant>.pt``, else the newest checkpoint
     of the run folder ``folder/<variant>/``."""
-    for stem in (ABLATION_NAMES[variant], variant):
+    for stem in checkpoint_stems(variant):
         if (folder / f"{stem}.pt").is_file():
             return folder / f"{stem}.pt"
     run_dir = folder / variant

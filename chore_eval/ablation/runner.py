@@ -311,7 +311,6 @@ class AblationRun:
         """The recipe next to the checkpoints (``recipe.json``), run into ``OUT/training``: its data
         commands, then each variant's training and export (to ``OUT/training/checkpoints/``)."""
         from chore_eval.model.reference import (
-            ABLATION_NAMES,
             data_commands,
             read_recipe,
             run_resumable,
@@ -324,9 +323,9 @@ class AblationRun:
         work = self.out / "training"
         needed = {row.checkpoint for row in self.rows if row.checkpoint}
         recorded = recipe.get("checkpoints", {})
-        names = {}  # each needed variant's recipe entry: its reference name's, else the variant's own
+        names = {}  # each needed variant's recipe entry, by the names its checkpoint goes by
         for variant in ckpt.ABLATION_VARIANTS:
-            entry = next((n for n in (ABLATION_NAMES[variant], variant) if n in recorded), None)
+            entry = next((n for n in ckpt.checkpoint_stems(variant) if n in recorded), None)
             if variant in needed and entry:
                 names[variant] = entry
         variants = tuple(names)

@@ -32,7 +32,12 @@ from chore_eval.behave import BehaveRoot
 from chore_eval.behave.readers import read_mesh
 from chore_eval.common.atomic import write_text_atomic
 from chore_eval.common.rng import keyed_rng
-from chore_eval.evaluation.bootstrap import FRAME_KEY, cluster_bootstrap_mean, paired_bootstrap
+from chore_eval.evaluation.bootstrap import (
+    FRAME_KEY,
+    cluster_bootstrap_mean,
+    paired_bootstrap,
+    paired_differences,
+)
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "chore_fitter" / "comparison"))
 from targets import diagnostics  # noqa: E402  (a report script beside this one, not a package)
@@ -71,9 +76,7 @@ def same_body_share(ablation: Path, row: str, views: pd.DataFrame) -> float:
 def per_view_spread(frames: pd.DataFrame, reference: pd.DataFrame, metric: str) -> float:
     """Standard deviation (cm, ddof 1) over the views both scored of ``metric`` (metres) minus the
     reference's: how far a row moves single views, beside the mean its interval is about."""
-    scored = [f[f["status"] == "scored"][[*FRAME_KEY, metric]] for f in (frames, reference)]
-    joined = scored[0].merge(scored[1], on=list(FRAME_KEY), suffixes=("", "_g"))
-    return float(100.0 * (joined[metric] - joined[f"{metric}_g"]).std(ddof=1))
+    return float(100.0 * paired_differences(frames, reference, metric)["difference"].std(ddof=1))
 
 
 def diagnostic_interval(diag: pd.DataFrame, reference: pd.DataFrame, column: str, seed: int,
