@@ -117,3 +117,36 @@ def test_cli_trains_from_a_json_config(micro_prep, tmp_path, capsys) -> None:
     assert train_settings["horizontal_flip"] == 0.25
     assert train_main([args[0], "-o", str(tmp_path / "bad"), *args[3:], "--flip", "2"]) == 2
     assert "probability" in capsys.readouterr().err
+
+
+def test_init_fine_tunes_from_a_network_file(micro_prep, tmp_path, capsys) -> None:
+    cfg_path = tmp_path / "micro.json"
+    cfg_path.write_text(json.dumps(micro_config(log_every=100, val_every=100).to_dict()))
+    base = [str(micro_prep), "--steps", "2", "--no-progress"]
+    assert train_main([*base, "-o", str(tmp_path / "first"), "--config", str(cfg_path)]) == 0
+    start = list_checkpoints(tmp_path / "first" / "checkpoints")[-1][1]
+    tuned, fresh = tmp_path / "tuned", tmp_path / "fresh"
+    assert train_main([*base, "-o", str(tuned), "--init", str(start), "--lr", "1e-9"]) == 0
+    assert train_main([*base, "-o", str(fresh), "--config", str(cfg_path), "--lr", "1e-9"]) == 0
+    # At a vanishing learning rate the weights stay where they started: --init's, not the seeded ones.
+    first = load_checkpoint(start)["model"]
+    after = load_checkpoint(list_checkpoints(tuned / "checkpoints")[-1][1])
+    seeded = load_checkpoint(list_checkpoints(fresh / "checkpoints")[-1][1])["model"]
+    assert all(torch.allclose(after["model"][k], first[k], atol=1e-6) for k in first)
+    assert not all(torch.allclose(after["model"][k], seeded[k], atol=1e-6) for k in first)
+    # A new run from step 0 with the new learning rate, the network's configuration and its record.
+    assert after["step"] == 2 and after["scheduler"]["base_lrs"] == [1e-9]
+    settings = json.loads((tuned / "config.json").read_text())
+    assert settings["config"]["model"] == json.loads(cfg_path.read_text())["model"]
+    assert settings["init"]["file"] == str(start) and len(settings["init"]["sha256"]) == 64
+    assert json.loads((fresh / "config.json").read_text())["init"] is None
+    capsys.readouterr()
+    assert train_main([*base, "-o", str(tmp_path / "x"), "--init", str(start), "--config", "tiny"]) == 2
+    assert "drop --config" in capsys.readouterr().err
+    assert train_main([*base, "-o", str(tuned), "--init", str(start), "--resume"]) == 2
+    assert "drop --resume" in capsys.readouterr().err
+    assert train_main([*base, "-o", str(tmp_path / "y"), "--init", str(start),
+                       "--variant", "weak-perspective"]) == 2
+    assert "a depth-aware network, but --variant weak-perspective" in capsys.readouterr().err
+    assert train_main([*base, "-o", str(tmp_path / "z"), "--init", str(tmp_path / "none.pt")]) == 2
+    assert "none.pt: no such checkpoint" in capsys.readouterr().err

@@ -3,6 +3,7 @@
 Examples:
   chore-train PREP_ROOT -o runs/tiny --config tiny --steps 2000 --seed 0
   chore-train PREP_ROOT -o runs/tiny --resume
+  chore-train PREP_ROOT -o runs/tuned --init runs/tiny/checkpoints/step_0002000.pt --lr 3e-4 --steps 1000
   torchrun --nproc_per_node 2 -m chore_eval.cli.train PREP_ROOT -o runs/ddp --config tiny --steps 500
 """
 
@@ -16,7 +17,7 @@ from pathlib import Path
 import torch
 
 from chore_eval.common.paths import check_output_folder
-from chore_eval.model.checkpoint import CheckpointError
+from chore_eval.model.checkpoint import CheckpointError, checkpoint_file, read_checkpoint
 from chore_eval.model.config import PRECISIONS, ChoreConfig, config_from_dict, named_config
 from chore_eval.model.data import ItemError
 from chore_eval.model.training import TrainingError, TrainOptions, train
@@ -39,17 +40,25 @@ def _add_data_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--config",
-        default="tiny",
         help="named configuration 'tiny' (CPU, 128² crops, 2 stacks) or 'paper' (512², 5 "
         "stacks, 256 channels, the paper's schedule), or a JSON file written by "
-        "chore-train (its config.json or a config dict); default: tiny",
+        "chore-train (its config.json or a config dict); default: tiny, or --init's",
     )
     parser.add_argument(
         "--variant",
-        default=DEPTH_AWARE,
         choices=sorted(VARIANTS),
         help="preprocessing variant to train on (weak-perspective uses the orthographic "
-        "projection); default: depth-aware",
+        "projection); default: depth-aware, or --init's",
+    )
+    parser.add_argument(
+        "--init",
+        type=Path,
+        metavar="NETWORK",
+        help="start a new run from this network's weights (a chore-train step checkpoint or an "
+        "exported file such as chore_eval/model/checkpoints/depth-aware-1008.pt) with a fresh Adam "
+        "and learning-rate schedule: fine-tuning. Its configuration and variant are the run's; "
+        "--lr, --batch and the other overrides apply on top; the file and its SHA-256 are recorded "
+        "in config.json",
     )
 
 
@@ -145,6 +154,16 @@ def _load_config(spec: str) -> ChoreConfig:
     return named_config(spec)
 
 
+def _base_config(args: argparse.Namespace) -> tuple[ChoreConfig, str]:
+    """(configuration, variant) before the overrides: --init's network's, or --config's and --variant's."""
+    if args.init is None:
+        return _load_config(args.config or "tiny"), args.variant or DEPTH_AWARE
+    network = read_checkpoint(checkpoint_file(args.init))
+    if args.variant is not None and args.variant != network.variant:
+        raise ValueError(f"{args.init}: a {network.variant} network, but --variant {args.variant} was given")
+    return network.config, network.variant
+
+
 #: Command-line flag → (``TrainConfig`` field, argparse destination) of the single-field overrides.
 _OVERRIDES = {
     "--batch": ("batch_size", "batch"),
@@ -162,7 +181,10 @@ _COUNT_FIELDS = ("batch_size", "points_per_image", "checkpoint_every", "val_ever
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        config = _load_config(args.config)
+        if args.init is not None and (args.resume or args.config is not None):
+            raise ValueError("--init takes the network's configuration and starts a new run; "
+                             "drop " + ("--resume" if args.resume else "--config"))
+        config, variant = _base_config(args)
         given = {flag: (field, getattr(args, dest)) for flag, (field, dest) in _OVERRIDES.items()
                  if getattr(args, dest) is not None}
         for flag, (field, value) in given.items():
@@ -185,11 +207,12 @@ def main(argv: list[str] | None = None) -> int:
                 prep_root=args.prep_root,
                 run_dir=args.output,
                 config=config,
-                variant=args.variant,
+                variant=variant,
                 steps=args.steps,
                 epochs=args.epochs,
                 device=args.device,
                 resume=args.resume,
+                init=args.init,
                 seed=args.seed,
                 cache_items=args.cache_items,
                 progress=not args.no_progress,

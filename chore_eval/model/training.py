@@ -15,6 +15,11 @@ Data parallel: under ``torchrun`` (WORLD_SIZE > 1) each process trains on its ow
 global batch and DDP averages the gradients (gloo on CPU, nccl on CUDA); rank 0 alone writes logs
 and checkpoints. Resume is exact: the data of every step is a pure function of (seed, step), the
 network has no stochastic layers, and optimiser and scheduler states are restored.
+
+Fine-tuning (``init``): a new run whose weights start from another network's file (checkpoint or
+exported reference) instead of the seeded initialisation; Adam and the schedule start afresh at step 0,
+so the step decay falls at the fractions of the new run. ``config.json`` records the file and its
+SHA-256; a resumed fine-tuning run reads its weights from its own checkpoints.
 """
 
 from __future__ import annotations
@@ -31,9 +36,10 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from chore_eval.common.atomic import write_json_atomic
-from chore_eval.common.provenance import write_provenance
+from chore_eval.common.provenance import file_sha256, write_provenance
 from chore_eval.model.checkpoint import (
     Checkpoint,
+    checkpoint_file,
     checkpoint_path,
     list_checkpoints,
     prune_checkpoints,
@@ -66,6 +72,7 @@ class TrainOptions:
     epochs: int | None = None
     device: str = "auto"
     resume: bool = False
+    init: Path | None = None  # network file whose weights start a new run (fine-tuning)
     seed: int = 0
     keep_checkpoints: int = 3
     cache_items: int = 256  # items kept decoded in memory per process
@@ -139,6 +146,12 @@ def parameter_digest(model: torch.nn.Module) -> str:
     return h.hexdigest()
 
 
+def _init_record(path: Path) -> dict[str, str]:
+    """The fine-tuning start as ``config.json`` records it: the file read and its SHA-256."""
+    file = checkpoint_file(path)
+    return {"file": str(file), "sha256": file_sha256(file)}
+
+
 def _settings(
     options: TrainOptions,
     config: ChoreConfig,
@@ -159,6 +172,7 @@ def _settings(
         "train_items": num_train,
         "validation": val_source,
         "prep_root": str(options.prep_root),
+        "init": None if options.init is None else _init_record(Path(options.init)),
     }
 
 
@@ -180,6 +194,8 @@ def _start(options: TrainOptions, run_dir: Path, device: torch.device):
     existing checkpoints): a fresh run, or the newest checkpoint's run when resuming."""
     ckpt_dir = run_dir / "checkpoints"
     existing = list_checkpoints(ckpt_dir)
+    if options.resume and options.init is not None:
+        raise TrainingError(f"{run_dir}: --init starts a new run; a resumed run reads its own checkpoints")
     if options.resume:
         if not existing:
             raise TrainingError(f"{run_dir}: --resume given but there is no checkpoint in {ckpt_dir}")
@@ -260,11 +276,20 @@ class _Run:
             self.optimizer.load_state_dict(state["optimizer"])
             self.scheduler.load_state_dict(state["scheduler"])
             self.start_step = resumed.step
+        elif self.options.init is not None:
+            self._load_init(Path(self.options.init))
         self.net: torch.nn.Module = self.model
         if self.world_size > 1:
             self.net = torch.nn.parallel.DistributedDataParallel(
                 self.model, device_ids=[self.device.index] if self.device.type == "cuda" else None
             )
+
+    def _load_init(self, path: Path) -> None:
+        """The weights of the network file ``path`` (same model configuration, strict) into the model."""
+        network = read_checkpoint(checkpoint_file(path), map_location=self.device)
+        if network.config.model != self.config.model:
+            raise TrainingError(f"{path}: its network's model configuration differs from the run's")
+        self.model.load_state_dict(network.network(self.device).state_dict())
 
     def checkpoint(self, step: int) -> Path:
         ckpt_dir = self.run_dir / "checkpoints"
