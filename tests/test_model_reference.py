@@ -172,7 +172,7 @@ def test_the_recipes_heldout_figures_are_those_of_their_committed_files() -> Non
     root = Path(reference.__file__).resolve().parents[2]
     summaries = {name: entry["measured"]["heldout"] for name, entry in recipe["checkpoints"].items()
                  if "heldout" in entry.get("measured", {})}
-    assert {reference.FITTER_CHECKPOINT, *reference.ALIKE_1008} <= set(summaries)
+    assert {reference.FITTER_CHECKPOINT, reference.TUNED_1008, *reference.ALIKE_1008} <= set(summaries)
     for name, summary in summaries.items():
         report = json.loads((root / summary["file"]).read_text())
         fields = report["fields"]
@@ -277,3 +277,23 @@ def test_retrain_main_names_a_failed_stage(tmp_path, monkeypatch, capsys) -> Non
     assert reference.main(["retrain", str(tmp_path), "--checkpoints", "depth-aware"]) == 2
     assert ("error: stage train/depth-aware failed: python -m chore_eval.model.reference exited with status 2"
             in capsys.readouterr().err)
+
+
+def test_a_fine_tuning_stage_reads_the_checkpoint_it_starts_from(tmp_path) -> None:
+    recipe = _retrain_recipe()
+    recipe["checkpoints"]["tuned"] = {"train": [
+        "python -m chore_eval.cli.train {work}/prep -o {work}/runs/tuned "
+        "--init {work}/checkpoints/depth-aware.pt --steps 5",
+        "python -m chore_eval.model.reference export {work}/runs/tuned/checkpoints/step_0000005.pt "
+        "{work}/checkpoints/tuned.pt"]}
+    plan = reference.retrain_plan(tmp_path, ("depth-aware", "tuned"), recipe)
+    assert plan["train/tuned"].reads == ("data/behave", "data/prep", "train/depth-aware")
+    # Alone, the start is outside the plan (a checkpoint already made), so it is read as data only.
+    alone = reference.retrain_plan(tmp_path, ("tuned",), recipe)["train/tuned"]
+    assert alone.reads == ("data/behave", "data/prep")
+    # A run folder with checkpoints continues with --resume alone (its weights are its own by then).
+    (tmp_path / "runs" / "tuned" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "runs" / "tuned" / "checkpoints" / "step_0000002.pt").write_bytes(b"")
+    resumed = reference._resumable(reference.train_commands(tmp_path, "tuned", recipe)[0])
+    run = str(tmp_path / "runs" / "tuned")
+    assert resumed[3:] == [str(tmp_path / "prep"), "-o", run, "--resume", "--steps", "5"]

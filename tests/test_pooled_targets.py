@@ -47,3 +47,24 @@ def test_pooled_ratio_is_over_all_views_and_keeps_same_named_sequences_apart(tmp
 def test_a_set_needs_its_own_name(tmp_path: Path, item: str) -> None:
     with pytest.raises(SystemExit):
         pooled.main([item.format(tmp_path), "-o", str(tmp_path / "out")])
+
+
+def test_paired_change_of_two_networks_is_per_view_and_pooled_over_sets(tmp_path: Path) -> None:
+    sys.path.insert(0, str(Path(pooled.__file__).parent / "heldout" / "tuned"))
+    import paired
+
+    names = ["Date03_Sub01_x", "Date03_Sub02_x"]
+    before = _write_set(tmp_path / "before", [0.10, 0.30], [0.2, 0.2], names)
+    after = _write_set(tmp_path / "after", [0.05, 0.32], [0.2, 0.2], names)
+    other = _write_set(tmp_path / "other", [0.10, 0.10], [0.2, 0.2], names)  # same names, another set
+    sets = [("a", before / "chore", after / "chore"), ("b", other / "chore", other / "chore")]
+    table = pd.DataFrame(paired.change_rows(sets, seed=0)).set_index(["metric", "set"])
+    obj = table.loc["chamfer_object"]
+    assert obj.loc["a", "change_cm"] == pytest.approx(100 * (-0.05 + 0.02) / 2)
+    assert obj.loc["a", "better"] == 1 and obj.loc["a", "before_cm"] == pytest.approx(20.0)
+    assert obj.loc["all", "frames"] == 4 and obj.loc["all", "sequences"] == 4
+    assert obj.loc["all", "change_cm"] == pytest.approx(100 * -0.03 / 4)
+    assert obj.loc["all", "low_cm"] <= obj.loc["all", "change_cm"] <= obj.loc["all", "high_cm"] <= 2.0 + 1e-9
+    assert table.loc[("chamfer_human_body", "all"), "change_cm"] == pytest.approx(0.0)
+    text = paired.markdown(table.reset_index(), "cmd")
+    assert "| **all** | 4 | 15.00 | 14.25 | -0.75 |" in text

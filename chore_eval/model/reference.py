@@ -10,6 +10,10 @@ Files (package data, ``chore_eval/model/checkpoints/``), each ``<name>.pt``:
 - ``direct-perspective-1008`` and ``weak-perspective-1008`` (:data:`ALIKE_1008`): the same data, steps,
   seed, schedule and augmentation as ``depth-aware-1008`` on another variant, so that the variant is the
   only difference; with ``depth-aware-1008`` they are the ablation's networks (:data:`ABLATION_NAMES`).
+- ``depth-aware-1008-tuned`` (:data:`TUNED_1008`, optional): ``depth-aware-1008`` fine-tuned on its
+  own training items for 5 000 more steps (``chore-train --init``, a fresh Adam at 3e-4). Not the
+  default: on 296 held-out views its bodies are better and its objects not
+  (``reports/chore_fitter/comparison/heldout/tuned/``).
 
 A file holds the network's weights stored as float16 (about 2 MB; the largest change of any field this
 causes is stated in ``recipe.json``), its configuration, variant, seed and step. No optimiser state:
@@ -52,8 +56,11 @@ ALIKE_1008 = ("direct-perspective-1008", "weak-perspective-1008")
 #: The ablation's network per variant: the three trained alike on the 1 008-sequence set.
 ABLATION_NAMES = {DEPTH_AWARE: FITTER_CHECKPOINT, DIRECT_PERSPECTIVE: ALIKE_1008[0],
                   WEAK_PERSPECTIVE: ALIKE_1008[1]}
-#: The reference checkpoints, one file per name: the variants are the ablation's.
-REFERENCE_NAMES = (*VARIANTS, FITTER_CHECKPOINT, *ALIKE_1008)
+#: :data:`FITTER_CHECKPOINT` fine-tuned 5 000 steps more (``--chore-checkpoint``; not the default).
+TUNED_1008 = "depth-aware-1008-tuned"
+#: The reference checkpoints, one file per name, in the order ``retrain`` makes them (a fine-tuned
+#: network after the one it starts from).
+REFERENCE_NAMES = (*VARIANTS, FITTER_CHECKPOINT, *ALIKE_1008, TUNED_1008)
 STORAGE_DTYPE = torch.float16  # 10 mantissa bits: weight rounding far below the fields' errors
 #: ``retrain``'s state file in its work folder (:class:`~chore_eval.common.stages.StageRunner`).
 STATE_FILE = "state.json"
@@ -213,7 +220,8 @@ def _resumable(command: list[str]) -> list[str] | None:
 
 @dataclass(frozen=True)
 class RetrainStage:
-    """One stage of ``retrain``: its commands, the data stages it reads and what it makes."""
+    """One stage of ``retrain``: its commands, the stages it reads (its data, and the checkpoint a
+    fine-tuning starts from) and what it makes."""
 
     commands: list[list[str]]
     reads: tuple[str, ...]
@@ -224,7 +232,8 @@ def retrain_plan(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES,
                  recipe: dict[str, Any] | None = None) -> dict[str, RetrainStage]:
     """The stages of ``retrain`` by name, in running order: one ``data/<folder>`` per :func:`data_commands`
     line (the folder it writes, relative to ``work``), then one ``train/<name>`` per checkpoint (its
-    :func:`train_commands`, reading its data stages, making ``work/checkpoints/<name>.pt``)."""
+    :func:`train_commands`, reading its data stages and, for a fine-tuning (``--init
+    {work}/checkpoints/<other>.pt``), ``train/<other>``; making ``work/checkpoints/<name>.pt``)."""
     recipe = read_recipe() if recipe is None else recipe
     plan: dict[str, RetrainStage] = {}
     data_stage: dict[str, str] = {}  # command line → its stage
@@ -236,9 +245,18 @@ def retrain_plan(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES,
         data_stage[shlex.join(command)] = name
     for checkpoint in names:
         reads = tuple(data_stage[shlex.join(c)] for c in data_commands(work, (checkpoint,), recipe))
+        reads += tuple(f"train/{n}" for n in _init_names(train_commands(work, checkpoint, recipe), work)
+                       if f"train/{n}" in plan)
         plan[f"train/{checkpoint}"] = RetrainStage(train_commands(work, checkpoint, recipe), reads,
                                                    Path(work) / "checkpoints" / f"{checkpoint}.pt")
     return plan
+
+
+def _init_names(commands: list[list[str]], work: str | Path) -> list[str]:
+    """The reference checkpoints that ``commands`` fine-tune from (``--init WORK/checkpoints/<name>.pt``)."""
+    folder = Path(work) / "checkpoints"
+    return [Path(c[c.index("--init") + 1]).stem for c in commands
+            if "--init" in c[:-1] and Path(c[c.index("--init") + 1]).parent == folder]
 
 
 def _data_target(command: list[str]) -> Path:
