@@ -374,8 +374,8 @@ def add_chore_arguments(parser: argparse.ArgumentParser) -> None:
              "rotation target are read from it (default: the committed depth-aware-1008 reference "
              "checkpoint, a depth-aware network trained on 1 008 synthetic sequences, when installed)")
     add("--chore-profile", choices=PROFILES, default="fast",
-        help="fitter profile: fast (default, about 30 s per view on 2 CPU cores), fast-paper (for the "
-             "paper-size network), release (CHORE's step counts and quirks)")
+        help="fitter profile: fast (default, at most about 30 s per view on 2 CPU cores), fast-paper (for "
+             "the paper-size network), release (CHORE's step counts and quirks)")
     add("--chore-device", choices=DEVICES, default="auto", help="device of the network (default auto)")
     add("--chore-precision", choices=("auto", "float32", "bfloat16"), default="auto",
         help="network arithmetic (default auto: bfloat16 only where the CPU/GPU has it natively; "
