@@ -144,7 +144,7 @@ def test_init_fine_tunes_from_a_network_file(micro_prep, tmp_path, capsys) -> No
     assert train_main([*base, "-o", str(tmp_path / "x"), "--init", str(start), "--config", "tiny"]) == 2
     assert "drop --config" in capsys.readouterr().err
     assert train_main([*base, "-o", str(tuned), "--init", str(start), "--resume"]) == 2
-    assert "drop --resume" in capsys.readouterr().err
+    assert "--init starts a new run" in capsys.readouterr().err
     assert train_main([*base, "-o", str(tmp_path / "y"), "--init", str(start),
                        "--variant", "weak-perspective"]) == 2
     assert "a depth-aware network, but --variant weak-perspective" in capsys.readouterr().err

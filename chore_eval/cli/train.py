@@ -181,9 +181,8 @@ _COUNT_FIELDS = ("batch_size", "points_per_image", "checkpoint_every", "val_ever
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if args.init is not None and (args.resume or args.config is not None):
-            raise ValueError("--init takes the network's configuration and starts a new run; "
-                             "drop " + ("--resume" if args.resume else "--config"))
+        if args.init is not None and args.config is not None:
+            raise ValueError("--init takes the network's configuration; drop --config")
         config, variant = _base_config(args)
         given = {flag: (field, getattr(args, dest)) for flag, (field, dest) in _OVERRIDES.items()
                  if getattr(args, dest) is not None}

@@ -244,11 +244,11 @@ def retrain_plan(work: str | Path, names: tuple[str, ...] = REFERENCE_NAMES,
         plan[name] = RetrainStage([command], (), target)
         data_stage[shlex.join(command)] = name
     for checkpoint in names:
+        commands = train_commands(work, checkpoint, recipe)
         reads = tuple(data_stage[shlex.join(c)] for c in data_commands(work, (checkpoint,), recipe))
-        reads += tuple(f"train/{n}" for n in _init_names(train_commands(work, checkpoint, recipe), work)
-                       if f"train/{n}" in plan)
-        plan[f"train/{checkpoint}"] = RetrainStage(train_commands(work, checkpoint, recipe), reads,
-                                                   Path(work) / "checkpoints" / f"{checkpoint}.pt")
+        reads += tuple(f"train/{n}" for n in _init_names(commands, work) if f"train/{n}" in plan)
+        output = Path(work) / "checkpoints" / f"{checkpoint}.pt"
+        plan[f"train/{checkpoint}"] = RetrainStage(commands, reads, output)
     return plan
 
 
